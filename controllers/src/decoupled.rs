@@ -1,0 +1,155 @@
+//! The paper's motion strategy: align the hand over the target in the images,
+//! and in the same move descend a fraction (half) of the remaining distance.
+//!
+//! The error is split into two error-reducing processes: the "align"
+//! components (x_L, x_R) are asked to vanish in one step, the "descend"
+//! components (y_L) to shrink by `descend_fraction`. One solve of J dm = e'
+//! with the scaled error e' gives the move that does both at once.
+
+use crate::{LawError, ServoInput, ServoLaw, check_shapes};
+use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the decoupled law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DecoupledParams {
+    /// Indices of the error components that form the descent (p = (x_L, x_R, y_L): y_L is 2).
+    pub descend_components: Vec<usize>,
+    /// Fraction of the remaining descent taken in each move (the paper: 0.5).
+    pub descend_fraction: f64,
+    /// Fraction of the alignment error removed in each move (the paper: all of it).
+    pub align_gain: f64,
+}
+
+impl Default for DecoupledParams {
+    fn default() -> Self {
+        Self {
+            descend_components: vec![2],
+            descend_fraction: 0.5,
+            align_gain: 1.0,
+        }
+    }
+}
+
+impl DecoupledParams {
+    /// Check values the law cannot run with; the message names the key.
+    pub fn validate(&self, features: usize) -> Result<(), (String, String)> {
+        if !(self.descend_fraction > 0.0 && self.descend_fraction <= 1.0) {
+            return Err((
+                "descend_fraction".into(),
+                format!("must be in (0, 1], got {}", self.descend_fraction),
+            ));
+        }
+        if !(self.align_gain > 0.0 && self.align_gain <= 1.0) {
+            return Err((
+                "align_gain".into(),
+                format!("must be in (0, 1], got {}", self.align_gain),
+            ));
+        }
+        if let Some(i) = self.descend_components.iter().find(|&&i| i >= features) {
+            return Err((
+                "descend_components".into(),
+                format!("index {i} is out of range for {features} features"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The paper's decoupled align-then-descend-half law.
+#[derive(Debug, Clone, Default)]
+pub struct Decoupled {
+    params: DecoupledParams,
+}
+
+impl Decoupled {
+    /// A decoupled law with the given parameters.
+    pub fn new(params: DecoupledParams) -> Self {
+        Self { params }
+    }
+}
+
+impl ServoLaw for Decoupled {
+    fn name(&self) -> &str {
+        "decoupled"
+    }
+
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+        check_shapes(input)?;
+        let mut wanted = input.error * self.params.align_gain;
+        for &i in &self.params.descend_components {
+            wanted[i] = input.error[i] * self.params.descend_fraction;
+        }
+        let dm = input
+            .jacobian
+            .clone()
+            .lu()
+            .solve(&wanted)
+            .filter(|dm| dm.iter().all(|v| v.is_finite()))
+            .ok_or(LawError::SingularJacobian)?;
+        Ok(input.bounds.scale_into(&dm))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::StepBounds;
+    use nalgebra::DMatrix;
+
+    fn wide() -> StepBounds {
+        StepBounds {
+            lower: DVector::from_element(3, -1e6),
+            upper: DVector::from_element(3, 1e6),
+        }
+    }
+
+    #[test]
+    fn aligns_fully_and_descends_half() {
+        let j = DMatrix::from_row_slice(3, 3, &[0.6, -0.4, 0.05, 0.3, 0.7, -0.02, 0.1, 0.2, 1.1]);
+        let e = DVector::from_vec(vec![30.0, -12.0, -200.0]);
+        let mut law = Decoupled::default();
+        let dm = law
+            .step(&ServoInput {
+                error: &e,
+                jacobian: &j,
+                bounds: &wide(),
+            })
+            .expect("invertible");
+        let moved = &j * dm;
+        assert!((moved[0] - 30.0).abs() < 1e-9);
+        assert!((moved[1] + 12.0).abs() < 1e-9);
+        assert!((moved[2] + 100.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_sign_error_in_j_drives_the_wrong_way() {
+        // With a wrong sign on the zed column, the predicted descent becomes an ascent.
+        let j = DMatrix::from_row_slice(3, 3, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let mut wrong = j.clone();
+        wrong[(2, 2)] = -1.0;
+        let e = DVector::from_vec(vec![0.0, 0.0, -100.0]);
+        let mut law = Decoupled::default();
+        let dm = law
+            .step(&ServoInput {
+                error: &e,
+                jacobian: &wrong,
+                bounds: &wide(),
+            })
+            .expect("invertible");
+        assert!((&j * dm)[2] > 0.0);
+    }
+
+    #[test]
+    fn singular_j_is_an_error_not_a_panic() {
+        let j = DMatrix::zeros(3, 3);
+        let e = DVector::from_vec(vec![1.0, 1.0, 1.0]);
+        let r = Decoupled::default().step(&ServoInput {
+            error: &e,
+            jacobian: &j,
+            bounds: &wide(),
+        });
+        assert_eq!(r, Err(LawError::SingularJacobian));
+    }
+}

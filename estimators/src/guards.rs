@@ -1,0 +1,77 @@
+//! Guards every adaptive estimator applies before it learns from a move.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::{Update, condition_number};
+
+/// When to skip a move, when to reject it as an outlier, when to call J
+/// ill-conditioned.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Guards {
+    /// Moves shorter than this (Euclidean norm of dm, counts) carry too little
+    /// information against pixel noise and are skipped.
+    pub min_move_counts: f64,
+    /// An observation is an outlier when the innovation ||dp - J dm|| exceeds
+    /// `outlier_px + outlier_ratio * ||J dm||` (pixels).
+    pub outlier_px: f64,
+    /// See `outlier_px`.
+    pub outlier_ratio: f64,
+    /// J is ill-conditioned (re-probe) when its condition number exceeds this.
+    pub max_condition: f64,
+}
+
+impl Default for Guards {
+    fn default() -> Self {
+        Self {
+            min_move_counts: 2.0,
+            outlier_px: 8.0,
+            outlier_ratio: 1.0,
+            max_condition: 1e4,
+        }
+    }
+}
+
+impl Guards {
+    /// Check values the guards cannot work with; the message names the key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        for (key, v) in [
+            ("guards.min_move_counts", self.min_move_counts),
+            ("guards.outlier_px", self.outlier_px),
+            ("guards.outlier_ratio", self.outlier_ratio),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((key.into(), format!("must be zero or positive, got {v}")));
+            }
+        }
+        if !(self.max_condition > 1.0) {
+            return Err((
+                "guards.max_condition".into(),
+                "must be greater than 1".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// `Some(reason)` if the move must not be learnt from, `None` if it may.
+    pub fn screen(
+        &self,
+        jacobian: &DMatrix<f64>,
+        dm: &DVector<f64>,
+        dp: &DVector<f64>,
+    ) -> Option<Update> {
+        if !(dm.norm() >= self.min_move_counts) || dp.iter().any(|v| !v.is_finite()) {
+            return Some(Update::SkippedSmallMove);
+        }
+        let predicted = jacobian * dm;
+        let innovation = (dp - &predicted).norm();
+        (innovation > self.outlier_px + self.outlier_ratio * predicted.norm())
+            .then_some(Update::RejectedOutlier)
+    }
+
+    /// Whether `jacobian` is too ill-conditioned to trust.
+    pub fn ill_conditioned(&self, jacobian: &DMatrix<f64>) -> bool {
+        !(condition_number(jacobian) <= self.max_condition)
+    }
+}

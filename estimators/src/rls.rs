@@ -1,0 +1,143 @@
+//! Recursive least squares with exponential forgetting (Hosoda and Asada):
+//! every row of J is fitted to the recent moves, older ones weighted down by
+//! `forgetting` per move. One k x k covariance P is shared by all rows (they
+//! see the same regressor dm). Its eigenvalues are kept within bounds, so P
+//! cannot wind up when the moves stop exciting some direction.
+
+use crate::{Guards, JacobianEstimator, Update};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the RLS estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RlsParams {
+    /// Forgetting factor lambda in (0, 1]: 1 remembers everything.
+    pub forgetting: f64,
+    /// Initial covariance, P0 = initial_covariance * I, in 1 / counts^2:
+    /// how little the probe Jacobian is trusted.
+    pub initial_covariance: f64,
+    /// Eigenvalues of P are kept at or above this (keeps learning alive).
+    pub min_covariance: f64,
+    /// Eigenvalues of P are kept at or below this (no wind-up).
+    pub max_covariance: f64,
+    /// Skip, outlier and conditioning guards.
+    pub guards: Guards,
+}
+
+impl Default for RlsParams {
+    fn default() -> Self {
+        Self {
+            forgetting: 0.8,
+            initial_covariance: 1e-3,
+            min_covariance: 1e-7,
+            max_covariance: 1e-2,
+            guards: Guards::default(),
+        }
+    }
+}
+
+impl RlsParams {
+    /// Check values the estimator cannot run with; the message names the key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !(self.forgetting > 0.0 && self.forgetting <= 1.0) {
+            return Err((
+                "forgetting".into(),
+                format!("must be in (0, 1], got {}", self.forgetting),
+            ));
+        }
+        if !(self.min_covariance > 0.0 && self.min_covariance <= self.max_covariance) {
+            return Err((
+                "min_covariance".into(),
+                "must be positive and at most max_covariance".into(),
+            ));
+        }
+        if !(self.initial_covariance >= self.min_covariance
+            && self.initial_covariance <= self.max_covariance)
+        {
+            return Err((
+                "initial_covariance".into(),
+                "must lie within [min_covariance, max_covariance]".into(),
+            ));
+        }
+        self.guards.validate()
+    }
+}
+
+/// The RLS estimator.
+#[derive(Debug, Clone)]
+pub struct Rls {
+    params: RlsParams,
+    jacobian: Option<DMatrix<f64>>,
+    covariance: DMatrix<f64>,
+}
+
+impl Rls {
+    /// An RLS estimator, empty until initialised.
+    pub fn new(params: RlsParams) -> Self {
+        Self {
+            params,
+            jacobian: None,
+            covariance: DMatrix::zeros(0, 0),
+        }
+    }
+
+    /// The current covariance P (k x k).
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.covariance
+    }
+}
+
+/// Symmetrise `p` and clamp its eigenvalues into [lo, hi].
+pub(crate) fn clamp_spd(p: &DMatrix<f64>, lo: f64, hi: f64) -> DMatrix<f64> {
+    let sym = (p + p.transpose()) * 0.5;
+    let eig = sym.symmetric_eigen();
+    let clamped = eig.eigenvalues.map(|v| v.clamp(lo, hi));
+    let v = &eig.eigenvectors;
+    let out = v * DMatrix::from_diagonal(&clamped) * v.transpose();
+    (&out + out.transpose()) * 0.5
+}
+
+impl JacobianEstimator for Rls {
+    fn name(&self) -> &str {
+        "rls"
+    }
+
+    fn initialize(&mut self, jacobian: DMatrix<f64>) {
+        let k = jacobian.ncols();
+        self.covariance = DMatrix::identity(k, k) * self.params.initial_covariance;
+        self.jacobian = Some(jacobian);
+    }
+
+    fn observe(&mut self, dm: &DVector<f64>, dp: &DVector<f64>) -> Update {
+        let Some(j) = self.jacobian.as_mut() else {
+            return Update::SkippedSmallMove;
+        };
+        if let Some(skip) = self.params.guards.screen(j, dm, dp) {
+            return skip;
+        }
+        let lambda = self.params.forgetting;
+        let p = &self.covariance;
+        let pd = p * dm;
+        let gain = &pd / (lambda + dm.dot(&pd));
+        let innovation = dp - &*j * dm;
+        *j += &innovation * gain.transpose();
+        let updated = (p - &gain * pd.transpose()) / lambda;
+        self.covariance = clamp_spd(
+            &updated,
+            self.params.min_covariance,
+            self.params.max_covariance,
+        );
+        Update::Updated
+    }
+
+    fn jacobian(&self) -> Option<&DMatrix<f64>> {
+        self.jacobian.as_ref()
+    }
+
+    fn ill_conditioned(&self) -> bool {
+        self.jacobian
+            .as_ref()
+            .is_some_and(|j| self.params.guards.ill_conditioned(j))
+    }
+}

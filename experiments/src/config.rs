@@ -1,0 +1,465 @@
+//! Experiment configs: TOML in, validated typed config out.
+//!
+//! Loading happens in three checked steps, so a sweep of thousands of trials
+//! fails at load time, never at trial 3,000: the file is parsed (syntax errors
+//! name the line), deserialised into typed structs (unknown keys and wrong types
+//! name the key and the line), overridden by `--set key=value`, then validated
+//! (impossible values name the key, and its line when the file has it).
+
+use serde::{Deserialize, Serialize};
+use uvs_controllers::DecoupledParams;
+use uvs_rigs::SimConfig;
+use uvs_vision::TriangleTipParams;
+
+/// The paper's first experiment, built into the binary: `uvs run` with no config runs it.
+pub const DEFAULT_CONFIG: &str = include_str!("../configs/paper-triangles.toml");
+/// The file name shown in messages about the built-in config.
+pub const DEFAULT_CONFIG_NAME: &str = "experiments/configs/paper-triangles.toml (built in)";
+
+/// One experiment: what to run, how often, and which estimator/law pairs to compare.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Name written into summary.json.
+    pub experiment: String,
+    /// Master seed; trial i's randomness derives from (seed, i) alone.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Number of random trials; every group runs the same trials.
+    #[serde(default = "default_trials")]
+    pub trials: usize,
+    /// The task the hand performs.
+    #[serde(default)]
+    pub task: TaskConfig,
+    /// The feature extractor, one instance per camera.
+    #[serde(default)]
+    pub vision: VisionConfig,
+    /// The rig the trials run on.
+    #[serde(default)]
+    pub rig: RigConfig,
+    /// How trials are scored from ground truth (simulated rigs only).
+    #[serde(default)]
+    pub metrics: MetricsConfig,
+    /// The compared estimator/law pairs: one summary group each.
+    pub groups: Vec<GroupConfig>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+fn default_trials() -> usize {
+    200
+}
+
+/// The task: what the hand must do and how it decides its moves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum TaskConfig {
+    /// The paper's first experiment: bring the hand triangle's tip onto the target triangle's tip.
+    AlignTriangles(crate::tasks::AlignTrianglesParams),
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self::AlignTriangles(Default::default())
+    }
+}
+
+/// The feature extractor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum VisionConfig {
+    /// Tips of a tip-down (hand) and a tip-up (target) triangle, sub-pixel.
+    TriangleTips(TriangleTipParams),
+}
+
+impl Default for VisionConfig {
+    fn default() -> Self {
+        Self::TriangleTips(Default::default())
+    }
+}
+
+/// The rig.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum RigConfig {
+    /// The simulated RTX with rendered cameras.
+    Sim(SimConfig),
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self::Sim(Default::default())
+    }
+}
+
+/// Scoring from ground truth; never seen by the controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MetricsConfig {
+    /// A converged trial succeeds if the true 3-D distance is at most this, mm.
+    pub success_mm: f64,
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        Self { success_mm: 2.0 }
+    }
+}
+
+/// One compared estimator/law pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupConfig {
+    /// Group name in the summary; default `"<estimator>+<law>"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The Jacobian estimator.
+    pub estimator: EstimatorConfig,
+    /// The servo law.
+    pub law: LawConfig,
+}
+
+impl GroupConfig {
+    /// The group's name in the summary.
+    pub fn display_name(&self) -> String {
+        self.name
+            .clone()
+            .unwrap_or_else(|| format!("{}+{}", self.estimator.kind(), self.law.kind()))
+    }
+}
+
+/// Parameters of the fixed three-probe estimator (it has none).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThreeProbeParams {}
+
+/// The Jacobian estimator, chosen by `kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum EstimatorConfig {
+    /// The paper's eq. (6): J from the probe moves, then fixed.
+    ThreeProbe(ThreeProbeParams),
+}
+
+impl EstimatorConfig {
+    /// The registry name.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::ThreeProbe(_) => "three-probe",
+        }
+    }
+}
+
+/// The servo law, chosen by `kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum LawConfig {
+    /// The paper's align-then-descend-half strategy.
+    Decoupled(DecoupledParams),
+}
+
+impl LawConfig {
+    /// The registry name.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Decoupled(_) => "decoupled",
+        }
+    }
+}
+
+/// A config that could not be used, with where it went wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {reason}")]
+    Read {
+        /// The file.
+        file: String,
+        /// The operating system's reason.
+        reason: String,
+    },
+    /// The TOML is malformed, a key is unknown or a value has the wrong type.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The file.
+        file: String,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// A `--set key=value` override is malformed or does not fit the config.
+    #[error("--set {assignment}: {message}")]
+    Override {
+        /// The override as given.
+        assignment: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value is impossible.
+    #[error("{file}{}: key `{key}`: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Invalid {
+        /// The file.
+        file: String,
+        /// The line of the key in the file, if the file has it.
+        line: Option<usize>,
+        /// The dotted key.
+        key: String,
+        /// Why the value is impossible.
+        message: String,
+    },
+}
+
+/// Load a config from TOML text, apply `--set` overrides, validate.
+pub fn load(text: &str, file: &str, overrides: &[String]) -> Result<ExperimentConfig, ConfigError> {
+    let parse_err = |e: toml::de::Error| ConfigError::Parse {
+        file: file.to_string(),
+        message: e.to_string().trim_end().to_string(),
+    };
+    // Typed first: errors from the file carry its lines.
+    let mut config: ExperimentConfig = toml::from_str(text).map_err(parse_err)?;
+    if !overrides.is_empty() {
+        let mut table: toml::Table = text.parse().map_err(parse_err)?;
+        for assignment in overrides {
+            apply_override(&mut table, assignment)?;
+        }
+        config = table
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Override {
+                assignment: overrides.join(" --set "),
+                message: e.to_string().trim_end().to_string(),
+            })?;
+    }
+    config
+        .validate()
+        .map_err(|(key, message)| ConfigError::Invalid {
+            file: file.to_string(),
+            line: key_line(text, &key),
+            key,
+            message,
+        })?;
+    Ok(config)
+}
+
+/// Read and load a config file.
+pub fn load_file(
+    path: &std::path::Path,
+    overrides: &[String],
+) -> Result<ExperimentConfig, ConfigError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+        file: file.clone(),
+        reason: e.to_string(),
+    })?;
+    load(&text, &file, overrides)
+}
+
+/// Set `key.path=value` in a TOML table. The value is TOML (`0.5`, `"x"`,
+/// `[1, 2]`); a bare word that is not TOML is taken as a string. List entries
+/// are addressed by index (`groups.0.law.kind`); missing tables are created.
+fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let fail = |message: String| ConfigError::Override {
+        assignment: assignment.to_string(),
+        message,
+    };
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| fail("expected key=value".into()))?;
+    let path: Vec<&str> = key.trim().split('.').collect();
+    if path.iter().any(|p| p.is_empty()) {
+        return Err(fail(format!("bad key {key:?}")));
+    }
+    let raw = raw.trim();
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let mut root = toml::Value::Table(std::mem::take(table));
+    let result = set_path(&mut root, &path, value);
+    if let toml::Value::Table(t) = root {
+        *table = t;
+    }
+    result.map_err(fail)
+}
+
+fn set_path(node: &mut toml::Value, path: &[&str], value: toml::Value) -> Result<(), String> {
+    let Some((head, rest)) = path.split_first() else {
+        *node = value;
+        return Ok(());
+    };
+    let child = match node {
+        toml::Value::Table(t) => t
+            .entry((*head).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new())),
+        toml::Value::Array(a) => {
+            let n = a.len();
+            let i: usize = head
+                .parse()
+                .map_err(|_| format!("`{head}` is not a list index"))?;
+            a.get_mut(i)
+                .ok_or_else(|| format!("the list has {n} entries, no index {i}"))?
+        }
+        _ => {
+            return Err(format!(
+                "cannot set `{head}` inside a value that is not a table"
+            ));
+        }
+    };
+    set_path(child, rest, value)
+}
+
+/// The 1-based line where dotted `key` (list entries by index) is set in `text`,
+/// or where its nearest enclosing table is.
+pub fn key_line(text: &str, key: &str) -> Option<usize> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(text).ok()?;
+    let mut table: &DeTable<'_> = doc.get_ref();
+    let mut best: Option<usize> = None;
+    let mut parts = key.split('.').peekable();
+    let mut value: Option<&DeValue<'_>> = None;
+    while let Some(part) = parts.next() {
+        let entry = match value {
+            Some(DeValue::Array(a)) => a
+                .get(part.parse::<usize>().ok()?)
+                .map(|v| (v.span().start, v.get_ref())),
+            Some(DeValue::Table(t)) => {
+                table = t;
+                table
+                    .iter()
+                    .find(|(k, _)| k.get_ref() == part)
+                    .map(|(k, v)| (k.span().start, v.get_ref()))
+            }
+            Some(_) => None,
+            None => table
+                .iter()
+                .find(|(k, _)| k.get_ref() == part)
+                .map(|(k, v)| (k.span().start, v.get_ref())),
+        };
+        let Some((offset, v)) = entry else { break };
+        best = Some(offset);
+        value = Some(v);
+        if parts.peek().is_none() {
+            break;
+        }
+    }
+    best.map(|offset| text[..offset.min(text.len())].matches('\n').count() + 1)
+}
+
+impl ExperimentConfig {
+    /// Check every value before any trial runs; the error names the dotted key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if self.trials == 0 {
+            return Err(("trials".into(), "must be at least 1".into()));
+        }
+        if self.groups.is_empty() {
+            return Err((
+                "groups".into(),
+                "needs at least one [[groups]] entry".into(),
+            ));
+        }
+        if !(self.metrics.success_mm.is_finite() && self.metrics.success_mm > 0.0) {
+            return Err((
+                "metrics.success_mm".into(),
+                "must be a positive number".into(),
+            ));
+        }
+        let motors = match &self.rig {
+            RigConfig::Sim(sim) => {
+                sim.validate()?;
+                sim.motors.len()
+            }
+        };
+        match &self.vision {
+            VisionConfig::TriangleTips(p) => p
+                .validate()
+                .map_err(|e| ("vision".to_string(), e.to_string()))?,
+        }
+        match &self.task {
+            TaskConfig::AlignTriangles(p) => p
+                .validate(motors)
+                .map_err(|(k, m)| (format!("task.{k}"), m))?,
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for (i, group) in self.groups.iter().enumerate() {
+            if !names.insert(group.display_name()) {
+                return Err((
+                    format!("groups.{i}"),
+                    format!(
+                        "group name {:?} is used twice; give one a `name`",
+                        group.display_name()
+                    ),
+                ));
+            }
+            match &group.law {
+                LawConfig::Decoupled(p) => p
+                    .validate(3)
+                    .map_err(|(k, m)| (format!("groups.{i}.law.{k}"), m))?,
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_built_in_config_loads() {
+        let c = load(DEFAULT_CONFIG, "default", &[]).expect("built-in config is valid");
+        assert_eq!(c.experiment, "paper-triangles");
+        assert_eq!(c.groups[0].display_name(), "three-probe+decoupled");
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_name_the_key_and_line() {
+        let text = "experiment = \"x\"\ntrials = 3\n\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\", descend_fracton = 0.5 }\n";
+        let e = load(text, "f.toml", &[]).expect_err("typo");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("descend_fracton") && msg.contains("line 6"),
+            "{msg}"
+        );
+        let text = "experiment = \"x\"\ntrials = \"many\"\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";
+        let msg = load(text, "f.toml", &[])
+            .expect_err("wrong type")
+            .to_string();
+        assert!(msg.contains("line 2") && msg.contains("trials"), "{msg}");
+    }
+
+    #[test]
+    fn impossible_values_name_the_key_and_line() {
+        let text = "experiment = \"x\"\n[[groups]]\nestimator = { kind = \"three-probe\" }\n\n[groups.law]\nkind = \"decoupled\"\ndescend_fraction = 1.5\n";
+        let msg = load(text, "f.toml", &[])
+            .expect_err("impossible")
+            .to_string();
+        assert!(
+            msg.contains("f.toml:7") && msg.contains("groups.0.law.descend_fraction"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn overrides_set_nested_values_and_are_checked() {
+        let c = load(
+            DEFAULT_CONFIG,
+            "d",
+            &[
+                "trials=7".into(),
+                "rig.render.noise_sigma=3.5".into(),
+                "groups.0.law.descend_fraction=0.25".into(),
+            ],
+        )
+        .expect("valid overrides");
+        assert_eq!(c.trials, 7);
+        let RigConfig::Sim(sim) = &c.rig;
+        assert_eq!(sim.render.noise_sigma, 3.5);
+        let LawConfig::Decoupled(p) = &c.groups[0].law;
+        assert_eq!(p.descend_fraction, 0.25);
+        let e = load(DEFAULT_CONFIG, "d", &["rig.render.nois=1".into()]).expect_err("unknown key");
+        assert!(e.to_string().contains("nois"), "{e}");
+        let e = load(DEFAULT_CONFIG, "d", &["trials".into()]).expect_err("no value");
+        assert!(matches!(e, ConfigError::Override { .. }));
+    }
+}

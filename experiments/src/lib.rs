@@ -1,0 +1,12 @@
+//! uvs experiments: where the leaf crates meet. A TOML config names the rig,
+//! the feature extractor, the task and the compared estimator/law pairs; this
+//! crate builds them ([`registry`]), runs trials ([`trial`]) in parallel
+//! sweeps ([`sweep`]) and writes the results contract ([`summary`], [`output`]).
+
+pub mod config;
+pub mod output;
+pub mod registry;
+pub mod summary;
+pub mod sweep;
+pub mod tasks;
+pub mod trial;

@@ -1,0 +1,264 @@
+//! The paper's first experiment: align the hand triangle's tip (tip down) with
+//! the target triangle's tip (tip up), in three stages: probe moves give J
+//! (eq. 6), then the servo law moves the hand until the image error in
+//! p = (x_L, x_R, y_L) is below a tolerance, while the estimator updates J from
+//! each observed move.
+
+use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use nalgebra::{DVector, Vector3};
+use serde::{Deserialize, Serialize};
+use uvs_controllers::{ServoInput, ServoLaw, StepBounds};
+use uvs_estimators::{JacobianEstimator, probe_jacobian};
+use uvs_rigs::stereo_point;
+use uvs_vision::{HAND_TIP, Observation, TARGET_TIP, VisionError};
+
+/// Parameters of the triangle-alignment task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlignTrianglesParams {
+    /// Size of each probe move, counts, one per commanded motor (each motor is
+    /// moved alone, in turn, as in eq. 6).
+    pub probe_counts: Vec<i32>,
+    /// Converged when every component of the image error is below this, pixels.
+    pub tolerance_px: f64,
+    /// Most image-guided moves before the trial is declared out of moves.
+    pub max_moves: usize,
+    /// Diverged when the image error grows beyond this factor of the first error.
+    pub divergence_factor: f64,
+    /// Stalled after this many moves in a row that round to zero counts.
+    pub max_stalled_moves: usize,
+}
+
+impl Default for AlignTrianglesParams {
+    fn default() -> Self {
+        Self {
+            probe_counts: vec![60, 80, 40],
+            tolerance_px: 1.0,
+            max_moves: 40,
+            divergence_factor: 3.0,
+            max_stalled_moves: 3,
+        }
+    }
+}
+
+impl AlignTrianglesParams {
+    /// Check values the task cannot run with, for a rig with `motors` motors.
+    pub fn validate(&self, motors: usize) -> Result<(), (String, String)> {
+        if self.probe_counts.len() != motors {
+            return Err((
+                "probe_counts".into(),
+                format!(
+                    "needs one probe size per motor: {motors} motors, {} sizes",
+                    self.probe_counts.len()
+                ),
+            ));
+        }
+        if self.probe_counts.contains(&0) {
+            return Err((
+                "probe_counts".into(),
+                "a probe of 0 counts measures nothing".into(),
+            ));
+        }
+        if !(self.tolerance_px.is_finite() && self.tolerance_px > 0.0) {
+            return Err(("tolerance_px".into(), "must be a positive number".into()));
+        }
+        if self.max_moves == 0 {
+            return Err(("max_moves".into(), "must be at least 1".into()));
+        }
+        if !(self.divergence_factor > 1.0) {
+            return Err(("divergence_factor".into(), "must be greater than 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// The feature vectors of one capture.
+struct Measured {
+    hand: Vector3<f64>,
+    target: Vector3<f64>,
+}
+
+/// The triangle-alignment task, holding its estimator and law.
+pub struct AlignTriangles {
+    params: AlignTrianglesParams,
+    estimator: Box<dyn JacobianEstimator>,
+    law: Box<dyn ServoLaw>,
+    /// Probe moves made so far and the feature change each produced.
+    probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
+    /// The hand's features before the last move, and that move.
+    last: Option<(Vector3<f64>, DVector<f64>)>,
+    moves: usize,
+    stalled: usize,
+    first_error: Option<f64>,
+    error: Option<DVector<f64>>,
+}
+
+impl AlignTriangles {
+    /// A task with its estimator and law.
+    pub fn new(
+        params: AlignTrianglesParams,
+        estimator: Box<dyn JacobianEstimator>,
+        law: Box<dyn ServoLaw>,
+    ) -> Self {
+        Self {
+            params,
+            estimator,
+            law,
+            probes: (Vec::new(), Vec::new()),
+            last: None,
+            moves: 0,
+            stalled: 0,
+            first_error: None,
+            error: None,
+        }
+    }
+
+    fn measure(observation: &StereoObservation) -> Result<Measured, String> {
+        let point = |side: &Result<Observation, VisionError>, camera: &str, name: &str| match side {
+            Ok(o) => o
+                .point(name)
+                .map(|p| p.position)
+                .ok_or_else(|| format!("{camera} camera: no {name}")),
+            Err(e) => Err(format!("{camera} camera: {e}")),
+        };
+        let h = observation.image_height;
+        Ok(Measured {
+            hand: stereo_point(
+                &point(&observation.left, "left", HAND_TIP)?,
+                &point(&observation.right, "right", HAND_TIP)?,
+                h,
+            ),
+            target: stereo_point(
+                &point(&observation.left, "left", TARGET_TIP)?,
+                &point(&observation.right, "right", TARGET_TIP)?,
+                h,
+            ),
+        })
+    }
+
+    fn finish(outcome: Outcome, detail: impl Into<String>) -> Decision {
+        Decision::Finish {
+            outcome,
+            detail: detail.into(),
+        }
+    }
+
+    /// Bounds for the next step from the per-move bound and the joint ranges.
+    fn bounds(rig: RigState<'_>) -> StepBounds {
+        let (lower, upper): (Vec<f64>, Vec<f64>) = rig
+            .motors
+            .iter()
+            .zip(rig.positions)
+            .map(|(m, &p)| {
+                (
+                    f64::from((m.min - p).max(-m.max_step)),
+                    f64::from((m.max - p).min(m.max_step)),
+                )
+            })
+            .unzip();
+        StepBounds {
+            lower: DVector::from_vec(lower),
+            upper: DVector::from_vec(upper),
+        }
+    }
+}
+
+impl Task for AlignTriangles {
+    fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
+        let m = match Self::measure(observation) {
+            Ok(m) => m,
+            Err(why) => return Self::finish(Outcome::LostFeatures, why),
+        };
+        // Learn from the move that brought us here.
+        if let Some((before, dm)) = self.last.take() {
+            let dp = DVector::from_column_slice((m.hand - before).as_slice());
+            if self.estimator.jacobian().is_none() {
+                self.probes.0.push(dm);
+                self.probes.1.push(dp);
+            } else {
+                self.estimator.observe(&dm, &dp);
+            }
+        }
+        let k = rig.motors.len();
+        // Probe stage: one motor at a time (eq. 6).
+        if self.estimator.jacobian().is_none() {
+            let i = self.probes.0.len();
+            if i < k {
+                let mut delta = vec![0i32; k];
+                delta[i] = self.params.probe_counts[i];
+                let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
+                self.last = Some((m.hand, dm));
+                return Decision::Move {
+                    delta,
+                    kind: MoveKind::Probe,
+                };
+            }
+            match probe_jacobian(&self.probes.0, &self.probes.1) {
+                Ok(j) => self.estimator.initialize(j),
+                Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
+            }
+        }
+        let error = DVector::from_column_slice((m.target - m.hand).as_slice());
+        let size = error.amax();
+        self.error = Some(error.clone());
+        let first = *self.first_error.get_or_insert(error.norm());
+        if size < self.params.tolerance_px {
+            return Self::finish(Outcome::Converged, format!("image error {size:.2} px"));
+        }
+        if error.norm() > self.params.divergence_factor * first.max(self.params.tolerance_px) {
+            return Self::finish(
+                Outcome::Diverged,
+                format!("image error {:.1} px grew from {first:.1} px", error.norm()),
+            );
+        }
+        if self.moves >= self.params.max_moves {
+            return Self::finish(
+                Outcome::OutOfMoves,
+                format!("{} moves, error {size:.2} px", self.moves),
+            );
+        }
+        let Some(jacobian) = self.estimator.jacobian() else {
+            return Self::finish(Outcome::ProbeFailed, "no Jacobian after probing");
+        };
+        let bounds = Self::bounds(rig);
+        let step = match self.law.step(&ServoInput {
+            error: &error,
+            jacobian,
+            bounds: &bounds,
+        }) {
+            Ok(step) => step,
+            Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),
+        };
+        // Whole counts, never past the bounds.
+        let delta: Vec<i32> = step
+            .iter()
+            .zip(bounds.lower.iter().zip(bounds.upper.iter()))
+            .map(|(s, (lo, hi))| s.round().clamp(*lo, *hi) as i32)
+            .collect();
+        if delta.iter().all(|&d| d == 0) {
+            self.stalled += 1;
+            if self.stalled >= self.params.max_stalled_moves {
+                return Self::finish(
+                    Outcome::Stalled,
+                    format!("steps below one count; error {size:.2} px"),
+                );
+            }
+        } else {
+            self.stalled = 0;
+        }
+        self.moves += 1;
+        let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
+        self.last = Some((m.hand, dm));
+        Decision::Move {
+            delta,
+            kind: MoveKind::Servo,
+        }
+    }
+
+    fn snapshot(&self) -> TaskProbe {
+        TaskProbe {
+            image_error_px: self.error.clone(),
+            jacobian: self.estimator.jacobian().cloned(),
+        }
+    }
+}

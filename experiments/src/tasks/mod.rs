@@ -1,0 +1,104 @@
+//! Tasks: the paper's "task control". A task sees what the cameras found and
+//! the encoder counts, and decides the next move or that the trial is over. It
+//! holds the estimator and the law; it never sees the rig or ground truth.
+
+mod align_triangles;
+
+pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
+
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+use uvs_rigs::MotorSpec;
+use uvs_vision::{Observation, VisionError};
+
+/// What the extractors found in one stereo frame.
+#[derive(Debug)]
+pub struct StereoObservation {
+    /// The left image's features, or why there are none.
+    pub left: Result<Observation, VisionError>,
+    /// The right image's features, or why there are none.
+    pub right: Result<Observation, VisionError>,
+    /// Image height in pixels (for y-up picture coordinates).
+    pub image_height: u32,
+}
+
+/// The rig's state as a task may know it: encoder counts and limits.
+#[derive(Debug, Clone, Copy)]
+pub struct RigState<'a> {
+    /// Current encoder counts of the commanded motors.
+    pub positions: &'a [i32],
+    /// The commanded motors and their limits.
+    pub motors: &'a [MotorSpec],
+}
+
+/// Whether a move probes the Jacobian or is guided by the images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MoveKind {
+    /// A probe move (counted in `probe_moves`).
+    Probe,
+    /// An image-guided move (counted in `moves`).
+    Servo,
+}
+
+/// How a trial ended. Recorded data, not an error.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// The image error fell below the tolerance.
+    Converged,
+    /// The hand hit the table or the target (from the simulator's truth).
+    Collided,
+    /// A feature could not be found in an image.
+    LostFeatures,
+    /// The image error grew far beyond where it started.
+    Diverged,
+    /// The move budget ran out.
+    OutOfMoves,
+    /// The law kept asking for moves smaller than one count.
+    Stalled,
+    /// The probe moves gave no usable Jacobian.
+    ProbeFailed,
+    /// The law could not give a step.
+    LawFailed,
+    /// The rig refused or failed a command.
+    RigFailed,
+    /// The scene could not be set up (unreachable, not visible).
+    SetupFailed,
+}
+
+/// A task's decision after one capture.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Move by these counts.
+    Move {
+        /// Relative counts per commanded motor.
+        delta: Vec<i32>,
+        /// Probe or image-guided.
+        kind: MoveKind,
+    },
+    /// The trial is over.
+    Finish {
+        /// How it ended.
+        outcome: Outcome,
+        /// A human-readable reason.
+        detail: String,
+    },
+}
+
+/// What a task reports about itself after each decision, for the recorder.
+#[derive(Debug, Clone, Default)]
+pub struct TaskProbe {
+    /// The current image error, pixels, if known.
+    pub image_error_px: Option<DVector<f64>>,
+    /// The current Jacobian estimate, if any.
+    pub jacobian: Option<DMatrix<f64>>,
+}
+
+/// A task.
+pub trait Task: Send {
+    /// Decide the next move from this capture's features and the encoder counts.
+    fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision;
+    /// The task's current view (error, J) for the recorder.
+    fn snapshot(&self) -> TaskProbe;
+}

@@ -1,0 +1,501 @@
+//! The simulated RTX rig: true (slightly wrong) kinematics in encoder counts,
+//! the scene, two roughly placed cameras, a renderer with noise.
+
+pub mod arm;
+pub mod camera;
+pub mod render;
+pub mod scene;
+
+use crate::{
+    Collision, GroundTruth, MotorSpec, Rig, RigError, StereoFrame, check_move, stereo_point,
+};
+use arm::{Arm, ArmConfig, ArmErrorConfig, ArmErrors, JOINT_NAMES};
+use camera::{Camera, CamerasConfig, jittered_pair};
+use nalgebra::{DMatrix, Point2, Point3};
+use rand::{Rng, RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use render::{RenderConfig, render};
+use scene::{Plate, SceneConfig, plate_contact};
+use serde::{Deserialize, Serialize};
+
+/// Everything the simulated rig needs; every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// The commanded motors, in order (names from "zed", "shoulder", "elbow", "yaw").
+    pub motors: Vec<String>,
+    /// The nominal arm.
+    pub arm: ArmConfig,
+    /// Bounds of the per-trial kinematic errors.
+    pub arm_errors: ArmErrorConfig,
+    /// The cameras and how roughly they are placed.
+    pub cameras: CamerasConfig,
+    /// The objects and where they start.
+    pub scene: SceneConfig,
+    /// Blur and noise.
+    pub render: RenderConfig,
+    /// Setup only: every object must be inside both images by this many pixels,
+    /// at the start and at the goal, as a person setting up cameras would check.
+    pub visibility_margin_px: f64,
+    /// Setup only: camera placements to draw before giving up on a trial.
+    pub max_setup_attempts: u32,
+    /// A plate penetrating another (or the table) deeper than this is a collision, mm.
+    pub collision_tolerance_mm: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            motors: vec!["shoulder".into(), "elbow".into(), "zed".into()],
+            arm: ArmConfig::default(),
+            arm_errors: ArmErrorConfig::default(),
+            cameras: CamerasConfig::default(),
+            scene: SceneConfig::default(),
+            render: RenderConfig::default(),
+            visibility_margin_px: 15.0,
+            max_setup_attempts: 200,
+            collision_tolerance_mm: 0.2,
+        }
+    }
+}
+
+impl SimConfig {
+    /// Check values a trial cannot run with; each message names the key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, why: String| Err((key.to_string(), why));
+        if self.motors.is_empty() {
+            return bad("rig.motors", "needs at least one motor".into());
+        }
+        for (i, m) in self.motors.iter().enumerate() {
+            if !JOINT_NAMES.contains(&m.as_str()) {
+                return bad(
+                    "rig.motors",
+                    format!("unknown motor {m:?}; known: {JOINT_NAMES:?}"),
+                );
+            }
+            if self.motors[..i].contains(m) {
+                return bad("rig.motors", format!("motor {m:?} is listed twice"));
+            }
+        }
+        let c = &self.cameras;
+        if c.width < 16 || c.height < 16 {
+            return bad(
+                "rig.cameras.width",
+                format!("image {}x{} is too small", c.width, c.height),
+            );
+        }
+        for (key, v) in [
+            ("rig.cameras.left_focal_mm", c.left_focal_mm),
+            ("rig.cameras.right_focal_mm", c.right_focal_mm),
+            ("rig.cameras.pixel_um", c.pixel_um),
+            ("rig.cameras.distance_mm", c.distance_mm),
+            ("rig.scene.target_base_mm", self.scene.target_base_mm),
+            ("rig.scene.target_height_mm", self.scene.target_height_mm),
+            ("rig.scene.hand_base_mm", self.scene.hand_base_mm),
+            ("rig.scene.hand_height_mm", self.scene.hand_height_mm),
+            ("rig.arm.upper_arm_mm", self.arm.upper_arm_mm),
+            ("rig.arm.lower_arm_mm", self.arm.lower_arm_mm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, format!("must be a positive number, got {v}"));
+            }
+        }
+        for (key, v) in [
+            ("rig.render.noise_sigma", self.render.noise_sigma),
+            ("rig.render.blur_sigma_px", self.render.blur_sigma_px),
+            ("rig.cameras.jitter_position_mm", c.jitter_position_mm),
+            ("rig.cameras.jitter_angle_deg", c.jitter_angle_deg),
+            ("rig.scene.region_size_mm", self.scene.region_size_mm),
+            ("rig.scene.start_jitter_mm", self.scene.start_jitter_mm),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, format!("must be zero or positive, got {v}"));
+            }
+        }
+        if !(c.elevation_deg > 0.0 && c.elevation_deg < 90.0) {
+            return bad(
+                "rig.cameras.elevation_deg",
+                format!("must be in (0, 90), got {}", c.elevation_deg),
+            );
+        }
+        if !(c.azimuth_deg > 0.0 && c.azimuth_deg < 90.0) {
+            return bad(
+                "rig.cameras.azimuth_deg",
+                format!(
+                    "must be in (0, 90) so the optical axes are not collinear, got {}",
+                    c.azimuth_deg
+                ),
+            );
+        }
+        if self.render.supersample == 0 {
+            return bad("rig.render.supersample", "must be at least 1".into());
+        }
+        if self.arm.max_step_counts <= 0 {
+            return bad("rig.arm.max_step_counts", "must be positive".into());
+        }
+        if self.max_setup_attempts == 0 {
+            return bad("rig.max_setup_attempts", "must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// Why a trial's scene could not be set up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetupError {
+    /// The hand's start point is out of the arm's reach or joint ranges.
+    #[error("the hand's start point {0:?} mm is out of the arm's reach or joint ranges")]
+    Unreachable([f64; 3]),
+    /// No camera placement showed the whole scene.
+    #[error("no camera placement in {0} attempts showed the hand and the target in both images")]
+    NotVisible(u32),
+}
+
+/// The simulated RTX with its scene and cameras, for one trial.
+pub struct SimRig {
+    config: SimConfig,
+    arm: Arm,
+    /// Joint counts (zed, shoulder, elbow, yaw), whole counts as the encoders report.
+    q: [i32; 4],
+    /// Indices into `q` of the commanded motors.
+    commanded: Vec<usize>,
+    specs: Vec<MotorSpec>,
+    cameras: [Camera; 2],
+    target: Plate,
+    /// Hand plate facing at the start, and the hand heading it was measured at.
+    hand_facing: (f64, f64),
+    collision: Option<Collision>,
+    noise: ChaCha8Rng,
+    /// Setup draws that were rejected because something was not visible.
+    pub setup_redraws: u32,
+}
+
+impl SimRig {
+    /// Set up one trial: draw the target, the arm's errors, the start pose and the
+    /// camera placement from `scene_rng`; sensor noise comes from `noise_seed`.
+    pub fn new<R: Rng>(
+        config: SimConfig,
+        scene_rng: &mut R,
+        noise_seed: u64,
+    ) -> Result<Self, SetupError> {
+        let s = &config.scene;
+        let mut sym = |a: f64| {
+            if a > 0.0 {
+                scene_rng.random_range(-a..=a)
+            } else {
+                0.0
+            }
+        };
+        let half = s.region_size_mm / 2.0;
+        let target_tip = Point3::new(
+            s.region_centre_mm[0] + sym(half),
+            s.region_centre_mm[1] + sym(half),
+            s.target_height_mm,
+        );
+        let target_facing = sym(s.face_jitter_deg).to_radians();
+        let hand_facing = sym(s.face_jitter_deg).to_radians();
+        let e = &config.arm_errors;
+        let errors = ArmErrors {
+            upper_arm_mm: sym(e.link_mm),
+            lower_arm_mm: sym(e.link_mm),
+            scale: [sym(e.scale), sym(e.scale), sym(e.scale), sym(e.scale)],
+            zero_offset_deg: [
+                sym(e.zero_offset_deg),
+                sym(e.zero_offset_deg),
+                sym(e.zero_offset_deg),
+            ],
+        };
+        let start = Point3::new(
+            s.region_centre_mm[0] + sym(s.start_jitter_mm),
+            s.region_centre_mm[1] + sym(s.start_jitter_mm),
+            target_tip.z + s.start_height_mm,
+        );
+        let target = Plate::vertical(
+            target_tip,
+            s.target_base_mm,
+            -s.target_height_mm,
+            target_facing,
+            s.plate_mm,
+            s.white,
+        );
+        let arm = Arm::new(config.arm.clone(), errors);
+        let unreachable = || SetupError::Unreachable([start.x, start.y, start.z]);
+        let q_real = arm.inverse(&start, 0.0).ok_or_else(unreachable)?;
+        let mut q = [0i32; 4];
+        for (j, v) in q_real.iter().enumerate() {
+            q[j] = v.round() as i32;
+            let [lo, hi] = arm.range(j);
+            if q[j] < lo || q[j] > hi {
+                return Err(unreachable());
+            }
+        }
+        let commanded: Vec<usize> = config
+            .motors
+            .iter()
+            .filter_map(|m| JOINT_NAMES.iter().position(|n| n == m))
+            .collect();
+        let specs = commanded
+            .iter()
+            .map(|&j| {
+                let [min, max] = arm.range(j);
+                MotorSpec {
+                    name: JOINT_NAMES[j].to_string(),
+                    min,
+                    max,
+                    max_step: config.arm.max_step_counts,
+                }
+            })
+            .collect();
+        let heading = arm.hand_pose(&q.map(f64::from)).heading;
+        let aim = Point3::new(
+            s.region_centre_mm[0],
+            s.region_centre_mm[1],
+            config.cameras.aim_height_mm,
+        );
+        let mut rig = Self {
+            cameras: jittered_pair(&config.cameras, aim, scene_rng),
+            config,
+            arm,
+            q,
+            commanded,
+            specs,
+            target,
+            hand_facing: (hand_facing, heading),
+            collision: None,
+            noise: ChaCha8Rng::seed_from_u64(noise_seed),
+            setup_redraws: 0,
+        };
+        while !rig.scene_visible() {
+            rig.setup_redraws += 1;
+            if rig.setup_redraws >= rig.config.max_setup_attempts {
+                return Err(SetupError::NotVisible(rig.setup_redraws));
+            }
+            rig.cameras = jittered_pair(&rig.config.cameras, aim, scene_rng);
+        }
+        Ok(rig)
+    }
+
+    /// The hand plate at real-valued joint counts `q`.
+    fn hand_plate(&self, q: &[f64; 4]) -> Plate {
+        let pose = self.arm.hand_pose(q);
+        let facing = self.hand_facing.0 + pose.heading - self.hand_facing.1;
+        let s = &self.config.scene;
+        Plate::vertical(
+            pose.point,
+            s.hand_base_mm,
+            s.hand_height_mm,
+            facing,
+            s.plate_mm,
+            s.white,
+        )
+    }
+
+    fn q_real(&self) -> [f64; 4] {
+        self.q.map(f64::from)
+    }
+
+    /// Whether the hand (at the start and at the goal) and the target lie inside both images.
+    fn scene_visible(&self) -> bool {
+        let start = self.hand_plate(&self.q_real());
+        let offset = self.target.tip() - start.tip();
+        let mut goal = start;
+        for c in &mut goal.corners {
+            *c += offset;
+        }
+        let margin = self.config.visibility_margin_px;
+        self.cameras.iter().all(|cam| {
+            [&start, &goal, &self.target]
+                .iter()
+                .flat_map(|p| p.corners.iter())
+                .all(|c| cam.project(c).is_some_and(|q| cam.sees(&q, margin)))
+        })
+    }
+
+    /// The cameras of this trial (for tests, benchmarks and recordings).
+    pub fn cameras(&self) -> &[Camera; 2] {
+        &self.cameras
+    }
+
+    /// Move a camera without telling anyone (a bumped camera).
+    pub fn set_camera(&mut self, index: usize, camera: Camera) {
+        self.cameras[index] = camera;
+    }
+
+    /// The noise-free picture coordinates p = (x_L, x_R, y_L) of a world point.
+    pub fn true_picture_point(&self, p: &Point3<f64>) -> Option<nalgebra::Vector3<f64>> {
+        let l = self.cameras[0].project(p)?;
+        let r = self.cameras[1].project(p)?;
+        Some(stereo_point(&l, &r, self.cameras[0].height))
+    }
+
+    /// The true tips in each image, (left, right) of (hand, target), noise free.
+    pub fn true_tips_px(&self) -> [[Option<Point2<f64>>; 2]; 2] {
+        let hand = self.hand_plate(&self.q_real()).tip();
+        let target = self.target.tip();
+        self.cameras
+            .each_ref()
+            .map(|c| [c.project(&hand), c.project(&target)])
+    }
+
+    fn contact(&self, hand: &Plate) -> Option<Collision> {
+        let tol = self.config.collision_tolerance_mm;
+        let lowest = hand
+            .corners
+            .iter()
+            .map(|c| c.z)
+            .fold(f64::INFINITY, f64::min);
+        if -lowest > tol {
+            return Some(Collision {
+                with: "table".into(),
+                depth_mm: -lowest,
+            });
+        }
+        plate_contact(hand, &self.target)
+            .filter(|d| *d > tol)
+            .map(|depth_mm| Collision {
+                with: "target".into(),
+                depth_mm,
+            })
+    }
+}
+
+impl Rig for SimRig {
+    fn motors(&self) -> &[MotorSpec] {
+        &self.specs
+    }
+
+    fn positions(&self) -> Vec<i32> {
+        self.commanded.iter().map(|&j| self.q[j]).collect()
+    }
+
+    fn capture(&mut self) -> Result<StereoFrame, RigError> {
+        let plates = [self.target, self.hand_plate(&self.q_real())];
+        let bg = self.config.scene.background;
+        let [left, right] = [0, 1].map(|i| {
+            render(
+                &self.cameras[i],
+                &plates,
+                bg,
+                &self.config.render,
+                &mut self.noise,
+            )
+        });
+        Ok(StereoFrame { left, right })
+    }
+
+    fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
+        check_move(&self.specs, &self.positions(), target)?;
+        let from = self.q_real();
+        let mut to = self.q;
+        for (&j, &t) in self.commanded.iter().zip(target) {
+            to[j] = t;
+        }
+        // Follow the path in joint space and stop where the hand first hits something.
+        let largest = from
+            .iter()
+            .zip(&to)
+            .map(|(a, b)| (f64::from(*b) - a).abs())
+            .fold(0.0, f64::max);
+        let steps = (largest / 10.0).ceil().max(1.0) as usize;
+        for k in 1..=steps {
+            let t = k as f64 / steps as f64;
+            let q: [f64; 4] = std::array::from_fn(|j| from[j] + (f64::from(to[j]) - from[j]) * t);
+            if self.collision.is_none()
+                && let Some(hit) = self.contact(&self.hand_plate(&q))
+            {
+                self.collision = Some(hit);
+                self.q = q.map(|v| v.round() as i32);
+                return Ok(());
+            }
+        }
+        self.q = to;
+        Ok(())
+    }
+}
+
+impl GroundTruth for SimRig {
+    fn hand_point_mm(&self) -> Point3<f64> {
+        self.hand_plate(&self.q_real()).tip()
+    }
+
+    fn target_point_mm(&self) -> Point3<f64> {
+        self.target.tip()
+    }
+
+    fn collision(&self) -> Option<Collision> {
+        self.collision.clone()
+    }
+
+    fn true_jacobian(&self) -> DMatrix<f64> {
+        let q = self.q_real();
+        let mut jac = DMatrix::zeros(3, self.commanded.len());
+        for (col, &j) in self.commanded.iter().enumerate() {
+            let at = |delta: f64| {
+                let mut qq = q;
+                qq[j] += delta;
+                let tip = self.hand_plate(&qq).tip();
+                self.true_picture_point(&tip)
+            };
+            if let (Some(plus), Some(minus)) = (at(1.0), at(-1.0)) {
+                jac.set_column(col, &((plus - minus) / 2.0));
+            }
+        }
+        jac
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn setup_is_deterministic_and_visible() {
+        let make = |seed| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            SimRig::new(SimConfig::default(), &mut rng, seed).expect("default scene sets up")
+        };
+        let (a, b) = (make(3), make(3));
+        assert_eq!(a.positions(), b.positions());
+        assert_eq!(a.hand_point_mm(), b.hand_point_mm());
+        let h = a.hand_point_mm();
+        let t = a.target_point_mm();
+        assert!(
+            (h.z - t.z - 200.0).abs() < 1.0,
+            "hand starts 200 mm above the target tip"
+        );
+    }
+
+    #[test]
+    fn moves_are_checked_and_collisions_recorded() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut rig = SimRig::new(SimConfig::default(), &mut rng, 5).expect("sets up");
+        let start = rig.positions();
+        let too_far = vec![start[0] + 5000, start[1], start[2]];
+        assert!(rig.move_to(&too_far).is_err());
+        assert_eq!(rig.positions(), start, "a refused move moves nothing");
+        // Drive the zed straight down in allowed steps until something is hit.
+        for _ in 0..20 {
+            let p = rig.positions();
+            rig.move_to(&[p[0], p[1], (p[2] - 700).max(-3478)])
+                .expect("within limits");
+            if rig.collision().is_some() {
+                break;
+            }
+        }
+        let hit = rig
+            .collision()
+            .expect("going down 900 mm hits the table or the target");
+        assert!(hit.depth_mm > 0.0);
+    }
+
+    #[test]
+    fn true_jacobian_is_invertible_at_the_start() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let rig = SimRig::new(SimConfig::default(), &mut rng, 9).expect("sets up");
+        let j = rig.true_jacobian();
+        let det = j.determinant();
+        assert!(det.abs() > 1e-3, "J = {j}");
+        // zed moves the hand vertically: y_L rises with zed counts.
+        assert!(j[(2, 2)] > 0.0);
+    }
+}

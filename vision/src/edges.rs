@@ -1,0 +1,330 @@
+//! Sub-pixel edges: intensity profiles across a side, their mid-level
+//! crossings, total-least-squares lines and line intersections.
+//!
+//! imageproc has no sub-pixel edge locator, so this is our own code. An edge
+//! of a flat, anti-aliased, blurred silhouette has an intensity profile that
+//! is point-symmetric about the true edge, so the place where the
+//! (bilinearly interpolated) profile crosses the level half-way between the
+//! local foreground and background is an unbiased estimate of the edge.
+
+use image::GrayImage;
+use nalgebra::{Point2, Vector2};
+
+/// Bilinear interpolation of a grey image in continuous coordinates
+/// (pixel `(i, j)` has its centre at `(i + 0.5, j + 0.5)`).
+pub struct Sampler<'a> {
+    data: &'a [u8],
+    width: usize,
+    height: usize,
+}
+
+impl<'a> Sampler<'a> {
+    /// Wraps `image`.
+    pub fn new(image: &'a GrayImage) -> Self {
+        Self {
+            data: image.as_raw(),
+            width: image.width() as usize,
+            height: image.height() as usize,
+        }
+    }
+
+    /// Interpolated grey value at `p`, or `None` outside the square spanned
+    /// by the pixel centres.
+    pub fn at(&self, p: Point2<f64>) -> Option<f64> {
+        let (x, y) = (p.x - 0.5, p.y - 0.5);
+        let (xmax, ymax) = (self.width as f64 - 1.0, self.height as f64 - 1.0);
+        if !(x >= 0.0 && y >= 0.0 && x <= xmax && y <= ymax) || self.width < 2 || self.height < 2 {
+            return None;
+        }
+        let i = (x.floor() as usize).min(self.width - 2);
+        let j = (y.floor() as usize).min(self.height - 2);
+        let (fx, fy) = (x - i as f64, y - j as f64);
+        let k = j * self.width + i;
+        let g = |o: usize| f64::from(self.data[k + o]);
+        let top = g(0) + fx * (g(1) - g(0));
+        let bottom = g(self.width) + fx * (g(self.width + 1) - g(self.width));
+        Some(top + fy * (bottom - top))
+    }
+}
+
+/// How to search an edge across a side.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeSearch {
+    /// Half length of the profile (px).
+    pub half_width: f64,
+    /// Smallest accepted local foreground-background difference (grey levels).
+    pub min_contrast: f64,
+}
+
+/// Step of the coarse profile (px).
+const PROFILE_STEP: f64 = 0.5;
+/// Coarse samples averaged at each end for the local levels.
+const END_SAMPLES: usize = 3;
+
+/// Finds the edge along the line `p + t n`, `t` in `[-half_width, half_width]`,
+/// with `n` a unit vector pointing from the bright inside to the dark outside.
+///
+/// Returns the sub-pixel edge point, or `None` when the profile leaves the
+/// image, has too little contrast, or crosses the mid level more than once
+/// (another edge inside the window).
+pub fn edge_crossing(
+    s: &Sampler<'_>,
+    p: Point2<f64>,
+    n: Vector2<f64>,
+    search: &EdgeSearch,
+) -> Option<Point2<f64>> {
+    let steps = (2.0 * search.half_width / PROFILE_STEP).round() as usize;
+    if steps < 2 * END_SAMPLES {
+        return None;
+    }
+    let t_of = |k: usize| -search.half_width + k as f64 * PROFILE_STEP;
+    let mut prof = [0.0f64; 128];
+    if steps + 1 > prof.len() {
+        return None;
+    }
+    for (k, v) in prof.iter_mut().enumerate().take(steps + 1) {
+        *v = s.at(p + n * t_of(k))?;
+    }
+    let prof = &prof[..=steps];
+    let inside = prof[..END_SAMPLES].iter().sum::<f64>() / END_SAMPLES as f64;
+    let outside = prof[steps + 1 - END_SAMPLES..].iter().sum::<f64>() / END_SAMPLES as f64;
+    if inside - outside < search.min_contrast {
+        return None;
+    }
+    let mid = 0.5 * (inside + outside);
+    let mut crossing = None;
+    for k in 0..steps {
+        if (prof[k] > mid) != (prof[k + 1] > mid) {
+            if crossing.is_some() {
+                return None;
+            }
+            crossing = Some(k);
+        }
+    }
+    let k = crossing?;
+    // Bisection on the continuous (bilinear) profile inside the bracket.
+    let (mut lo, mut hi) = (t_of(k), t_of(k + 1));
+    for _ in 0..24 {
+        let m = 0.5 * (lo + hi);
+        if s.at(p + n * m)? > mid {
+            lo = m;
+        } else {
+            hi = m;
+        }
+    }
+    Some(p + n * (0.5 * (lo + hi)))
+}
+
+/// An infinite straight line through `point` with unit direction `dir`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line2 {
+    /// A point on the line (the centroid of the fitted points).
+    pub point: Point2<f64>,
+    /// Unit direction.
+    pub dir: Vector2<f64>,
+}
+
+impl Line2 {
+    /// Unit normal (direction turned by +90 degrees).
+    pub fn normal(&self) -> Vector2<f64> {
+        Vector2::new(-self.dir.y, self.dir.x)
+    }
+
+    /// Signed distance of `p` from the line (positive on the [`normal`](Self::normal) side).
+    pub fn signed_distance(&self, p: Point2<f64>) -> f64 {
+        (p - self.point).dot(&self.normal())
+    }
+
+    /// Orthogonal projection of `p` onto the line.
+    pub fn project(&self, p: Point2<f64>) -> Point2<f64> {
+        self.point + self.dir * (p - self.point).dot(&self.dir)
+    }
+
+    /// Intersection with `other`; `None` when the lines are within
+    /// `min_sin_angle` (sine of the angle between them) of parallel.
+    pub fn intersect(&self, other: &Line2, min_sin_angle: f64) -> Option<Point2<f64>> {
+        let (d1, d2) = (self.dir, other.dir);
+        let det = d1.x * d2.y - d1.y * d2.x;
+        if det.abs() < min_sin_angle {
+            return None;
+        }
+        let w = other.point - self.point;
+        let a = (w.x * d2.y - w.y * d2.x) / det;
+        Some(self.point + d1 * a)
+    }
+}
+
+/// Total-least-squares line through `points` (at least 2, not all equal).
+pub fn fit_line(points: &[Point2<f64>]) -> Option<Line2> {
+    if points.len() < 2 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let c = points.iter().fold(Vector2::zeros(), |a, p| a + p.coords) / n;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let d = p.coords - c;
+        sxx += d.x * d.x;
+        sxy += d.x * d.y;
+        syy += d.y * d.y;
+    }
+    if sxx + syy <= 0.0 {
+        return None;
+    }
+    // Principal axis of the 2 x 2 scatter matrix.
+    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    Some(Line2 {
+        point: Point2::from(c),
+        dir: Vector2::new(theta.cos(), theta.sin()),
+    })
+}
+
+/// A line fitted robustly to edge points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LineFit {
+    /// The fitted line.
+    pub line: Line2,
+    /// The points kept (inliers).
+    pub inliers: Vec<Point2<f64>>,
+    /// RMS distance of the inliers from the line (px).
+    pub rms: f64,
+}
+
+/// Smallest outlier cut (px), so that very clean data keeps its points.
+const MIN_OUTLIER_CUT_PX: f64 = 0.15;
+
+/// TLS line with outlier rejection: points farther than `outlier_sigma`
+/// robust standard deviations (1.4826 x median absolute residual; the cut is
+/// at least 0.15 px) are dropped and the line refitted, twice.
+pub fn fit_line_robust(points: &[Point2<f64>], outlier_sigma: f64) -> Option<LineFit> {
+    let mut kept: Vec<Point2<f64>> = points.to_vec();
+    let mut line = fit_line(&kept)?;
+    for _ in 0..2 {
+        let mut abs_r: Vec<f64> = kept
+            .iter()
+            .map(|p| line.signed_distance(*p).abs())
+            .collect();
+        abs_r.sort_by(f64::total_cmp);
+        let sigma = 1.4826 * abs_r[abs_r.len() / 2];
+        let cut = (outlier_sigma * sigma).max(MIN_OUTLIER_CUT_PX);
+        let next: Vec<Point2<f64>> = kept
+            .iter()
+            .copied()
+            .filter(|p| line.signed_distance(*p).abs() <= cut)
+            .collect();
+        if next.len() == kept.len() || next.len() < 2 {
+            break;
+        }
+        kept = next;
+        line = fit_line(&kept)?;
+    }
+    let rms = (kept
+        .iter()
+        .map(|p| line.signed_distance(*p).powi(2))
+        .sum::<f64>()
+        / kept.len() as f64)
+        .sqrt();
+    Some(LineFit {
+        line,
+        inliers: kept,
+        rms,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Luma;
+
+    #[test]
+    fn bilinear_uses_pixel_centres() {
+        let img = GrayImage::from_fn(4, 3, |x, y| Luma([(10 * x + 100 * y) as u8]));
+        let s = Sampler::new(&img);
+        assert_eq!(s.at(Point2::new(0.5, 0.5)), Some(0.0));
+        assert_eq!(s.at(Point2::new(2.5, 1.5)), Some(120.0));
+        let v = s.at(Point2::new(1.25, 2.0)).expect("inside");
+        assert!((v - (7.5 + 150.0)).abs() < 1e-12, "{v}");
+        assert_eq!(s.at(Point2::new(0.4, 1.0)), None);
+        assert_eq!(s.at(Point2::new(3.6, 1.0)), None);
+    }
+
+    #[test]
+    fn crossing_of_a_vertical_ramp_edge() {
+        // Columns < 10 bright, > 10 dark, one half-covered column at x = 10:
+        // the true edge is at u = 10.5.
+        let img = GrayImage::from_fn(20, 10, |x, _| {
+            Luma([match x {
+                0..=9 => 220,
+                10 => 120,
+                _ => 20,
+            }])
+        });
+        let s = Sampler::new(&img);
+        let search = EdgeSearch {
+            half_width: 4.0,
+            min_contrast: 50.0,
+        };
+        let e = edge_crossing(&s, Point2::new(9.0, 5.0), Vector2::new(1.0, 0.0), &search)
+            .expect("edge");
+        assert!((e.x - 10.5).abs() < 1e-6, "{e}");
+        assert!((e.y - 5.0).abs() < 1e-12);
+        // Searching with the normal reversed (dark to bright) finds no falling edge
+        // with positive contrast.
+        assert!(
+            edge_crossing(&s, Point2::new(9.0, 5.0), Vector2::new(-1.0, 0.0), &search).is_none()
+        );
+    }
+
+    #[test]
+    fn two_edges_in_window_are_rejected() {
+        // A thin bright bar inside a dark field, then bright again: two crossings.
+        let img = GrayImage::from_fn(30, 5, |x, _| {
+            Luma([if x < 10 || x == 13 { 220 } else { 20 }])
+        });
+        let s = Sampler::new(&img);
+        let search = EdgeSearch {
+            half_width: 4.0,
+            min_contrast: 50.0,
+        };
+        assert!(
+            edge_crossing(&s, Point2::new(10.0, 2.5), Vector2::new(1.0, 0.0), &search).is_none()
+        );
+    }
+
+    #[test]
+    fn tls_line_and_intersection() {
+        let pts: Vec<Point2<f64>> = (0..20)
+            .map(|i| {
+                let t = f64::from(i);
+                Point2::new(3.0 + t, 1.0 + 2.0 * t)
+            })
+            .collect();
+        let l = fit_line(&pts).expect("line");
+        assert!(l.signed_distance(Point2::new(3.0, 1.0)).abs() < 1e-9);
+        assert!((l.dir.y / l.dir.x - 2.0).abs() < 1e-9);
+        let h = Line2 {
+            point: Point2::new(0.0, 11.0),
+            dir: Vector2::new(1.0, 0.0),
+        };
+        let x = l.intersect(&h, 0.01).expect("crossing");
+        assert!((x - Point2::new(8.0, 11.0)).norm() < 1e-9, "{x}");
+        assert!(h.intersect(&h, 0.01).is_none());
+    }
+
+    #[test]
+    fn robust_fit_drops_outliers() {
+        let mut pts: Vec<Point2<f64>> = (0..30)
+            .map(|i| {
+                let t = f64::from(i);
+                let wiggle = 0.05 * f64::from(i % 3) - 0.05;
+                Point2::new(t, 5.0 + wiggle)
+            })
+            .collect();
+        pts.push(Point2::new(10.0, 9.0));
+        pts.push(Point2::new(12.0, 1.0));
+        let f = fit_line_robust(&pts, 3.0).expect("fit");
+        assert_eq!(f.inliers.len(), 30);
+        assert!((f.line.signed_distance(Point2::new(0.0, 5.0))).abs() < 0.02);
+        assert!(f.rms < 0.06);
+    }
+}

@@ -1,0 +1,382 @@
+//! [`TriangleTipExtractor`]: finds the hand's and the target's triangle tips.
+
+use crate::blobs::{Rect, find_blobs};
+use crate::edges::{EdgeSearch, Sampler};
+use crate::params::TriangleTipParams;
+use crate::threshold::{Levels, levels};
+use crate::tip::{TipFit, TipSearch, fit_tip};
+use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
+use crate::{FeatureExtractor, HAND_TIP, Observation, PointFeature, TARGET_TIP, VisionError};
+use image::GrayImage;
+use nalgebra::{Point2, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// Refinement passes: each refits both triangles from the previous lines
+/// (the first pass starts from the boundary-polygon corners).
+const REFINE_PASSES: usize = 2;
+/// A second candidate at least this fraction of the largest one's area makes the choice ambiguous.
+const AMBIGUOUS_AREA_RATIO: f64 = 0.5;
+/// Smallest image side accepted (px).
+const MIN_IMAGE_SIDE: u32 = 16;
+
+/// One side line next to a tip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SideReport {
+    /// A point on the line (centroid of its edge points).
+    pub point: Point2<f64>,
+    /// Unit direction of the line.
+    pub direction: Vector2<f64>,
+    /// Number of edge points used.
+    pub edge_points: usize,
+    /// RMS distance of the edge points from the line (px).
+    pub rms_px: f64,
+}
+
+/// Everything found about one triangle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TriangleReport {
+    /// Sub-pixel tip (intersection of the two side lines).
+    pub tip: Point2<f64>,
+    /// Corners of the boundary polygon (pixel accuracy), apex first.
+    pub corners: [Point2<f64>; 3],
+    /// Whether the triangle was cut out of a merged hourglass blob.
+    pub merged: bool,
+    /// Number of foreground pixels.
+    pub area_px: usize,
+    /// RMS line-fit residual over both sides (px).
+    pub residual_px: f64,
+    /// Number of edge points over both sides.
+    pub edge_points: usize,
+    /// The two side lines next to the apex.
+    pub sides: [SideReport; 2],
+}
+
+/// Details of the last call to [`TriangleTipExtractor::extract`], for logging and debugging.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExtractionReport {
+    /// Binarisation level used (foreground = grey > threshold).
+    pub threshold: u8,
+    /// Mean background grey level.
+    pub background: f64,
+    /// Mean foreground grey level.
+    pub foreground: f64,
+    /// Searched rectangle `[x0, y0, x1, y1)`: the whole image or a region of interest.
+    pub search_rect: [u32; 4],
+    /// Blobs within the area limits.
+    pub blobs: usize,
+    /// Blobs that were not triangles, and why.
+    pub rejected: Vec<Rejection>,
+    /// The hand's triangle, if found.
+    pub hand: Option<TriangleReport>,
+    /// The target's triangle, if found.
+    pub target: Option<TriangleReport>,
+}
+
+/// Finds [`HAND_TIP`] (triangle with apex down) and [`TARGET_TIP`] (apex up)
+/// with sub-pixel accuracy; see the crate documentation for the pipeline.
+///
+/// When `roi_margin_px > 0` the next frame is first searched only around the
+/// previous detections (plus the margin); if that fails the whole frame is
+/// searched.
+#[derive(Debug, Clone)]
+pub struct TriangleTipExtractor {
+    params: TriangleTipParams,
+    roi: Option<Rect>,
+    last: Option<ExtractionReport>,
+}
+
+impl TriangleTipExtractor {
+    /// An extractor with `params` (checked on every [`extract`](FeatureExtractor::extract)).
+    pub fn new(params: TriangleTipParams) -> Self {
+        Self {
+            params,
+            roi: None,
+            last: None,
+        }
+    }
+
+    /// Like [`new`](Self::new), but rejects invalid parameters at once.
+    pub fn try_new(params: TriangleTipParams) -> Result<Self, VisionError> {
+        params.validate()?;
+        Ok(Self::new(params))
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &TriangleTipParams {
+        &self.params
+    }
+
+    /// Details of the last extraction (also after a failure), if any.
+    pub fn last_report(&self) -> Option<&ExtractionReport> {
+        self.last.as_ref()
+    }
+
+    /// Forgets the region of interest, so the next frame is searched whole.
+    pub fn reset(&mut self) {
+        self.roi = None;
+    }
+
+    fn search(&mut self, image: &GrayImage, rect: Rect) -> Result<Observation, VisionError> {
+        let p = &self.params;
+        let rect_arr = [rect.x0, rect.y0, rect.x1, rect.y1];
+        let lv: Levels =
+            levels(image, rect, p.fixed_threshold).ok_or_else(|| VisionError::InvalidImage {
+                reason: "a single grey level: nothing to separate".into(),
+            })?;
+        let mut report = ExtractionReport {
+            threshold: lv.threshold,
+            background: lv.background,
+            foreground: lv.foreground,
+            search_rect: rect_arr,
+            blobs: 0,
+            rejected: Vec::new(),
+            hand: None,
+            target: None,
+        };
+        if lv.contrast() < p.min_contrast {
+            self.last = Some(report);
+            return Err(VisionError::InvalidImage {
+                reason: format!(
+                    "contrast {:.0} grey levels (foreground {:.0}, background {:.0}) below min_contrast {}",
+                    lv.contrast(),
+                    lv.foreground,
+                    lv.background,
+                    p.min_contrast
+                ),
+            });
+        }
+        let blobs = find_blobs(
+            image,
+            lv.threshold,
+            rect,
+            p.min_area_px.ceil() as usize,
+            p.max_area_px.floor() as usize,
+        );
+        let (cands, rejected) = find_triangles(&blobs, rect, p);
+        report.blobs = blobs.len();
+        report.rejected = rejected;
+        let result = self.refine(image, &lv, &cands, &mut report);
+        self.last = Some(report);
+        result
+    }
+
+    fn refine(
+        &self,
+        image: &GrayImage,
+        lv: &Levels,
+        cands: &[TriangleCandidate],
+        report: &mut ExtractionReport,
+    ) -> Result<Observation, VisionError> {
+        let p = &self.params;
+        let hand = select(cands, Pointing::Down, HAND_TIP, report);
+        let target = select(cands, Pointing::Up, TARGET_TIP, report);
+        let (hand, target) = (hand?, target?);
+        let cfg = TipSearch {
+            edge: EdgeSearch {
+                half_width: p.edge_search_half_width_px,
+                min_contrast: 0.5 * lv.contrast(),
+            },
+            spacing: p.edge_sample_spacing_px,
+            clearance: p.edge_clearance_px,
+            min_points: p.min_edge_points,
+            outlier_sigma: p.outlier_sigma,
+        };
+        let s = Sampler::new(image);
+        // Current estimates: [apex, base0, base1] for each triangle.
+        let mut geo = [hand.corners(), target.corners()];
+        let mut fits: [Option<TipFit>; 2] = [None, None];
+        let mut errors: [Option<String>; 2] = [None, None];
+        for _ in 0..REFINE_PASSES {
+            let prev = geo;
+            for k in 0..2 {
+                let [apex, b0, b1] = prev[k];
+                match fit_tip(&s, apex, [b0, b1], Some(&prev[1 - k]), &cfg) {
+                    Ok(f) => {
+                        geo[k] = [
+                            f.tip,
+                            f.sides[0].line.project(b0),
+                            f.sides[1].line.project(b1),
+                        ];
+                        fits[k] = Some(f);
+                        errors[k] = None;
+                    }
+                    Err(e) => errors[k] = Some(e),
+                }
+            }
+        }
+        let mut points = Vec::new();
+        let mut first_err = None;
+        for (k, (cand, name)) in [(hand, HAND_TIP), (target, TARGET_TIP)]
+            .into_iter()
+            .enumerate()
+        {
+            let checked = match (&fits[k], &errors[k]) {
+                (_, Some(e)) => Err(format!("tip fit failed: {e}")),
+                (None, None) => Err("tip fit failed".to_string()),
+                (Some(f), None) => check_fit(f, cand, p).map(|()| f),
+            };
+            match checked {
+                Ok(f) => {
+                    let r = triangle_report(f, cand);
+                    points.push(PointFeature {
+                        name: name.to_string(),
+                        position: f.tip,
+                        residual_px: r.residual_px,
+                    });
+                    if k == 0 {
+                        report.hand = Some(r);
+                    } else {
+                        report.target = Some(r);
+                    }
+                }
+                Err(reason) => {
+                    if first_err.is_none() {
+                        first_err = Some(VisionError::NotFound {
+                            feature: name,
+                            reason,
+                        });
+                    }
+                }
+            }
+        }
+        match first_err {
+            Some(e) => Err(e),
+            None => Ok(Observation { points }),
+        }
+    }
+}
+
+/// Plausibility of a fitted tip against the polygon corners it started from.
+fn check_fit(f: &TipFit, cand: &TriangleCandidate, p: &TriangleTipParams) -> Result<(), String> {
+    let residual = f.residual_px();
+    if residual > p.max_residual_px {
+        return Err(format!(
+            "side lines fit badly: RMS residual {residual:.2} px > max_residual_px {}",
+            p.max_residual_px
+        ));
+    }
+    let shortest = (cand.base[0] - cand.apex)
+        .norm()
+        .min((cand.base[1] - cand.apex).norm());
+    let moved = (f.tip - cand.apex).norm();
+    let limit = 3.0 + 0.25 * shortest;
+    if moved > limit {
+        return Err(format!(
+            "line intersection is {moved:.1} px from the polygon corner (limit {limit:.1})"
+        ));
+    }
+    Ok(())
+}
+
+fn triangle_report(f: &TipFit, cand: &TriangleCandidate) -> TriangleReport {
+    let side = |k: usize| SideReport {
+        point: f.sides[k].line.point,
+        direction: f.sides[k].line.dir,
+        edge_points: f.sides[k].points.len(),
+        rms_px: f.sides[k].rms,
+    };
+    TriangleReport {
+        tip: f.tip,
+        corners: cand.corners(),
+        merged: cand.merged,
+        area_px: cand.area_px,
+        residual_px: f.residual_px(),
+        edge_points: f.edge_points(),
+        sides: [side(0), side(1)],
+    }
+}
+
+/// The largest candidate pointing `want`; ambiguous if a second one is nearly as large.
+fn select<'a>(
+    cands: &'a [TriangleCandidate],
+    want: Pointing,
+    feature: &'static str,
+    report: &ExtractionReport,
+) -> Result<&'a TriangleCandidate, VisionError> {
+    let mut of_kind: Vec<&TriangleCandidate> =
+        cands.iter().filter(|c| c.pointing == want).collect();
+    of_kind.sort_by(|a, b| b.area_px.cmp(&a.area_px));
+    match of_kind.as_slice() {
+        [] => {
+            let mut reason = format!(
+                "no triangle pointing {} among {} blob(s)",
+                if want == Pointing::Down { "down" } else { "up" },
+                report.blobs
+            );
+            for r in report.rejected.iter().take(3) {
+                reason.push_str(&format!(
+                    "; blob of {} px at ({:.0}, {:.0}): {}",
+                    r.area_px, r.centroid.0, r.centroid.1, r.reason
+                ));
+            }
+            Err(VisionError::NotFound { feature, reason })
+        }
+        [first, second, ..]
+            if second.area_px as f64 >= AMBIGUOUS_AREA_RATIO * first.area_px as f64 =>
+        {
+            let list: Vec<String> = of_kind
+                .iter()
+                .map(|c| format!("{} px at ({:.0}, {:.0})", c.area_px, c.apex.x, c.apex.y))
+                .collect();
+            Err(VisionError::Ambiguous {
+                feature,
+                candidates: of_kind.len(),
+                reason: format!("similar triangles: {}", list.join(", ")),
+            })
+        }
+        [first, ..] => Ok(first),
+    }
+}
+
+/// Bounding box of the report's triangles, grown by `margin` and clipped to the image.
+fn roi_around(report: &ExtractionReport, margin: f64, width: u32, height: u32) -> Option<Rect> {
+    let corners: Vec<Point2<f64>> = [&report.hand, &report.target]
+        .into_iter()
+        .flatten()
+        .flat_map(|t| t.corners.into_iter().chain(std::iter::once(t.tip)))
+        .collect();
+    if corners.is_empty() {
+        return None;
+    }
+    let lo =
+        |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::INFINITY, f64::min) - margin;
+    let hi = |f: fn(&Point2<f64>) -> f64| {
+        corners.iter().map(f).fold(f64::NEG_INFINITY, f64::max) + margin
+    };
+    let clip = |x: f64, max: u32| x.clamp(0.0, f64::from(max)) as u32;
+    Some(Rect {
+        x0: clip(lo(|p| p.x).floor(), width),
+        y0: clip(lo(|p| p.y).floor(), height),
+        x1: clip(hi(|p| p.x).ceil(), width),
+        y1: clip(hi(|p| p.y).ceil(), height),
+    })
+}
+
+impl FeatureExtractor for TriangleTipExtractor {
+    fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        self.params.validate()?;
+        let (w, h) = image.dimensions();
+        if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
+            self.last = None;
+            return Err(VisionError::InvalidImage {
+                reason: format!("{w} x {h} px is smaller than {MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE}"),
+            });
+        }
+        let full = Rect::full(w, h);
+        let use_roi = self.params.roi_margin_px > 0.0;
+        let result = match self.roi.take() {
+            Some(roi) if use_roi && roi != full => match self.search(image, roi) {
+                Ok(obs) => Ok(obs),
+                Err(_) => self.search(image, full),
+            },
+            _ => self.search(image, full),
+        };
+        if use_roi && result.is_ok() {
+            self.roi = self
+                .last
+                .as_ref()
+                .and_then(|r| roi_around(r, self.params.roi_margin_px, w, h));
+        }
+        result
+    }
+}

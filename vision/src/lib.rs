@@ -1,0 +1,138 @@
+//! # uvs-vision: pixels to image features
+//!
+//! This crate turns one 8-bit grey camera image into named image points with
+//! sub-pixel accuracy. The scene is a set of bright, flat triangles on a dark
+//! background:
+//!
+//! * [`HAND_TIP`]: the tip of the triangle hanging from the robot hand
+//!   (apex pointing **down** in the image);
+//! * [`TARGET_TIP`]: the tip of the triangle standing on the table
+//!   (apex pointing **up**).
+//!
+//! ## Pipeline (one module per step)
+//!
+//! 1. [`threshold`]: grey histogram and Otsu level (the image is bimodal).
+//! 2. [`blobs`]: run-length connected components of the foreground.
+//! 3. [`contour`]: the outer boundary of a blob.
+//! 4. [`polygon`]: Douglas-Peucker approximation and the three dominant
+//!    corners of a boundary.
+//! 5. [`triangles`]: which blobs are triangles, which way they point, and the
+//!    splitting of a merged "hourglass" blob (hand tip touching target tip).
+//! 6. [`edges`]: sub-pixel edge points (mid-level crossings of intensity
+//!    profiles), total-least-squares lines and their intersections;
+//!    [`tip`]: the two sides next to an apex and their intersection.
+//! 7. [`extractor`]: [`TriangleTipExtractor`], which chains the steps and
+//!    implements [`FeatureExtractor`].
+//!
+//! ## Coordinates
+//!
+//! Continuous image coordinates `(u, v) = (column, row)`, `v` pointing down.
+//! Pixel `(i, j)` covers `[i, i+1) x [j, j+1)`; its centre is at
+//! `(i + 0.5, j + 0.5)`. Points are returned as [`nalgebra::Point2`] with
+//! `x = u`, `y = v`.
+
+pub mod blobs;
+pub mod contour;
+pub mod edges;
+pub mod extractor;
+pub mod params;
+pub mod polygon;
+pub mod threshold;
+pub mod tip;
+pub mod triangles;
+
+#[cfg(test)]
+mod accuracy_tests;
+#[cfg(test)]
+mod synth;
+
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+pub use extractor::{ExtractionReport, SideReport, TriangleReport, TriangleTipExtractor};
+pub use params::{ParamError, TriangleTipParams};
+
+/// Name of the hand triangle's tip (apex pointing down in the image).
+pub const HAND_TIP: &str = "hand_tip";
+/// Name of the target triangle's tip (apex pointing up in the image).
+pub const TARGET_TIP: &str = "target_tip";
+
+/// A named image point found by an extractor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PointFeature {
+    /// Feature name, e.g. [`HAND_TIP`].
+    pub name: String,
+    /// Position in continuous image coordinates (`x = u` column, `y = v` row), px.
+    pub position: Point2<f64>,
+    /// Quality: RMS distance of the edge points used from their fitted lines, px.
+    pub residual_px: f64,
+}
+
+/// What an extractor found in one image.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    /// The points found, in no particular order.
+    pub points: Vec<PointFeature>,
+}
+
+impl Observation {
+    /// The point called `name`, if it was found.
+    pub fn point(&self, name: &str) -> Option<&PointFeature> {
+        self.points.iter().find(|p| p.name == name)
+    }
+}
+
+/// Why an extractor could not deliver its features.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VisionError {
+    /// A feature was not found in the image.
+    #[error("{feature} not found: {reason}")]
+    NotFound {
+        /// The feature that is missing, e.g. [`HAND_TIP`].
+        feature: &'static str,
+        /// What was seen instead.
+        reason: String,
+    },
+    /// Several image structures could be the feature and none clearly wins.
+    #[error("{feature} is ambiguous ({candidates} candidates): {reason}")]
+    Ambiguous {
+        /// The feature concerned.
+        feature: &'static str,
+        /// How many candidates were found.
+        candidates: usize,
+        /// Details of the candidates.
+        reason: String,
+    },
+    /// The image cannot be processed at all (empty, too small, no contrast).
+    #[error("unusable image: {reason}")]
+    InvalidImage {
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The extractor's parameters are invalid.
+    #[error("invalid parameter `{field}`: {reason}")]
+    InvalidParams {
+        /// The parameter's field name.
+        field: &'static str,
+        /// What is wrong with its value.
+        reason: String,
+    },
+}
+
+impl From<ParamError> for VisionError {
+    fn from(e: ParamError) -> Self {
+        VisionError::InvalidParams {
+            field: e.field,
+            reason: e.reason,
+        }
+    }
+}
+
+/// The extractor trait: one image in, an observation out.
+///
+/// `extract` takes `&mut self` so that implementations may keep state between
+/// frames (e.g. regions of interest around previous detections).
+pub trait FeatureExtractor: Send {
+    /// Finds the features in `image`.
+    fn extract(&mut self, image: &image::GrayImage) -> Result<Observation, VisionError>;
+}

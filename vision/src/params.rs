@@ -1,0 +1,207 @@
+//! Parameters of the [`TriangleTipExtractor`](crate::TriangleTipExtractor).
+
+use serde::{Deserialize, Serialize};
+
+/// A parameter value that is out of range.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("invalid parameter `{field}`: {reason}")]
+pub struct ParamError {
+    /// The field name, as spelled in the configuration file.
+    pub field: &'static str,
+    /// What is wrong with its value.
+    pub reason: String,
+}
+
+/// Parameters of the triangle-tip extractor. Every field has a default, so a
+/// configuration file only needs to name the fields it changes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TriangleTipParams {
+    /// Blobs with fewer foreground pixels than this are ignored as noise specks (px²).
+    pub min_area_px: f64,
+    /// Blobs with more foreground pixels than this are ignored (px²).
+    pub max_area_px: f64,
+    /// Fixed binarisation level (foreground = grey > level); `None` uses the Otsu level of each image.
+    pub fixed_threshold: Option<u8>,
+    /// Smallest accepted difference between mean foreground and background grey levels.
+    pub min_contrast: f64,
+    /// Douglas-Peucker tolerance of the boundary polygon approximation (px).
+    pub polygon_epsilon_px: f64,
+    /// Smallest accepted ratio blob area / area of its three-corner polygon.
+    pub triangle_fill_min: f64,
+    /// Largest accepted ratio blob area / area of its three-corner polygon.
+    pub triangle_fill_max: f64,
+    /// Largest accepted tilt of a triangle's apex axis from the image vertical (degrees).
+    pub max_axis_tilt_deg: f64,
+    /// A blob that is not a triangle is split at its narrowest row when that row is at most this fraction as wide as the widest rows above and below.
+    pub waist_ratio: f64,
+    /// Half length of the intensity profile searched across a side for its edge (px).
+    pub edge_search_half_width_px: f64,
+    /// Spacing of the edge samples along a side (px).
+    pub edge_sample_spacing_px: f64,
+    /// Clearance kept between a search profile and any other edge: corners, the other triangle (px).
+    pub edge_clearance_px: f64,
+    /// Smallest number of edge points on each of the two sides next to the apex.
+    pub min_edge_points: usize,
+    /// Edge points farther than this many robust standard deviations from their line are dropped.
+    pub outlier_sigma: f64,
+    /// A tip whose RMS line-fit residual exceeds this is rejected (px).
+    pub max_residual_px: f64,
+    /// Margin around the previous detections searched first in the next frame (px); 0 disables the region of interest.
+    pub roi_margin_px: f64,
+}
+
+impl Default for TriangleTipParams {
+    fn default() -> Self {
+        Self {
+            min_area_px: 200.0,
+            max_area_px: 60_000.0,
+            fixed_threshold: None,
+            min_contrast: 40.0,
+            polygon_epsilon_px: 2.0,
+            triangle_fill_min: 0.8,
+            triangle_fill_max: 1.3,
+            max_axis_tilt_deg: 40.0,
+            waist_ratio: 0.35,
+            edge_search_half_width_px: 4.0,
+            edge_sample_spacing_px: 1.0,
+            edge_clearance_px: 2.5,
+            min_edge_points: 8,
+            outlier_sigma: 3.0,
+            max_residual_px: 0.6,
+            roi_margin_px: 40.0,
+        }
+    }
+}
+
+fn check(ok: bool, field: &'static str, reason: impl FnOnce() -> String) -> Result<(), ParamError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ParamError {
+            field,
+            reason: reason(),
+        })
+    }
+}
+
+fn positive(value: f64, field: &'static str) -> Result<(), ParamError> {
+    check(value.is_finite() && value > 0.0, field, || {
+        format!("must be finite and > 0, got {value}")
+    })
+}
+
+impl TriangleTipParams {
+    /// Checks that every value is in its range; the error names the first bad field.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive(self.min_area_px, "min_area_px")?;
+        positive(self.max_area_px, "max_area_px")?;
+        check(self.max_area_px > self.min_area_px, "max_area_px", || {
+            format!(
+                "must exceed min_area_px ({}), got {}",
+                self.min_area_px, self.max_area_px
+            )
+        })?;
+        check(
+            self.min_contrast.is_finite() && (0.0..=255.0).contains(&self.min_contrast),
+            "min_contrast",
+            || format!("must be in [0, 255], got {}", self.min_contrast),
+        )?;
+        positive(self.polygon_epsilon_px, "polygon_epsilon_px")?;
+        positive(self.triangle_fill_min, "triangle_fill_min")?;
+        positive(self.triangle_fill_max, "triangle_fill_max")?;
+        check(
+            self.triangle_fill_min < 1.0 && self.triangle_fill_max > 1.0,
+            "triangle_fill_min",
+            || {
+                format!(
+                    "need triangle_fill_min < 1 < triangle_fill_max, got {} and {}",
+                    self.triangle_fill_min, self.triangle_fill_max
+                )
+            },
+        )?;
+        check(
+            self.max_axis_tilt_deg.is_finite()
+                && self.max_axis_tilt_deg > 0.0
+                && self.max_axis_tilt_deg < 90.0,
+            "max_axis_tilt_deg",
+            || format!("must be in (0, 90), got {}", self.max_axis_tilt_deg),
+        )?;
+        check(
+            self.waist_ratio.is_finite() && self.waist_ratio > 0.0 && self.waist_ratio < 1.0,
+            "waist_ratio",
+            || format!("must be in (0, 1), got {}", self.waist_ratio),
+        )?;
+        check(
+            self.edge_search_half_width_px.is_finite() && self.edge_search_half_width_px >= 1.5,
+            "edge_search_half_width_px",
+            || format!("must be >= 1.5, got {}", self.edge_search_half_width_px),
+        )?;
+        check(
+            self.edge_sample_spacing_px.is_finite() && self.edge_sample_spacing_px >= 0.1,
+            "edge_sample_spacing_px",
+            || format!("must be >= 0.1, got {}", self.edge_sample_spacing_px),
+        )?;
+        check(
+            self.edge_clearance_px.is_finite() && self.edge_clearance_px >= 0.0,
+            "edge_clearance_px",
+            || format!("must be finite and >= 0, got {}", self.edge_clearance_px),
+        )?;
+        check(self.min_edge_points >= 2, "min_edge_points", || {
+            format!("must be >= 2, got {}", self.min_edge_points)
+        })?;
+        positive(self.outlier_sigma, "outlier_sigma")?;
+        positive(self.max_residual_px, "max_residual_px")?;
+        check(
+            self.roi_margin_px.is_finite() && self.roi_margin_px >= 0.0,
+            "roi_margin_px",
+            || format!("must be finite and >= 0, got {}", self.roi_margin_px),
+        )?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        assert_eq!(TriangleTipParams::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let p = TriangleTipParams {
+            min_area_px: -1.0,
+            ..Default::default()
+        };
+        assert_eq!(p.validate().map_err(|e| e.field), Err("min_area_px"));
+        let p = TriangleTipParams {
+            waist_ratio: 1.5,
+            ..Default::default()
+        };
+        assert_eq!(p.validate().map_err(|e| e.field), Err("waist_ratio"));
+        let p = TriangleTipParams {
+            edge_search_half_width_px: f64::NAN,
+            ..Default::default()
+        };
+        assert_eq!(
+            p.validate().map_err(|e| e.field),
+            Err("edge_search_half_width_px")
+        );
+    }
+
+    #[test]
+    fn serde_defaults_and_unknown_fields() {
+        let p: TriangleTipParams =
+            serde_json::from_str(r#"{"min_area_px": 50.0}"#).expect("partial config must parse");
+        assert_eq!(p.min_area_px, 50.0);
+        assert_eq!(p.waist_ratio, TriangleTipParams::default().waist_ratio);
+        let bad = serde_json::from_str::<TriangleTipParams>(r#"{"min_area": 50.0}"#);
+        assert!(bad.is_err(), "unknown field must be rejected");
+        let text = serde_json::to_string(&TriangleTipParams::default()).expect("serialise");
+        let back: TriangleTipParams = serde_json::from_str(&text).expect("round trip");
+        assert_eq!(back, TriangleTipParams::default());
+    }
+}

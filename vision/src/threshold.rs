@@ -1,0 +1,196 @@
+//! Grey-level histogram and Otsu threshold.
+//!
+//! `imageproc::contrast::otsu_level` computes the same level, but it builds
+//! its histogram through the generic pixel accessors and we also need the two
+//! class means (background and foreground levels) from the same histogram.
+//! Our histogram reads the raw bytes with four interleaved counters
+//! (measured by `examples/timing.rs` on a 768 x 576 frame: see the comment
+//! on [`histogram`]). The Otsu criterion itself is identical; a unit test
+//! checks that both give the same level.
+
+use crate::blobs::Rect;
+use image::GrayImage;
+
+/// Grey levels that separate the foreground triangles from the background.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Levels {
+    /// Binarisation level: a pixel is foreground when its grey value is `> threshold`.
+    pub threshold: u8,
+    /// Mean grey value of the pixels `<= threshold`.
+    pub background: f64,
+    /// Mean grey value of the pixels `> threshold`.
+    pub foreground: f64,
+}
+
+impl Levels {
+    /// Foreground minus background mean.
+    pub fn contrast(&self) -> f64 {
+        self.foreground - self.background
+    }
+}
+
+/// Histogram of the 256 grey levels of `image`.
+///
+/// Reads the raw buffer with four counter tables to break the store-to-load
+/// dependency of equal neighbouring pixels (dark background everywhere):
+/// about 0.2 ms per 768 x 576 frame in release, against about 0.5 ms for
+/// `imageproc::contrast::otsu_level` (which includes its own histogram).
+pub fn histogram(image: &GrayImage) -> [u32; 256] {
+    histogram_in(image, Rect::full(image.width(), image.height()))
+}
+
+/// Histogram of the pixels of `image` inside `rect` (clipped to the image).
+pub fn histogram_in(image: &GrayImage, rect: Rect) -> [u32; 256] {
+    let (w, h) = image.dimensions();
+    let (x0, x1) = (rect.x0.min(w) as usize, rect.x1.min(w) as usize);
+    let (y0, y1) = (rect.y0.min(h) as usize, rect.y1.min(h) as usize);
+    let mut tables = [[0u32; 256]; 4];
+    let raw = image.as_raw();
+    let stride = w as usize;
+    if x0 < x1 {
+        for y in y0..y1 {
+            let row = &raw[y * stride + x0..y * stride + x1];
+            let mut chunks = row.chunks_exact(4);
+            for c in &mut chunks {
+                tables[0][usize::from(c[0])] += 1;
+                tables[1][usize::from(c[1])] += 1;
+                tables[2][usize::from(c[2])] += 1;
+                tables[3][usize::from(c[3])] += 1;
+            }
+            for &p in chunks.remainder() {
+                tables[0][usize::from(p)] += 1;
+            }
+        }
+    }
+    let mut hist = [0u32; 256];
+    for (g, h) in hist.iter_mut().enumerate() {
+        *h = tables[0][g] + tables[1][g] + tables[2][g] + tables[3][g];
+    }
+    hist
+}
+
+/// Otsu level of a histogram: the `t` maximising the between-class variance of
+/// the classes `<= t` and `> t`. Returns `None` when the histogram has fewer
+/// than two occupied grey levels.
+pub fn otsu_level(hist: &[u32; 256]) -> Option<u8> {
+    let total: f64 = hist.iter().map(|&h| f64::from(h)).sum();
+    let total_sum: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(g, &h)| g as f64 * f64::from(h))
+        .sum();
+    let mut w0 = 0.0;
+    let mut sum0 = 0.0;
+    let mut best: Option<(f64, u8)> = None;
+    for (g, &h) in hist.iter().enumerate() {
+        w0 += f64::from(h);
+        sum0 += g as f64 * f64::from(h);
+        let w1 = total - w0;
+        if w0 == 0.0 {
+            continue;
+        }
+        if w1 == 0.0 {
+            break;
+        }
+        let m0 = sum0 / w0;
+        let m1 = (total_sum - sum0) / w1;
+        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
+        if best.is_none_or(|(b, _)| between > b) {
+            best = Some((between, g as u8));
+        }
+    }
+    best.map(|(_, t)| t)
+}
+
+/// Mean grey values of the classes `<= t` and `> t` (`None` if a class is empty).
+pub fn class_means(hist: &[u32; 256], t: u8) -> Option<(f64, f64)> {
+    let (mut w0, mut s0, mut w1, mut s1) = (0.0, 0.0, 0.0, 0.0);
+    for (g, &h) in hist.iter().enumerate() {
+        let h = f64::from(h);
+        if g <= usize::from(t) {
+            w0 += h;
+            s0 += g as f64 * h;
+        } else {
+            w1 += h;
+            s1 += g as f64 * h;
+        }
+    }
+    (w0 > 0.0 && w1 > 0.0).then(|| (s0 / w0, s1 / w1))
+}
+
+/// Binarisation levels of the pixels of `image` inside `rect`: Otsu (or
+/// `fixed`) threshold and class means. `None` if there is a single grey level
+/// (or the fixed level leaves a class empty).
+pub fn levels(image: &GrayImage, rect: Rect, fixed: Option<u8>) -> Option<Levels> {
+    let hist = histogram_in(image, rect);
+    let threshold = match fixed {
+        Some(t) => t,
+        None => otsu_level(&hist)?,
+    };
+    let (background, foreground) = class_means(&hist, threshold)?;
+    Some(Levels {
+        threshold,
+        background,
+        foreground,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Luma;
+
+    fn pseudo_random_image(seed: u32) -> GrayImage {
+        let mut state = seed;
+        GrayImage::from_fn(61, 37, |_, _| {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            let r = (state >> 24) as u8;
+            // Bimodal: mostly dark, some bright.
+            Luma([if r < 200 { 20 + r / 16 } else { 180 + r / 8 }])
+        })
+    }
+
+    #[test]
+    fn otsu_matches_imageproc() {
+        for seed in 0..20 {
+            let img = pseudo_random_image(seed);
+            let ours = otsu_level(&histogram(&img));
+            assert_eq!(
+                ours,
+                Some(imageproc::contrast::otsu_level(&img)),
+                "seed {seed}"
+            );
+        }
+    }
+
+    #[test]
+    fn histogram_counts_every_pixel() {
+        let img = pseudo_random_image(3);
+        let h = histogram(&img);
+        assert_eq!(h.iter().sum::<u32>(), 61 * 37);
+        let direct = img.pixels().filter(|p| p.0[0] == 20).count() as u32;
+        assert_eq!(h[20], direct);
+    }
+
+    #[test]
+    fn levels_of_two_level_image() {
+        let img = GrayImage::from_fn(10, 10, |x, _| Luma([if x < 7 { 25 } else { 230 }]));
+        let l = levels(&img, Rect::full(10, 10), None).expect("two levels");
+        assert!((25..230).contains(&l.threshold));
+        assert_eq!(l.background, 25.0);
+        assert_eq!(l.foreground, 230.0);
+        let flat = GrayImage::from_pixel(10, 10, Luma([25]));
+        assert_eq!(levels(&flat, Rect::full(10, 10), None), None);
+        let left = levels(
+            &img,
+            Rect {
+                x0: 0,
+                y0: 0,
+                x1: 7,
+                y1: 10,
+            },
+            None,
+        );
+        assert_eq!(left, None, "left part is flat");
+    }
+}

@@ -1,0 +1,162 @@
+//! The sub-pixel tip of one triangle: edge points along the two sides next
+//! to the apex, a robust straight line through each, and their intersection.
+//!
+//! Edge points are only taken where the search profile is clean:
+//! * away from the apex and the base corner, where blur rounds the corner
+//!   and the profile would see the neighbouring side: a sample at distance
+//!   `s` from a corner with interior angle `a` is `s sin a` from the other
+//!   side, so samples start at `(half_width + clearance) / sin a`;
+//! * away from the other triangle (merged hourglass, tips close together):
+//!   samples closer to its current outline than `half_width + clearance`
+//!   are skipped;
+//! * profiles with a second mid-level crossing or too little contrast are
+//!   dropped by [`edge_crossing`].
+
+use crate::edges::{EdgeSearch, Line2, Sampler, edge_crossing, fit_line_robust};
+use crate::polygon::distance_to_triangle;
+use nalgebra::{Point2, Vector2};
+
+/// Settings of the tip fit.
+#[derive(Debug, Clone, Copy)]
+pub struct TipSearch {
+    /// Profile search across a side.
+    pub edge: EdgeSearch,
+    /// Spacing of samples along a side (px).
+    pub spacing: f64,
+    /// Clearance between a profile and other edges (px).
+    pub clearance: f64,
+    /// Smallest number of inlier edge points per side.
+    pub min_points: usize,
+    /// Outlier cut in robust standard deviations.
+    pub outlier_sigma: f64,
+}
+
+/// The line fitted to one side next to the apex.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SideFit {
+    /// The fitted line (through the centroid of its points).
+    pub line: Line2,
+    /// Edge points used (inliers).
+    pub points: Vec<Point2<f64>>,
+    /// RMS distance of the points from the line (px).
+    pub rms: f64,
+}
+
+/// A fitted tip.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TipFit {
+    /// Intersection of the two side lines.
+    pub tip: Point2<f64>,
+    /// The two sides, in the order of the `base` corners given to [`fit_tip`].
+    pub sides: [SideFit; 2],
+}
+
+impl TipFit {
+    /// Number of edge points over both sides.
+    pub fn edge_points(&self) -> usize {
+        self.sides[0].points.len() + self.sides[1].points.len()
+    }
+
+    /// RMS line distance over all edge points (px).
+    pub fn residual_px(&self) -> f64 {
+        let n = self.edge_points().max(1) as f64;
+        let ss: f64 = self
+            .sides
+            .iter()
+            .map(|s| s.rms * s.rms * s.points.len() as f64)
+            .sum();
+        (ss / n).sqrt()
+    }
+}
+
+/// Sine of the angle at `at` between the directions to `p` and `q`.
+fn sin_angle(at: Point2<f64>, p: Point2<f64>, q: Point2<f64>) -> f64 {
+    let (a, b) = (p - at, q - at);
+    let n = a.norm() * b.norm();
+    if n > 0.0 {
+        (a.x * b.y - a.y * b.x).abs() / n
+    } else {
+        0.0
+    }
+}
+
+/// Smallest sine used for corner margins (keeps margins finite for slivers).
+const MIN_SIN: f64 = 0.2;
+/// Lines closer to parallel than this (sine of the angle) have no usable intersection.
+const MIN_SIN_INTERSECTION: f64 = 0.08;
+
+fn fit_side(
+    s: &Sampler<'_>,
+    apex: Point2<f64>,
+    end: Point2<f64>,
+    other: Point2<f64>,
+    avoid: Option<&[Point2<f64>; 3]>,
+    cfg: &TipSearch,
+) -> Result<SideFit, String> {
+    let len = (end - apex).norm();
+    if len < 1.0 {
+        return Err("degenerate side".into());
+    }
+    let d: Vector2<f64> = (end - apex) / len;
+    let mut n = Vector2::new(-d.y, d.x);
+    if n.dot(&(other - apex)) > 0.0 {
+        n = -n; // point outwards, away from the third corner
+    }
+    let need = cfg.edge.half_width + cfg.clearance;
+    let s0 = need / sin_angle(apex, end, other).max(MIN_SIN);
+    let s1 = len - need / sin_angle(end, apex, other).max(MIN_SIN);
+    let mut points = Vec::new();
+    let mut t = s0;
+    while t <= s1 {
+        let p = apex + d * t;
+        t += cfg.spacing;
+        if avoid.is_some_and(|tri| distance_to_triangle(p, tri) < need) {
+            continue;
+        }
+        if let Some(e) = edge_crossing(s, p, n, &cfg.edge) {
+            points.push(e);
+        }
+    }
+    if points.len() < cfg.min_points {
+        return Err(format!(
+            "only {} clean edge points on a {len:.0} px side (need {})",
+            points.len(),
+            cfg.min_points
+        ));
+    }
+    let fit = fit_line_robust(&points, cfg.outlier_sigma)
+        .ok_or_else(|| "edge points do not define a line".to_string())?;
+    if fit.inliers.len() < cfg.min_points {
+        return Err(format!(
+            "only {} of {} edge points are on a line",
+            fit.inliers.len(),
+            points.len()
+        ));
+    }
+    Ok(SideFit {
+        line: fit.line,
+        points: fit.inliers,
+        rms: fit.rms,
+    })
+}
+
+/// Fits the tip of the triangle `apex, base[0], base[1]` (approximate
+/// corners, within about 2 px) in the image behind `s`, keeping the search
+/// profiles clear of the triangle `avoid` (the other triangle, if any).
+pub fn fit_tip(
+    s: &Sampler<'_>,
+    apex: Point2<f64>,
+    base: [Point2<f64>; 2],
+    avoid: Option<&[Point2<f64>; 3]>,
+    cfg: &TipSearch,
+) -> Result<TipFit, String> {
+    let a =
+        fit_side(s, apex, base[0], base[1], avoid, cfg).map_err(|e| format!("first side: {e}"))?;
+    let b =
+        fit_side(s, apex, base[1], base[0], avoid, cfg).map_err(|e| format!("second side: {e}"))?;
+    let tip = a
+        .line
+        .intersect(&b.line, MIN_SIN_INTERSECTION)
+        .ok_or_else(|| "side lines are nearly parallel".to_string())?;
+    Ok(TipFit { tip, sides: [a, b] })
+}
