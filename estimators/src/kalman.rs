@@ -31,7 +31,9 @@ pub struct KalmanParams {
 impl Default for KalmanParams {
     fn default() -> Self {
         Self {
-            process_noise: 1e-5,
+            // J entries (~0.3 px/count) drift by a few hundredths per 100 mm of
+            // hand motion: sigma ~0.02 per move.
+            process_noise: 5e-4,
             measurement_noise: 0.05,
             initial_variance: 1e-3,
             gate_chi2: 0.0,

@@ -29,9 +29,12 @@ impl Default for RlsParams {
     fn default() -> Self {
         Self {
             forgetting: 0.8,
-            initial_covariance: 1e-3,
-            min_covariance: 1e-7,
-            max_covariance: 1e-2,
+            // ~1 / (a typical move of 100 counts)^2: the probe J is trusted about as
+            // much as one move's worth of data, and P never grows past that, so an
+            // innovation is not pushed into directions the moves have not excited.
+            initial_covariance: 1e-4,
+            min_covariance: 1e-8,
+            max_covariance: 1e-4,
             guards: Guards::default(),
         }
     }

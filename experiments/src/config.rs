@@ -8,6 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 use uvs_controllers::DecoupledParams;
+use uvs_estimators::{BroydenParams, KalmanParams, RlsParams};
 use uvs_rigs::SimConfig;
 use uvs_vision::TriangleTipParams;
 
@@ -141,6 +142,12 @@ pub struct ThreeProbeParams {}
 pub enum EstimatorConfig {
     /// The paper's eq. (6): J from the probe moves, then fixed.
     ThreeProbe(ThreeProbeParams),
+    /// Broyden's rank-one secant update.
+    Broyden(BroydenParams),
+    /// Recursive least squares with exponential forgetting.
+    Rls(RlsParams),
+    /// A Kalman filter on the entries of J.
+    Kalman(KalmanParams),
 }
 
 impl EstimatorConfig {
@@ -148,6 +155,19 @@ impl EstimatorConfig {
     pub fn kind(&self) -> &'static str {
         match self {
             Self::ThreeProbe(_) => "three-probe",
+            Self::Broyden(_) => "broyden",
+            Self::Rls(_) => "rls",
+            Self::Kalman(_) => "kalman",
+        }
+    }
+
+    /// Check the estimator's parameters; the key is relative to the estimator table.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        match self {
+            Self::ThreeProbe(_) => Ok(()),
+            Self::Broyden(p) => p.validate(),
+            Self::Rls(p) => p.validate(),
+            Self::Kalman(p) => p.validate(),
         }
     }
 }
@@ -391,6 +411,10 @@ impl ExperimentConfig {
                     ),
                 ));
             }
+            group
+                .estimator
+                .validate()
+                .map_err(|(k, m)| (format!("groups.{i}.estimator.{k}"), m))?;
             match &group.law {
                 LawConfig::Decoupled(p) => p
                     .validate(3)

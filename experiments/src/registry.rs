@@ -6,13 +6,16 @@ use crate::config::{
 };
 use crate::tasks::{AlignTriangles, Task};
 use uvs_controllers::{Decoupled, ServoLaw};
-use uvs_estimators::{JacobianEstimator, ThreeProbe};
+use uvs_estimators::{Broyden, JacobianEstimator, Kalman, Rls, ThreeProbe};
 use uvs_vision::{FeatureExtractor, TriangleTipExtractor};
 
 /// Build the estimator a group names.
 pub fn estimator(config: &EstimatorConfig) -> Box<dyn JacobianEstimator> {
     match config {
         EstimatorConfig::ThreeProbe(_) => Box::new(ThreeProbe::new()),
+        EstimatorConfig::Broyden(p) => Box::new(Broyden::new(p.clone())),
+        EstimatorConfig::Rls(p) => Box::new(Rls::new(p.clone())),
+        EstimatorConfig::Kalman(p) => Box::new(Kalman::new(p.clone())),
     }
 }
 

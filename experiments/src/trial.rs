@@ -134,6 +134,7 @@ fn run_loop(
     record: &mut TrialRecord,
 ) {
     record.error_mm.push(distance(rig));
+    let bump = rig.config().bump.clone();
     loop {
         let frame = match rig.capture() {
             Ok(f) => f,
@@ -178,7 +179,12 @@ fn run_loop(
                 }
                 match kind {
                     MoveKind::Probe => record.probe_moves += 1,
-                    MoveKind::Servo => record.moves += 1,
+                    MoveKind::Servo => {
+                        record.moves += 1;
+                        if record.moves == bump.after_move {
+                            rig.bump_camera(&bump);
+                        }
+                    }
                 }
                 record.error_mm.push(distance(rig));
                 if let Some(hit) = rig.collision() {

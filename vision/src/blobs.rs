@@ -4,8 +4,9 @@
 //! into a full-frame `u32` image and needs a binarised copy first; the
 //! triangles cover about 1 % of the frame, so we label runs of foreground
 //! pixels instead (union-find over runs, 8-connectivity) and skip dark
-//! stretches 16 bytes at a time. Measured by `examples/timing.rs` on a
-//! 768 x 576 frame: see the comment on [`find_blobs`].
+//! stretches 16 bytes at a time. On a 768 x 576 frame with two triangles
+//! (release, `examples/timing.rs`): 0.09 ms, against 4.3 ms for imageproc's
+//! `threshold` + `connected_components` + one pass collecting the labels.
 
 use image::GrayImage;
 
@@ -175,10 +176,6 @@ impl Rect {
 
 /// The 8-connected blobs of pixels `> threshold` inside `rect` (clipped to the
 /// image), keeping those with `min_area <= area <= max_area`, largest first.
-///
-/// About 0.1 ms per 768 x 576 frame with two triangles in release
-/// (`imageproc` threshold + `connected_components` + a pass collecting the
-/// labels: about 3 ms; see `examples/timing.rs`).
 pub fn find_blobs(
     image: &GrayImage,
     threshold: u8,
@@ -232,13 +229,13 @@ pub fn find_blobs(
     // Group runs by root.
     let mut root_to_blob: Vec<u32> = vec![u32::MAX; runs.len()];
     let mut groups: Vec<Vec<Run>> = Vec::new();
-    for i in 0..runs.len() {
+    for (i, run) in runs.iter().enumerate() {
         let root = find(&mut parent, i as u32) as usize;
         if root_to_blob[root] == u32::MAX {
             root_to_blob[root] = groups.len() as u32;
             groups.push(Vec::new());
         }
-        groups[root_to_blob[root] as usize].push(runs[i]);
+        groups[root_to_blob[root] as usize].push(*run);
     }
     let mut blobs: Vec<Blob> = groups
         .into_iter()
@@ -248,7 +245,7 @@ pub fn find_blobs(
         })
         .filter_map(Blob::from_runs)
         .collect();
-    blobs.sort_by(|a, b| b.area.cmp(&a.area));
+    blobs.sort_by_key(|b| std::cmp::Reverse(b.area));
     blobs
 }
 

@@ -1,9 +1,9 @@
 //! The outer boundary of a blob.
 //!
 //! Uses `imageproc::contours::find_contours` (Suzuki-Abe border following)
-//! on a small mask cropped around the blob: on a crop of one triangle
-//! (about 60 x 70 px) it takes a few microseconds, whereas running it on the
-//! full frame costs about 1.5 ms (it copies the frame into an `i32` buffer).
+//! on a small mask cropped around the blob: 0.025 ms on a 65 x 70 crop of
+//! one triangle, against 0.7 ms on a full 768 x 576 binary frame (it copies
+//! the frame into an `i32` buffer); release, `examples/timing.rs`.
 
 use crate::blobs::{Run, runs_mask};
 use imageproc::contours::{BorderType, find_contours};

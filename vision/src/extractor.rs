@@ -78,6 +78,19 @@ pub struct ExtractionReport {
 /// When `roi_margin_px > 0` the next frame is first searched only around the
 /// previous detections (plus the margin); if that fails the whole frame is
 /// searched.
+///
+/// ```no_run
+/// use uvs_vision::{FeatureExtractor, HAND_TIP, TriangleTipExtractor, TriangleTipParams};
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// let image = image::open("frame.png")?.to_luma8();
+/// let mut extractor = TriangleTipExtractor::try_new(TriangleTipParams::default())?;
+/// let observation = extractor.extract(&image)?;
+/// if let Some(tip) = observation.point(HAND_TIP) {
+///     println!("hand tip at {} (line-fit residual {:.3} px)", tip.position, tip.residual_px);
+/// }
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Debug, Clone)]
 pub struct TriangleTipExtractor {
     params: TriangleTipParams,
@@ -120,8 +133,9 @@ impl TriangleTipExtractor {
         let p = &self.params;
         let rect_arr = [rect.x0, rect.y0, rect.x1, rect.y1];
         let lv: Levels =
-            levels(image, rect, p.fixed_threshold).ok_or_else(|| VisionError::InvalidImage {
-                reason: "a single grey level: nothing to separate".into(),
+            levels(image, rect, p.fixed_threshold).ok_or_else(|| VisionError::NotFound {
+                feature: HAND_TIP,
+                reason: "no bright objects: the searched area has a single grey level class".into(),
             })?;
         let mut report = ExtractionReport {
             threshold: lv.threshold,
@@ -135,9 +149,10 @@ impl TriangleTipExtractor {
         };
         if lv.contrast() < p.min_contrast {
             self.last = Some(report);
-            return Err(VisionError::InvalidImage {
+            return Err(VisionError::NotFound {
+                feature: HAND_TIP,
                 reason: format!(
-                    "contrast {:.0} grey levels (foreground {:.0}, background {:.0}) below min_contrast {}",
+                    "no bright objects: contrast {:.0} grey levels (foreground {:.0}, background {:.0}) below min_contrast {}",
                     lv.contrast(),
                     lv.foreground,
                     lv.background,
@@ -168,9 +183,11 @@ impl TriangleTipExtractor {
         report: &mut ExtractionReport,
     ) -> Result<Observation, VisionError> {
         let p = &self.params;
-        let hand = select(cands, Pointing::Down, HAND_TIP, report);
-        let target = select(cands, Pointing::Up, TARGET_TIP, report);
-        let (hand, target) = (hand?, target?);
+        let names = [HAND_TIP, TARGET_TIP];
+        let selected = [
+            select(cands, Pointing::Down, HAND_TIP, report),
+            select(cands, Pointing::Up, TARGET_TIP, report),
+        ];
         let cfg = TipSearch {
             edge: EdgeSearch {
                 half_width: p.edge_search_half_width_px,
@@ -182,45 +199,47 @@ impl TriangleTipExtractor {
             outlier_sigma: p.outlier_sigma,
         };
         let s = Sampler::new(image);
-        // Current estimates: [apex, base0, base1] for each triangle.
-        let mut geo = [hand.corners(), target.corners()];
-        let mut fits: [Option<TipFit>; 2] = [None, None];
-        let mut errors: [Option<String>; 2] = [None, None];
+        // Current estimates [apex, base0, base1] of each triangle found; each
+        // pass refits both, keeping clear of the other's previous estimate.
+        let mut geo: [Option<[Point2<f64>; 3]>; 2] = [0, 1].map(|k| {
+            selected[k]
+                .as_ref()
+                .ok()
+                .map(|c: &&TriangleCandidate| c.corners())
+        });
+        let mut fits: [Result<TipFit, String>; 2] = [0, 1].map(|_| Err("not fitted".to_string()));
         for _ in 0..REFINE_PASSES {
             let prev = geo;
             for k in 0..2 {
-                let [apex, b0, b1] = prev[k];
-                match fit_tip(&s, apex, [b0, b1], Some(&prev[1 - k]), &cfg) {
-                    Ok(f) => {
-                        geo[k] = [
-                            f.tip,
-                            f.sides[0].line.project(b0),
-                            f.sides[1].line.project(b1),
-                        ];
-                        fits[k] = Some(f);
-                        errors[k] = None;
-                    }
-                    Err(e) => errors[k] = Some(e),
+                let Some([apex, b0, b1]) = prev[k] else {
+                    continue;
+                };
+                fits[k] = fit_tip(&s, apex, [b0, b1], prev[1 - k].as_ref(), &cfg);
+                if let Ok(f) = &fits[k] {
+                    geo[k] = Some([
+                        f.tip,
+                        f.sides[0].line.project(b0),
+                        f.sides[1].line.project(b1),
+                    ]);
                 }
             }
         }
         let mut points = Vec::new();
         let mut first_err = None;
-        for (k, (cand, name)) in [(hand, HAND_TIP), (target, TARGET_TIP)]
-            .into_iter()
-            .enumerate()
-        {
-            let checked = match (&fits[k], &errors[k]) {
-                (_, Some(e)) => Err(format!("tip fit failed: {e}")),
-                (None, None) => Err("tip fit failed".to_string()),
-                (Some(f), None) => check_fit(f, cand, p).map(|()| f),
-            };
-            match checked {
-                Ok(f) => {
-                    let r = triangle_report(f, cand);
+        for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
+            let outcome = sel.and_then(|cand| {
+                fit.map_err(|e| format!("tip fit failed: {e}"))
+                    .and_then(|f| check_fit(&f, cand, p).map(|()| triangle_report(&f, cand)))
+                    .map_err(|reason| VisionError::NotFound {
+                        feature: names[k],
+                        reason,
+                    })
+            });
+            match outcome {
+                Ok(r) => {
                     points.push(PointFeature {
-                        name: name.to_string(),
-                        position: f.tip,
+                        name: names[k].to_string(),
+                        position: r.tip,
                         residual_px: r.residual_px,
                     });
                     if k == 0 {
@@ -229,13 +248,8 @@ impl TriangleTipExtractor {
                         report.target = Some(r);
                     }
                 }
-                Err(reason) => {
-                    if first_err.is_none() {
-                        first_err = Some(VisionError::NotFound {
-                            feature: name,
-                            reason,
-                        });
-                    }
+                Err(e) => {
+                    first_err.get_or_insert(e);
                 }
             }
         }
@@ -295,7 +309,7 @@ fn select<'a>(
 ) -> Result<&'a TriangleCandidate, VisionError> {
     let mut of_kind: Vec<&TriangleCandidate> =
         cands.iter().filter(|c| c.pointing == want).collect();
-    of_kind.sort_by(|a, b| b.area_px.cmp(&a.area_px));
+    of_kind.sort_by_key(|c| std::cmp::Reverse(c.area_px));
     match of_kind.as_slice() {
         [] => {
             let mut reason = format!(

@@ -103,7 +103,8 @@ pub enum VisionError {
         /// Details of the candidates.
         reason: String,
     },
-    /// The image cannot be processed at all (empty, too small, no contrast).
+    /// The image cannot be processed at all (too small). An image without
+    /// bright objects gives [`VisionError::NotFound`].
     #[error("unusable image: {reason}")]
     InvalidImage {
         /// What is wrong with it.

@@ -37,7 +37,7 @@ fn dp_open(chain: &[Point2<f64>], epsilon: f64) -> Vec<Point2<f64>> {
 /// Douglas-Peucker approximation of the closed curve `boundary` with
 /// tolerance `epsilon` (> 0) px; returns the polygon's vertices in boundary order.
 pub fn approximate_closed(boundary: &[Point2<f64>], epsilon: f64) -> Vec<Point2<f64>> {
-    if boundary.len() < 4 || !(epsilon > 0.0) {
+    if boundary.len() < 4 || epsilon.is_nan() || epsilon <= 0.0 {
         return boundary.to_vec();
     }
     let a = farthest_from(boundary, boundary[0]);

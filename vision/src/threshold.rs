@@ -1,12 +1,11 @@
 //! Grey-level histogram and Otsu threshold.
 //!
-//! `imageproc::contrast::otsu_level` computes the same level, but it builds
-//! its histogram through the generic pixel accessors and we also need the two
-//! class means (background and foreground levels) from the same histogram.
-//! Our histogram reads the raw bytes with four interleaved counters
-//! (measured by `examples/timing.rs` on a 768 x 576 frame: see the comment
-//! on [`histogram`]). The Otsu criterion itself is identical; a unit test
-//! checks that both give the same level.
+//! `imageproc::contrast::otsu_level` computes the same level (a unit test
+//! checks it) at about the same cost (0.24 ms against our 0.18 ms for
+//! histogram + level on a 768 x 576 frame in release, `examples/timing.rs`).
+//! We keep our own because we also need the two class means (background and
+//! foreground grey levels) from the same histogram, and a histogram of a
+//! region of interest rather than of the whole image.
 
 use crate::blobs::Rect;
 use image::GrayImage;
@@ -32,9 +31,7 @@ impl Levels {
 /// Histogram of the 256 grey levels of `image`.
 ///
 /// Reads the raw buffer with four counter tables to break the store-to-load
-/// dependency of equal neighbouring pixels (dark background everywhere):
-/// about 0.2 ms per 768 x 576 frame in release, against about 0.5 ms for
-/// `imageproc::contrast::otsu_level` (which includes its own histogram).
+/// dependency of equal neighbouring pixels (dark background everywhere).
 pub fn histogram(image: &GrayImage) -> [u32; 256] {
     histogram_in(image, Rect::full(image.width(), image.height()))
 }

@@ -4,8 +4,9 @@
 //! A blob is a triangle when its boundary polygon (Douglas-Peucker) has three
 //! dominant corners whose triangle explains the blob: its area matches the
 //! pixel count and every boundary pixel lies close to its outline. The apex is
-//! the corner whose axis (from the middle of the opposite side) is closest to
-//! the image vertical; the triangle points down (hand) or up (target).
+//! the lowest corner (triangle pointing down: the hand) or the highest one
+//! (pointing up: the target), whichever makes the more upright, isosceles
+//! triangle (see [`choose_apex`]).
 //!
 //! A blob that is not a triangle is tried as an hourglass: its rows are
 //! scanned for a narrow "waist" between two much wider parts; the rows above
@@ -54,23 +55,64 @@ impl TriangleCandidate {
     }
 }
 
-/// Tilt of `apex`'s axis from the image vertical, in degrees, and where it points.
-fn axis_tilt(apex: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> (f64, Pointing) {
+/// Tilt of `apex`'s axis (from the middle of side `b c`) from the image
+/// vertical, in degrees.
+fn axis_tilt(apex: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> f64 {
     let axis: Vector2<f64> = apex - Point2::from((b.coords + c.coords) * 0.5);
-    let pointing = if axis.y > 0.0 {
-        Pointing::Down
-    } else {
-        Pointing::Up
-    };
-    (axis.x.abs().atan2(axis.y.abs()).to_degrees(), pointing)
+    axis.x.abs().atan2(axis.y.abs()).to_degrees()
+}
+
+/// Weight (degrees per unit of relative leg-length difference) of the
+/// isosceles cue in [`choose_apex`].
+const LEG_ASYMMETRY_WEIGHT_DEG: f64 = 60.0;
+
+/// Picks the apex among `corners` and the way it points. Following the
+/// definition (the hand's apex has the largest `v`, the target's the
+/// smallest), there are two hypotheses: the lowest corner pointing down, or
+/// the highest pointing up. Each is scored by how far it is from an upright
+/// isosceles triangle: axis tilt from vertical + slope of the base from
+/// horizontal (both in degrees) + `LEG_ASYMMETRY_WEIGHT_DEG` x relative
+/// leg-length difference; the smaller score wins. Checked by simulation over
+/// the specified shapes (widths 35-80 px, heights 40-80 px, tilts up to
+/// 25 deg, skewed bases): no wrong choice while the axis tilt stays below
+/// about 28 deg. Returns the apex index, its direction and its axis tilt
+/// (degrees).
+pub fn choose_apex(corners: &[Point2<f64>; 3], want: Option<Pointing>) -> (usize, Pointing, f64) {
+    let by_v = |a: &usize, b: &usize| corners[*a].y.total_cmp(&corners[*b].y);
+    let lowest = (0..3).max_by(by_v).unwrap_or(0);
+    let highest = (0..3).min_by(by_v).unwrap_or(0);
+    let mut best: Option<(f64, usize, Pointing, f64)> = None;
+    for (k, pointing) in [(lowest, Pointing::Down), (highest, Pointing::Up)] {
+        if want.is_some_and(|w| w != pointing) {
+            continue;
+        }
+        let (a, b, c) = (corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]);
+        let tilt = axis_tilt(a, b, c);
+        let base = b - c;
+        let base_slope = base.y.abs().atan2(base.x.abs()).to_degrees();
+        let (l1, l2) = ((b - a).norm(), (c - a).norm());
+        let asym = (l1 - l2).abs() / l1.max(l2).max(1e-9);
+        let score = tilt + base_slope + LEG_ASYMMETRY_WEIGHT_DEG * asym;
+        if best.is_none_or(|(s, ..)| score < s) {
+            best = Some((score, k, pointing, tilt));
+        }
+    }
+    match best {
+        Some((_, k, p, t)) => (k, p, t),
+        // Not reached: one of the two hypotheses matches any `want`.
+        None => (lowest, Pointing::Down, 90.0),
+    }
 }
 
 /// Tries to read `runs` (with `area` pixels) as one triangle; `want` restricts
-/// the apex direction. The error says why not.
+/// the apex direction. Boundary pixels within `skip.1` px of row `v = skip.0`
+/// are not held against the shape (bits of the other tip near a waist cut).
+/// Returns the corners, apex first; the error says why the runs are no triangle.
 pub fn triangle_from_runs(
     runs: &[Run],
     area: usize,
     want: Option<Pointing>,
+    skip: Option<(f64, f64)>,
     params: &TriangleTipParams,
 ) -> Result<([Point2<f64>; 3], Pointing), String> {
     let boundary = outer_boundary(runs);
@@ -93,6 +135,7 @@ pub fn triangle_from_runs(
     let tolerance = 1.5 * params.polygon_epsilon_px + 0.05 * longest;
     let deviation = boundary
         .iter()
+        .filter(|p| skip.is_none_or(|(v, margin)| (p.y - v).abs() >= margin))
         .map(|&p| {
             distance_to_segment(p, corners[0], corners[1])
                 .min(distance_to_segment(p, corners[1], corners[2]))
@@ -104,18 +147,7 @@ pub fn triangle_from_runs(
             "boundary strays {deviation:.1} px from its 3-corner polygon (tolerance {tolerance:.1})"
         ));
     }
-    // Apex: the corner whose axis is closest to vertical (in the wanted direction).
-    let mut best: Option<(f64, usize, Pointing)> = None;
-    for k in 0..3 {
-        let (tilt, pointing) = axis_tilt(corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]);
-        if want.is_some_and(|w| w != pointing) {
-            continue;
-        }
-        if best.is_none_or(|(t, _, _)| tilt < t) {
-            best = Some((tilt, k, pointing));
-        }
-    }
-    let (tilt, k, pointing) = best.ok_or_else(|| "no corner points the wanted way".to_string())?;
+    let (k, pointing, tilt) = choose_apex(&corners, want);
     if tilt > params.max_axis_tilt_deg {
         return Err(format!(
             "apex axis tilted {tilt:.0} deg from vertical (max {})",
@@ -128,10 +160,24 @@ pub fn triangle_from_runs(
     ))
 }
 
-/// Splits an hourglass blob at its narrowest row between two wide parts.
-/// Returns the runs above and below the waist row, or `None` if the blob has no
-/// waist at most `ratio` times as wide as the widest rows on both sides.
-pub fn split_at_waist(blob: &Blob, ratio: f64) -> Option<(Vec<Run>, Vec<Run>)> {
+/// An hourglass blob cut at its waist.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Waist {
+    /// Runs above the waist row.
+    pub upper: Vec<Run>,
+    /// Runs below the waist row.
+    pub lower: Vec<Run>,
+    /// The waist row (its pixels belong to neither part).
+    pub row: u32,
+    /// Half height of the narrow band around the waist row (rows), > 0 when
+    /// the tips pass each other.
+    pub half_band: u32,
+}
+
+/// Splits an hourglass blob at its narrowest row between two wide parts, or
+/// `None` if the blob has no waist at most `ratio` times as wide as the widest
+/// rows on both sides.
+pub fn split_at_waist(blob: &Blob, ratio: f64) -> Option<Waist> {
     let w = blob.row_widths();
     let n = w.len();
     if n < 5 {
@@ -158,11 +204,18 @@ pub fn split_at_waist(blob: &Blob, ratio: f64) -> Option<(Vec<Run>, Vec<Run>)> {
     while hi < n - 2 && w[hi + 1] <= w[best] + 1 {
         hi += 1;
     }
-    let cut = blob.y_min + ((lo + hi) / 2) as u32;
-    let upper: Vec<Run> = blob.runs.iter().copied().filter(|r| r.y < cut).collect();
-    let lower: Vec<Run> = blob.runs.iter().copied().filter(|r| r.y > cut).collect();
-    Some((upper, lower))
+    let row = blob.y_min + ((lo + hi) / 2) as u32;
+    Some(Waist {
+        upper: blob.runs.iter().copied().filter(|r| r.y < row).collect(),
+        lower: blob.runs.iter().copied().filter(|r| r.y > row).collect(),
+        row,
+        half_band: ((hi - lo) / 2) as u32,
+    })
 }
+
+/// Rows on either side of a waist cut, beyond the narrow band, where the
+/// other triangle's tip may still show in a part.
+const WAIST_SKIP_ROWS: f64 = 3.0;
 
 /// A blob that was not used, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -195,7 +248,7 @@ pub fn find_triangles(
             rejected.push(reject("touches the border of the searched area".into()));
             continue;
         }
-        let single = match triangle_from_runs(&blob.runs, blob.area, None, params) {
+        let single = match triangle_from_runs(&blob.runs, blob.area, None, None, params) {
             Ok((c, pointing)) => {
                 found.push(TriangleCandidate {
                     apex: c[0],
@@ -209,20 +262,24 @@ pub fn find_triangles(
             }
             Err(e) => e,
         };
-        let Some((upper, lower)) = split_at_waist(blob, params.waist_ratio) else {
+        let Some(waist) = split_at_waist(blob, params.waist_ratio) else {
             rejected.push(reject(format!("not a triangle ({single}) and no waist")));
             continue;
         };
         let min_area = params.min_area_px.ceil() as usize;
         let mut parts = Vec::new();
         let mut why = Vec::new();
-        for (runs, want) in [(upper, Pointing::Down), (lower, Pointing::Up)] {
+        let skip = (
+            f64::from(waist.row) + 0.5,
+            f64::from(waist.half_band) + WAIST_SKIP_ROWS,
+        );
+        for (runs, want) in [(waist.upper, Pointing::Down), (waist.lower, Pointing::Up)] {
             let area: usize = runs.iter().map(Run::len).sum();
             if area < min_area {
                 why.push(format!("{want:?} part has only {area} px"));
                 continue;
             }
-            match triangle_from_runs(&runs, area, Some(want), params) {
+            match triangle_from_runs(&runs, area, Some(want), Some(skip), params) {
                 Ok((c, pointing)) => parts.push(TriangleCandidate {
                     apex: c[0],
                     base: [c[1], c[2]],
@@ -244,4 +301,100 @@ pub fn find_triangles(
         }
     }
     (found, rejected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p(x: f64, y: f64) -> Point2<f64> {
+        Point2::new(x, y)
+    }
+
+    /// Runs of the pixels whose centres lie inside any of `tris`.
+    fn raster(tris: &[[Point2<f64>; 3]]) -> Blob {
+        let inside = |t: &[Point2<f64>; 3], q: Point2<f64>| {
+            let s: Vec<f64> = (0..3)
+                .map(|k| crate::polygon::cross(t[k], t[(k + 1) % 3], q))
+                .collect();
+            s.iter().all(|&v| v >= 0.0) || s.iter().all(|&v| v <= 0.0)
+        };
+        let mut runs = Vec::new();
+        for y in 0..300u32 {
+            let mut start = None;
+            for x in 0..=300u32 {
+                let q = p(f64::from(x) + 0.5, f64::from(y) + 0.5);
+                let on = x < 300 && tris.iter().any(|t| inside(t, q));
+                match (on, start) {
+                    (true, None) => start = Some(x),
+                    (false, Some(s)) => {
+                        runs.push(Run { y, x0: s, x1: x });
+                        start = None;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        Blob::from_runs(runs).expect("non-empty")
+    }
+
+    #[test]
+    fn apex_of_hard_shapes() {
+        // Narrow hand, tilted: its highest corner makes a less tilted "up" axis.
+        let hand = [p(188.0, 413.2), p(194.7, 351.6), p(223.7, 372.6)];
+        let (k, pointing, _) = choose_apex(&hand, None);
+        assert_eq!((k, pointing), (0, Pointing::Down));
+        // Wide, short target tilted 25 deg: its lowest corner has an isolated v.
+        let target = [p(0.0, 0.0), p(-57.4, 28.4), p(15.1, 62.2)];
+        let (k, pointing, tilt) = choose_apex(&target, None);
+        assert_eq!((k, pointing), (0, Pointing::Up));
+        assert!((tilt - 25.0).abs() < 1.0, "{tilt}");
+        // Restricted direction.
+        let (k, pointing, _) = choose_apex(&target, Some(Pointing::Down));
+        assert_eq!((k, pointing), (2, Pointing::Down));
+    }
+
+    #[test]
+    fn single_triangle_and_hourglass() {
+        let params = TriangleTipParams::default();
+        let hand = [p(150.3, 120.4), p(125.0, 60.0), p(172.0, 64.0)];
+        let target = [p(150.0, 122.0), p(118.0, 190.0), p(186.0, 186.0)];
+        let blob = raster(&[hand]);
+        let (c, pointing) =
+            triangle_from_runs(&blob.runs, blob.area, None, None, &params).expect("triangle");
+        assert_eq!(pointing, Pointing::Down);
+        assert!((c[0] - hand[0]).norm() < 3.0, "apex {}", c[0]);
+        assert!(split_at_waist(&blob, params.waist_ratio).is_none());
+
+        let pair = raster(&[hand, target]);
+        assert!(triangle_from_runs(&pair.runs, pair.area, None, None, &params).is_err());
+        let waist = split_at_waist(&pair, params.waist_ratio).expect("waist");
+        assert!((118..=124).contains(&waist.row), "waist row {}", waist.row);
+        let (found, rejected) = find_triangles(&[pair], Rect::full(300, 300), &params);
+        assert!(rejected.is_empty(), "{rejected:?}");
+        assert_eq!(found.len(), 2);
+        assert!(found.iter().all(|c| c.merged));
+        let down = found
+            .iter()
+            .find(|c| c.pointing == Pointing::Down)
+            .expect("hand");
+        let up = found
+            .iter()
+            .find(|c| c.pointing == Pointing::Up)
+            .expect("target");
+        assert!((down.apex - hand[0]).norm() < 4.0, "{}", down.apex);
+        assert!((up.apex - target[0]).norm() < 4.0, "{}", up.apex);
+    }
+
+    #[test]
+    fn a_square_is_rejected() {
+        let params = TriangleTipParams::default();
+        let sq = raster(&[
+            [p(50.0, 50.0), p(100.0, 50.0), p(100.0, 100.0)],
+            [p(50.0, 50.0), p(100.0, 100.0), p(50.0, 100.0)],
+        ]);
+        let (found, rejected) = find_triangles(&[sq], Rect::full(300, 300), &params);
+        assert!(found.is_empty());
+        assert_eq!(rejected.len(), 1);
+    }
 }

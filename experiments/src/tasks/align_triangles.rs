@@ -27,6 +27,9 @@ pub struct AlignTrianglesParams {
     pub divergence_factor: f64,
     /// Stalled after this many moves in a row that round to zero counts.
     pub max_stalled_moves: usize,
+    /// Probe again (at most this many times a trial) when the estimator reports
+    /// its J has become ill-conditioned.
+    pub max_reprobes: usize,
 }
 
 impl Default for AlignTrianglesParams {
@@ -37,6 +40,7 @@ impl Default for AlignTrianglesParams {
             max_moves: 40,
             divergence_factor: 3.0,
             max_stalled_moves: 3,
+            max_reprobes: 2,
         }
     }
 }
@@ -83,8 +87,11 @@ pub struct AlignTriangles {
     params: AlignTrianglesParams,
     estimator: Box<dyn JacobianEstimator>,
     law: Box<dyn ServoLaw>,
+    /// Whether the task is probing J (at the start, or again after J went bad).
+    probing: bool,
     /// Probe moves made so far and the feature change each produced.
     probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
+    reprobes: usize,
     /// The hand's features before the last move, and that move.
     last: Option<(Vector3<f64>, DVector<f64>)>,
     moves: usize,
@@ -104,7 +111,9 @@ impl AlignTriangles {
             params,
             estimator,
             law,
+            probing: true,
             probes: (Vec::new(), Vec::new()),
+            reprobes: 0,
             last: None,
             moves: 0,
             stalled: 0,
@@ -172,16 +181,21 @@ impl Task for AlignTriangles {
         // Learn from the move that brought us here.
         if let Some((before, dm)) = self.last.take() {
             let dp = DVector::from_column_slice((m.hand - before).as_slice());
-            if self.estimator.jacobian().is_none() {
+            if self.probing {
                 self.probes.0.push(dm);
                 self.probes.1.push(dp);
             } else {
                 self.estimator.observe(&dm, &dp);
+                if self.estimator.ill_conditioned() && self.reprobes < self.params.max_reprobes {
+                    self.reprobes += 1;
+                    self.probing = true;
+                    self.probes = (Vec::new(), Vec::new());
+                }
             }
         }
         let k = rig.motors.len();
         // Probe stage: one motor at a time (eq. 6).
-        if self.estimator.jacobian().is_none() {
+        if self.probing {
             let i = self.probes.0.len();
             if i < k {
                 let mut delta = vec![0i32; k];
@@ -194,7 +208,10 @@ impl Task for AlignTriangles {
                 };
             }
             match probe_jacobian(&self.probes.0, &self.probes.1) {
-                Ok(j) => self.estimator.initialize(j),
+                Ok(j) => {
+                    self.estimator.initialize(j);
+                    self.probing = false;
+                }
                 Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
             }
         }

@@ -41,6 +41,44 @@ pub struct SimConfig {
     pub max_setup_attempts: u32,
     /// A plate penetrating another (or the table) deeper than this is a collision, mm.
     pub collision_tolerance_mm: f64,
+    /// A camera knocked out of place in the middle of a trial, unannounced.
+    pub bump: BumpConfig,
+}
+
+/// Which camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraSide {
+    /// The left camera (16 mm lens).
+    Left,
+    /// The right camera (zoom lens).
+    Right,
+}
+
+/// A camera bumped during a trial: it moves and turns, and nobody tells the controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BumpConfig {
+    /// The bump happens right after this image-guided move (0 = never).
+    pub after_move: usize,
+    /// The camera that is bumped.
+    pub camera: CameraSide,
+    /// The camera centre moves by this, world frame (x forward, y left, z up), mm.
+    pub offset_mm: [f64; 3],
+    /// The camera turns by these angles about its own axes: x (tilt), y (pan),
+    /// z (roll, about the optical axis), degrees.
+    pub turn_deg: [f64; 3],
+}
+
+impl Default for BumpConfig {
+    fn default() -> Self {
+        Self {
+            after_move: 0,
+            camera: CameraSide::Left,
+            offset_mm: [0.0; 3],
+            turn_deg: [0.0; 3],
+        }
+    }
 }
 
 impl Default for SimConfig {
@@ -55,6 +93,7 @@ impl Default for SimConfig {
             visibility_margin_px: 15.0,
             max_setup_attempts: 200,
             collision_tolerance_mm: 0.2,
+            bump: BumpConfig::default(),
         }
     }
 }
@@ -311,14 +350,24 @@ impl SimRig {
         })
     }
 
+    /// The rig's config.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
     /// The cameras of this trial (for tests, benchmarks and recordings).
     pub fn cameras(&self) -> &[Camera; 2] {
         &self.cameras
     }
 
-    /// Move a camera without telling anyone (a bumped camera).
-    pub fn set_camera(&mut self, index: usize, camera: Camera) {
-        self.cameras[index] = camera;
+    /// Knock a camera out of place as `bump` says, without telling anyone.
+    pub fn bump_camera(&mut self, bump: &BumpConfig) {
+        let i = match bump.camera {
+            CameraSide::Left => 0,
+            CameraSide::Right => 1,
+        };
+        let [a, b, c] = bump.turn_deg.map(f64::to_radians);
+        self.cameras[i] = self.cameras[i].perturbed(nalgebra::Vector3::from(bump.offset_mm), nalgebra::Vector3::new(a, b, c));
     }
 
     /// The noise-free picture coordinates p = (x_L, x_R, y_L) of a world point.
