@@ -11,27 +11,21 @@ fn benches(c: &mut Criterion) {
             if r == c {
                 0.6
             } else {
-                0.1 * (r + 2 * c) as f64 / 10.0
+                0.01 * (r + 2 * c) as f64
             }
         });
         let dm = DVector::from_fn(dim, |i, _| 20.0 + 7.0 * i as f64);
         let dp = &j * &dm * 1.01;
-        let make: [(&str, Box<dyn Fn() -> Box<dyn JacobianEstimator>>); 4] = [
-            ("three-probe", Box::new(|| Box::new(ThreeProbe::new()))),
-            (
-                "broyden",
-                Box::new(|| Box::new(Broyden::new(Default::default()))),
-            ),
-            ("rls", Box::new(|| Box::new(Rls::new(Default::default())))),
-            (
-                "kalman",
-                Box::new(|| Box::new(Kalman::new(Default::default()))),
-            ),
+        let estimators: [Box<dyn JacobianEstimator>; 4] = [
+            Box::new(ThreeProbe::new()),
+            Box::new(Broyden::new(Default::default())),
+            Box::new(Rls::new(Default::default())),
+            Box::new(Kalman::new(Default::default())),
         ];
-        for (name, new) in &make {
-            let mut est = new();
+        for mut est in estimators {
             est.initialize(j.clone());
-            c.bench_function(&format!("update {name} {dim}x{dim}"), |b| {
+            let name = format!("update {} {dim}x{dim}", est.name());
+            c.bench_function(&name, |b| {
                 b.iter(|| black_box(est.observe(black_box(&dm), black_box(&dp))))
             });
         }

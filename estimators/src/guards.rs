@@ -45,7 +45,7 @@ impl Guards {
                 return Err((key.into(), format!("must be zero or positive, got {v}")));
             }
         }
-        if !(self.max_condition > 1.0) {
+        if self.max_condition.is_nan() || self.max_condition <= 1.0 {
             return Err((
                 "guards.max_condition".into(),
                 "must be greater than 1".into(),
@@ -61,7 +61,7 @@ impl Guards {
         dm: &DVector<f64>,
         dp: &DVector<f64>,
     ) -> Option<Update> {
-        if !(dm.norm() >= self.min_move_counts) || dp.iter().any(|v| !v.is_finite()) {
+        if dm.norm() < self.min_move_counts || dp.iter().chain(dm.iter()).any(|v| !v.is_finite()) {
             return Some(Update::SkippedSmallMove);
         }
         let predicted = jacobian * dm;
@@ -72,6 +72,7 @@ impl Guards {
 
     /// Whether `jacobian` is too ill-conditioned to trust.
     pub fn ill_conditioned(&self, jacobian: &DMatrix<f64>) -> bool {
-        !(condition_number(jacobian) <= self.max_condition)
+        let cond = condition_number(jacobian);
+        cond.is_nan() || cond > self.max_condition
     }
 }

@@ -95,7 +95,11 @@ fn track_a_slowly_drifting_jacobian_better_than_a_fixed_one() {
         let tracked = relative_error(est.jacobian().expect("initialised"), &truth);
         let stale = relative_error(fixed.jacobian().expect("initialised"), &truth);
         assert!(stale > 0.3, "the drift must matter ({stale})");
-        assert!(tracked < 0.1 && tracked < stale / 3.0, "{}: tracked error {tracked} vs stale {stale}", est.name());
+        assert!(
+            tracked < 0.1 && tracked < stale / 3.0,
+            "{}: tracked error {tracked} vs stale {stale}",
+            est.name()
+        );
     }
 }
 

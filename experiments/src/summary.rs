@@ -84,17 +84,119 @@ pub struct GroupSummary {
     pub jacobian_error_first: f64,
     /// Relative Jacobian error at the last image-guided move (median over trials).
     pub jacobian_error_last: f64,
+    /// This group against the first group on the same trials (absent for the first group).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paired: Option<Paired>,
+}
+
+/// Distribution of per-trial differences (this group minus the baseline).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Difference {
+    /// Mean difference.
+    pub mean: f64,
+    /// Median difference.
+    pub median: f64,
+    /// 5th percentile.
+    pub p05: f64,
+    /// 95th percentile.
+    pub p95: f64,
+}
+
+impl Difference {
+    fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let mut v: Vec<f64> = values.into_iter().filter(|x| !x.is_nan()).collect();
+        v.sort_by(f64::total_cmp);
+        let mean = if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        Self {
+            mean,
+            median: quantile(&v, 0.5),
+            p05: quantile(&v, 0.05),
+            p95: quantile(&v, 0.95),
+        }
+    }
+}
+
+/// Paired comparison of a group with the baseline (the first group), trial by trial.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Paired {
+    /// The baseline group's name.
+    pub baseline: String,
+    /// Trials both groups ran.
+    pub trials: usize,
+    /// Trials both groups succeeded in.
+    pub both_succeeded: usize,
+    /// Trials only this group succeeded in.
+    pub only_this_succeeded: usize,
+    /// Trials only the baseline succeeded in.
+    pub only_baseline_succeeded: usize,
+    /// Moves, this minus baseline, over trials both succeeded in.
+    pub moves: Difference,
+    /// Final error (mm), this minus baseline, over trials both succeeded in.
+    pub final_error_mm: Difference,
+    /// Relative J error at the last move, this minus baseline, over all trials.
+    pub jacobian_error_last: Difference,
+}
+
+fn paired(baseline_name: &str, baseline: &[&TrialRecord], this: &[&TrialRecord]) -> Paired {
+    let pairs: Vec<(&TrialRecord, &TrialRecord)> = this
+        .iter()
+        .filter_map(|t| {
+            baseline
+                .iter()
+                .find(|b| b.trial == t.trial)
+                .map(|b| (*b, *t))
+        })
+        .collect();
+    let both: Vec<&(&TrialRecord, &TrialRecord)> = pairs
+        .iter()
+        .filter(|(b, t)| b.success && t.success)
+        .collect();
+    let last = |r: &TrialRecord| r.jacobian_error.last().copied().unwrap_or(f64::NAN);
+    Paired {
+        baseline: baseline_name.to_string(),
+        trials: pairs.len(),
+        both_succeeded: both.len(),
+        only_this_succeeded: pairs
+            .iter()
+            .filter(|(b, t)| t.success && !b.success)
+            .count(),
+        only_baseline_succeeded: pairs
+            .iter()
+            .filter(|(b, t)| b.success && !t.success)
+            .count(),
+        moves: Difference::of(both.iter().map(|(b, t)| t.moves as f64 - b.moves as f64)),
+        final_error_mm: Difference::of(
+            both.iter()
+                .map(|(b, t)| t.final_error_mm - b.final_error_mm),
+        ),
+        jacobian_error_last: Difference::of(pairs.iter().map(|(b, t)| last(t) - last(b))),
+    }
 }
 
 /// Summarise records (any order) for a config.
 pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary {
+    let of_group = |name: &str| {
+        let mut rs: Vec<&TrialRecord> = records.iter().filter(|r| r.group == name).collect();
+        rs.sort_by_key(|r| r.trial);
+        rs
+    };
+    let baseline_name = config
+        .groups
+        .first()
+        .map(|g| g.display_name())
+        .unwrap_or_default();
+    let baseline = of_group(&baseline_name);
     let groups = config
         .groups
         .iter()
-        .map(|g| {
+        .enumerate()
+        .map(|(i, g)| {
             let name = g.display_name();
-            let mut rs: Vec<&TrialRecord> = records.iter().filter(|r| r.group == name).collect();
-            rs.sort_by_key(|r| r.trial);
+            let rs = of_group(&name);
             let succeeded = rs.iter().filter(|r| r.success).count();
             let mut outcomes = BTreeMap::new();
             for r in &rs {
@@ -127,6 +229,7 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                     rs.iter().filter_map(|r| r.jacobian_error.last().copied()),
                 )
                 .median,
+                paired: (i > 0).then(|| paired(&baseline_name, &baseline, &rs)),
                 name,
             }
         })
@@ -173,6 +276,17 @@ pub fn table(summary: &Summary) -> String {
         ));
         let ends: Vec<String> = g.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         out.push_str(&format!("{:<28} outcomes: {}\n", "", ends.join(", ")));
+        if let Some(p) = &g.paired {
+            out.push_str(&format!(
+                "{:<28} vs {}: moves {:+.1} (median), final error {:+.2} mm (median), only this / only baseline succeeded {} / {}\n",
+                "",
+                p.baseline,
+                p.moves.median,
+                p.final_error_mm.median,
+                p.only_this_succeeded,
+                p.only_baseline_succeeded
+            ));
+        }
     }
     out
 }

@@ -147,6 +147,7 @@ fn run_loop(
         let observation = StereoObservation {
             left: extractors[0].extract(&frame.left),
             right: extractors[1].extract(&frame.right),
+            image_width: frame.left.width(),
             image_height: frame.left.height(),
         };
         let positions = rig.positions();

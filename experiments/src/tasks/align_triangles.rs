@@ -7,7 +7,7 @@
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
-use uvs_controllers::{ServoInput, ServoLaw, StepBounds};
+use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds};
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::stereo_point;
 use uvs_vision::{HAND_TIP, Observation, TARGET_TIP, VisionError};
@@ -27,6 +27,9 @@ pub struct AlignTrianglesParams {
     pub divergence_factor: f64,
     /// Stalled after this many moves in a row that round to zero counts.
     pub max_stalled_moves: usize,
+    /// Laws that can keep the hand's features inside the images keep them this
+    /// far from the border, pixels.
+    pub image_margin_px: f64,
     /// Probe again (at most this many times a trial) when the estimator reports
     /// its J has become ill-conditioned.
     pub max_reprobes: usize,
@@ -41,6 +44,7 @@ impl Default for AlignTrianglesParams {
             divergence_factor: 3.0,
             max_stalled_moves: 3,
             max_reprobes: 2,
+            image_margin_px: 20.0,
         }
     }
 }
@@ -69,7 +73,7 @@ impl AlignTrianglesParams {
         if self.max_moves == 0 {
             return Err(("max_moves".into(), "must be at least 1".into()));
         }
-        if !(self.divergence_factor > 1.0) {
+        if self.divergence_factor.is_nan() || self.divergence_factor <= 1.0 {
             return Err(("divergence_factor".into(), "must be greater than 1".into()));
         }
         Ok(())
@@ -149,6 +153,19 @@ impl AlignTriangles {
         Decision::Finish {
             outcome,
             detail: detail.into(),
+        }
+    }
+
+    /// The image, less `image_margin_px`, in p = (x_L, x_R, y_L).
+    fn feature_limits(&self, observation: &StereoObservation) -> FeatureLimits {
+        let margin = self.params.image_margin_px;
+        let (w, h) = (
+            f64::from(observation.image_width),
+            f64::from(observation.image_height),
+        );
+        FeatureLimits {
+            lower: DVector::from_element(3, margin),
+            upper: DVector::from_vec(vec![w - margin, w - margin, h - margin]),
         }
     }
 
@@ -238,10 +255,14 @@ impl Task for AlignTriangles {
             return Self::finish(Outcome::ProbeFailed, "no Jacobian after probing");
         };
         let bounds = Self::bounds(rig);
+        let features = DVector::from_column_slice(m.hand.as_slice());
+        let limits = self.feature_limits(observation);
         let step = match self.law.step(&ServoInput {
             error: &error,
+            features: &features,
             jacobian,
             bounds: &bounds,
+            limits: Some(&limits),
         }) {
             Ok(step) => step,
             Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),

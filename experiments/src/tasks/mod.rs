@@ -18,6 +18,8 @@ pub struct StereoObservation {
     pub left: Result<Observation, VisionError>,
     /// The right image's features, or why there are none.
     pub right: Result<Observation, VisionError>,
+    /// Image width in pixels.
+    pub image_width: u32,
     /// Image height in pixels (for y-up picture coordinates).
     pub image_height: u32,
 }

@@ -367,7 +367,10 @@ impl SimRig {
             CameraSide::Right => 1,
         };
         let [a, b, c] = bump.turn_deg.map(f64::to_radians);
-        self.cameras[i] = self.cameras[i].perturbed(nalgebra::Vector3::from(bump.offset_mm), nalgebra::Vector3::new(a, b, c));
+        self.cameras[i] = self.cameras[i].perturbed(
+            nalgebra::Vector3::from(bump.offset_mm),
+            nalgebra::Vector3::new(a, b, c),
+        );
     }
 
     /// The noise-free picture coordinates p = (x_L, x_R, y_L) of a world point.
