@@ -113,8 +113,10 @@ mod tests {
         let dm = law
             .step(&ServoInput {
                 error: &e,
+                features: &e,
                 jacobian: &j,
                 bounds: &wide(),
+                limits: None,
             })
             .expect("invertible");
         let moved = &j * dm;
@@ -134,8 +136,10 @@ mod tests {
         let dm = law
             .step(&ServoInput {
                 error: &e,
+                features: &e,
                 jacobian: &wrong,
                 bounds: &wide(),
+                limits: None,
             })
             .expect("invertible");
         assert!((&j * dm)[2] > 0.0);
@@ -147,8 +151,10 @@ mod tests {
         let e = DVector::from_vec(vec![1.0, 1.0, 1.0]);
         let r = Decoupled::default().step(&ServoInput {
             error: &e,
+            features: &e,
             jacobian: &j,
             bounds: &wide(),
+            limits: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }

@@ -4,12 +4,20 @@
 //! A law sees only the error, its estimate of J and the bounds a step must keep
 //! to. This crate depends on no rig: a law cannot see ground truth.
 //!
+//! Laws here: [`Decoupled`] (the paper's align-then-descend-half, `"decoupled"`),
+//! [`DampedLeastSquares`] (`"dls"`) and [`QpLaw`] (the largest safe step under
+//! step, image and collision constraints, `"qp"`).
+//!
 //! Adding a law: implement [`ServoLaw`] in one file (or one crate) and register
 //! its config in the experiments crate's registry.
 
 mod decoupled;
+mod dls;
+mod qp;
 
 pub use decoupled::{Decoupled, DecoupledParams};
+pub use dls::{DampedLeastSquares, DlsParams};
+pub use qp::{QpFallback, QpLaw, QpParams, QpStatus};
 
 use nalgebra::{DMatrix, DVector};
 
@@ -45,15 +53,28 @@ impl StepBounds {
     }
 }
 
+/// The range each image feature must stay in (the image, less a margin), pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureLimits {
+    /// Smallest allowed value of each feature.
+    pub lower: DVector<f64>,
+    /// Largest allowed value of each feature.
+    pub upper: DVector<f64>,
+}
+
 /// Everything a law may use for one step.
 #[derive(Debug, Clone, Copy)]
 pub struct ServoInput<'a> {
     /// Image error e = p_target - p_hand, pixels (n features).
     pub error: &'a DVector<f64>,
+    /// The hand's current features p_hand, pixels (n features); p_target = p_hand + e.
+    pub features: &'a DVector<f64>,
     /// Estimated Jacobian dp/dm, pixels per count (n x k).
     pub jacobian: &'a DMatrix<f64>,
     /// Bounds on the step (k motors).
     pub bounds: &'a StepBounds,
+    /// Where the hand's features must stay (inside the images), if known.
+    pub limits: Option<&'a FeatureLimits>,
 }
 
 /// Why a law could not give a step.
@@ -74,6 +95,18 @@ pub enum LawError {
     /// J cannot be inverted for this step.
     #[error("the Jacobian estimate is singular; no step can be computed")]
     SingularJacobian,
+    /// The law's parameters do not fit this input (as its `validate` reports).
+    #[error("parameter `{key}`: {message}")]
+    InvalidParams {
+        /// The offending key.
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The input cannot be used (features or limits of the wrong size,
+    /// non-finite values, bounds that exclude every step).
+    #[error("unusable input: {0}")]
+    InvalidInput(String),
 }
 
 /// A servo law.

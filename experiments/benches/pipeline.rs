@@ -10,6 +10,7 @@ use uvs_vision::{FeatureExtractor, TriangleTipExtractor};
 
 fn benches(c: &mut Criterion) {
     let config = config::load(DEFAULT_CONFIG, "default", &[]).expect("built-in config");
+    let registry = uvs_experiments::registry::Registry::builtin();
     let mut rig = trial::sim_rig(&config, 0).expect("scene sets up");
     let frame = rig.capture().expect("sim capture");
 
@@ -29,7 +30,7 @@ fn benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("trial");
     group.sample_size(20);
     group.bench_function("paper-triangles trial", |b| {
-        b.iter(|| black_box(trial::run(&config, &config.groups[0], 0)))
+        b.iter(|| black_box(trial::run(&registry, &config, &config.groups[0], 0)))
     });
     group.finish();
 }

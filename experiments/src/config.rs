@@ -6,9 +6,8 @@
 //! name the key and the line), overridden by `--set key=value`, then validated
 //! (impossible values name the key, and its line when the file has it).
 
+use crate::registry::{Context, Registry};
 use serde::{Deserialize, Serialize};
-use uvs_controllers::DecoupledParams;
-use uvs_estimators::{BroydenParams, KalmanParams, RlsParams};
 use uvs_rigs::SimConfig;
 use uvs_vision::TriangleTipParams;
 
@@ -117,9 +116,9 @@ pub struct GroupConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
     /// The Jacobian estimator.
-    pub estimator: EstimatorConfig,
+    pub estimator: Component,
     /// The servo law.
-    pub law: LawConfig,
+    pub law: Component,
 }
 
 impl GroupConfig {
@@ -127,66 +126,19 @@ impl GroupConfig {
     pub fn display_name(&self) -> String {
         self.name
             .clone()
-            .unwrap_or_else(|| format!("{}+{}", self.estimator.kind(), self.law.kind()))
+            .unwrap_or_else(|| format!("{}+{}", self.estimator.kind, self.law.kind))
     }
 }
 
-/// Parameters of the fixed three-probe estimator (it has none).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ThreeProbeParams {}
-
-/// The Jacobian estimator, chosen by `kind`.
+/// A pluggable component (an estimator or a law): its registry `kind` and its
+/// parameters, checked against the kind's parameter type at load.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-pub enum EstimatorConfig {
-    /// The paper's eq. (6): J from the probe moves, then fixed.
-    ThreeProbe(ThreeProbeParams),
-    /// Broyden's rank-one secant update.
-    Broyden(BroydenParams),
-    /// Recursive least squares with exponential forgetting.
-    Rls(RlsParams),
-    /// A Kalman filter on the entries of J.
-    Kalman(KalmanParams),
-}
-
-impl EstimatorConfig {
-    /// The registry name.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Self::ThreeProbe(_) => "three-probe",
-            Self::Broyden(_) => "broyden",
-            Self::Rls(_) => "rls",
-            Self::Kalman(_) => "kalman",
-        }
-    }
-
-    /// Check the estimator's parameters; the key is relative to the estimator table.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        match self {
-            Self::ThreeProbe(_) => Ok(()),
-            Self::Broyden(p) => p.validate(),
-            Self::Rls(p) => p.validate(),
-            Self::Kalman(p) => p.validate(),
-        }
-    }
-}
-
-/// The servo law, chosen by `kind`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-pub enum LawConfig {
-    /// The paper's align-then-descend-half strategy.
-    Decoupled(DecoupledParams),
-}
-
-impl LawConfig {
-    /// The registry name.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Self::Decoupled(_) => "decoupled",
-        }
-    }
+pub struct Component {
+    /// The registry name, e.g. `"broyden"` or `"qp"`.
+    pub kind: String,
+    /// The kind's parameters; missing ones take the kind's defaults.
+    #[serde(flatten)]
+    pub params: toml::Table,
 }
 
 /// A config that could not be used, with where it went wrong.
@@ -230,8 +182,20 @@ pub enum ConfigError {
     },
 }
 
-/// Load a config from TOML text, apply `--set` overrides, validate.
+/// Load a config from TOML text, apply `--set` overrides, validate against the
+/// built-in registry.
 pub fn load(text: &str, file: &str, overrides: &[String]) -> Result<ExperimentConfig, ConfigError> {
+    load_with(&Registry::builtin(), text, file, overrides)
+}
+
+/// Load a config, resolving its estimators and laws in `registry` (every
+/// component's parameters come back with their defaults filled in).
+pub fn load_with(
+    registry: &Registry,
+    text: &str,
+    file: &str,
+    overrides: &[String],
+) -> Result<ExperimentConfig, ConfigError> {
     let parse_err = |e: toml::de::Error| ConfigError::Parse {
         file: file.to_string(),
         message: e.to_string().trim_end().to_string(),
@@ -251,7 +215,7 @@ pub fn load(text: &str, file: &str, overrides: &[String]) -> Result<ExperimentCo
             })?;
     }
     config
-        .validate()
+        .validate(registry)
         .map_err(|(key, message)| ConfigError::Invalid {
             file: file.to_string(),
             line: key_line(text, &key),
@@ -261,8 +225,17 @@ pub fn load(text: &str, file: &str, overrides: &[String]) -> Result<ExperimentCo
     Ok(config)
 }
 
-/// Read and load a config file.
+/// Read and load a config file against the built-in registry.
 pub fn load_file(
+    path: &std::path::Path,
+    overrides: &[String],
+) -> Result<ExperimentConfig, ConfigError> {
+    load_file_with(&Registry::builtin(), path, overrides)
+}
+
+/// Read and load a config file against `registry`.
+pub fn load_file_with(
+    registry: &Registry,
     path: &std::path::Path,
     overrides: &[String],
 ) -> Result<ExperimentConfig, ConfigError> {
@@ -271,7 +244,7 @@ pub fn load_file(
         file: file.clone(),
         reason: e.to_string(),
     })?;
-    load(&text, &file, overrides)
+    load_with(registry, &text, &file, overrides)
 }
 
 /// Set `key.path=value` in a TOML table. The value is TOML (`0.5`, `"x"`,
@@ -367,8 +340,20 @@ pub fn key_line(text: &str, key: &str) -> Option<usize> {
 }
 
 impl ExperimentConfig {
-    /// Check every value before any trial runs; the error names the dotted key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// What components of this experiment may need to know.
+    pub fn context(&self) -> Context {
+        let motors = match &self.rig {
+            RigConfig::Sim(sim) => sim.motors.len(),
+        };
+        Context {
+            features: 3,
+            motors,
+        }
+    }
+
+    /// Check every value before any trial runs, and fill in every component's
+    /// defaults; the error names the dotted key.
+    pub fn validate(&mut self, registry: &Registry) -> Result<(), (String, String)> {
         if self.trials == 0 {
             return Err(("trials".into(), "must be at least 1".into()));
         }
@@ -384,24 +369,29 @@ impl ExperimentConfig {
                 "must be a positive number".into(),
             ));
         }
-        let motors = match &self.rig {
-            RigConfig::Sim(sim) => {
-                sim.validate()?;
-                sim.motors.len()
-            }
-        };
+        match &self.rig {
+            RigConfig::Sim(sim) => sim.validate()?,
+        }
         match &self.vision {
             VisionConfig::TriangleTips(p) => p
                 .validate()
                 .map_err(|e| ("vision".to_string(), e.to_string()))?,
         }
+        let context = self.context();
         match &self.task {
             TaskConfig::AlignTriangles(p) => p
-                .validate(motors)
+                .validate(context.motors)
                 .map_err(|(k, m)| (format!("task.{k}"), m))?,
         }
         let mut names = std::collections::BTreeSet::new();
-        for (i, group) in self.groups.iter().enumerate() {
+        let key = |i: usize, part: &str, k: String| {
+            if k.is_empty() {
+                format!("groups.{i}.{part}")
+            } else {
+                format!("groups.{i}.{part}.{k}")
+            }
+        };
+        for (i, group) in self.groups.iter_mut().enumerate() {
             if !names.insert(group.display_name()) {
                 return Err((
                     format!("groups.{i}"),
@@ -411,15 +401,14 @@ impl ExperimentConfig {
                     ),
                 ));
             }
-            group
-                .estimator
-                .validate()
-                .map_err(|(k, m)| (format!("groups.{i}.estimator.{k}"), m))?;
-            match &group.law {
-                LawConfig::Decoupled(p) => p
-                    .validate(3)
-                    .map_err(|(k, m)| (format!("groups.{i}.law.{k}"), m))?,
-            }
+            let (_, params) = registry
+                .estimator(&group.estimator, context)
+                .map_err(|(k, m)| (key(i, "estimator", k), m))?;
+            group.estimator.params = params;
+            let (_, params) = registry
+                .law(&group.law, context)
+                .map_err(|(k, m)| (key(i, "law", k), m))?;
+            group.law.params = params;
         }
         Ok(())
     }
@@ -479,8 +468,10 @@ mod tests {
         assert_eq!(c.trials, 7);
         let RigConfig::Sim(sim) = &c.rig;
         assert_eq!(sim.render.noise_sigma, 3.5);
-        let LawConfig::Decoupled(p) = &c.groups[0].law;
-        assert_eq!(p.descend_fraction, 0.25);
+        assert_eq!(
+            c.groups[0].law.params["descend_fraction"].as_float(),
+            Some(0.25)
+        );
         let e = load(DEFAULT_CONFIG, "d", &["rig.render.nois=1".into()]).expect_err("unknown key");
         assert!(e.to_string().contains("nois"), "{e}");
         let e = load(DEFAULT_CONFIG, "d", &["trials".into()]).expect_err("no value");

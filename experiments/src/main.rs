@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use uvs_experiments::config::{self, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME, ExperimentConfig};
+use uvs_experiments::registry::Registry;
 use uvs_experiments::{output, summary, sweep};
 
 /// uvs: uncalibrated stereo visual servoing experiments.
@@ -52,14 +53,15 @@ enum ConfigCommand {
     },
 }
 
-fn load(path: Option<&PathBuf>, set: &[String]) -> Result<ExperimentConfig> {
+fn load(registry: &Registry, path: Option<&PathBuf>, set: &[String]) -> Result<ExperimentConfig> {
     Ok(match path {
-        Some(p) => config::load_file(p, set)?,
-        None => config::load(DEFAULT_CONFIG, DEFAULT_CONFIG_NAME, set)?,
+        Some(p) => config::load_file_with(registry, p, set)?,
+        None => config::load_with(registry, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME, set)?,
     })
 }
 
 fn main() -> Result<()> {
+    let registry = Registry::builtin();
     match Cli::parse().command {
         Command::Run {
             config,
@@ -68,12 +70,12 @@ fn main() -> Result<()> {
             threads,
             quiet,
         } => {
-            let config = load(config.as_ref(), &set)?;
+            let config = load(&registry, config.as_ref(), &set)?;
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .context("starting the worker threads")?;
-            let records = pool.install(|| sweep::run(&config, !quiet));
+            let records = pool.install(|| sweep::run(&registry, &config, !quiet));
             let summary = summary::summarize(&config, &records);
             print!("{}", summary::table(&summary));
             let dir = out.unwrap_or_else(|| {
@@ -86,7 +88,7 @@ fn main() -> Result<()> {
         Command::Config {
             command: ConfigCommand::Show { config, set },
         } => {
-            let config = load(config.as_ref(), &set)?;
+            let config = load(&registry, config.as_ref(), &set)?;
             print!(
                 "{}",
                 toml::to_string_pretty(&config).context("printing the config")?

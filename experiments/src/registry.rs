@@ -1,28 +1,185 @@
-//! Config -> components. The one place that maps a `kind` to an implementation:
-//! adding an estimator or a law adds one match arm here and one config variant.
+//! Config -> components. Estimators and laws are plugins: each registers a
+//! `kind`, a serde parameter type (its defaults and its validation) and a
+//! constructor. The built-in ones are registered by [`Registry::builtin`]; a
+//! crate adds its own with one line:
+//!
+//! ```ignore
+//! registry.add_law("trust-region", |p: TrustRegionParams, _| Ok(Box::new(TrustRegion::new(p))));
+//! ```
 
-use crate::config::{
-    EstimatorConfig, ExperimentConfig, GroupConfig, LawConfig, TaskConfig, VisionConfig,
-};
+use crate::config::{Component, ExperimentConfig, GroupConfig, TaskConfig, VisionConfig};
 use crate::tasks::{AlignTriangles, Task};
-use uvs_controllers::{Decoupled, ServoLaw};
-use uvs_estimators::{Broyden, JacobianEstimator, Kalman, Rls, ThreeProbe};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::collections::BTreeMap;
+use uvs_controllers::{
+    DampedLeastSquares, Decoupled, DecoupledParams, DlsParams, QpLaw, QpParams, ServoLaw,
+};
+use uvs_estimators::{
+    Broyden, BroydenParams, JacobianEstimator, Kalman, KalmanParams, Rls, RlsParams, ThreeProbe,
+};
 use uvs_vision::{FeatureExtractor, TriangleTipExtractor};
 
-/// Build the estimator a group names.
-pub fn estimator(config: &EstimatorConfig) -> Box<dyn JacobianEstimator> {
-    match config {
-        EstimatorConfig::ThreeProbe(_) => Box::new(ThreeProbe::new()),
-        EstimatorConfig::Broyden(p) => Box::new(Broyden::new(p.clone())),
-        EstimatorConfig::Rls(p) => Box::new(Rls::new(p.clone())),
-        EstimatorConfig::Kalman(p) => Box::new(Kalman::new(p.clone())),
+/// What a component may need to know to check its parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Context {
+    /// Image features the task servoes (3 for p = (x_L, x_R, y_L)).
+    pub features: usize,
+    /// Motors the rig commands.
+    pub motors: usize,
+}
+
+/// Why a component's parameters were refused: the key (relative to the
+/// component's table; empty for the table itself) and the reason.
+pub type ParamError = (String, String);
+
+type Build<T> =
+    Box<dyn Fn(&toml::Table, Context) -> Result<(Box<T>, toml::Table), ParamError> + Send + Sync>;
+
+/// The parameters of empty-parameter components (e.g. the three-probe estimator).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoParams {}
+
+/// Known estimators and laws, by kind.
+pub struct Registry {
+    estimators: BTreeMap<String, Build<dyn JacobianEstimator>>,
+    laws: BTreeMap<String, Build<dyn ServoLaw>>,
+}
+
+fn factory<P, T: ?Sized + 'static>(
+    build: impl Fn(P, Context) -> Result<Box<T>, ParamError> + Send + Sync + 'static,
+) -> Build<T>
+where
+    P: Serialize + DeserializeOwned + 'static,
+{
+    Box::new(move |table: &toml::Table, context: Context| {
+        let params: P = toml::Value::Table(table.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| (String::new(), e.message().to_string()))?;
+        let resolved = match toml::Value::try_from(&params) {
+            Ok(toml::Value::Table(t)) => t,
+            _ => toml::Table::new(),
+        };
+        Ok((build(params, context)?, resolved))
+    })
+}
+
+impl Registry {
+    /// An empty registry.
+    pub fn empty() -> Self {
+        Self {
+            estimators: BTreeMap::new(),
+            laws: BTreeMap::new(),
+        }
+    }
+
+    /// Every estimator and law that ships with uvs.
+    pub fn builtin() -> Self {
+        let mut r = Self::empty();
+        r.add_estimator("three-probe", |_: NoParams, _| {
+            Ok(Box::new(ThreeProbe::new()))
+        });
+        r.add_estimator("broyden", |p: BroydenParams, _| {
+            p.validate()?;
+            Ok(Box::new(Broyden::new(p)))
+        });
+        r.add_estimator("rls", |p: RlsParams, _| {
+            p.validate()?;
+            Ok(Box::new(Rls::new(p)))
+        });
+        r.add_estimator("kalman", |p: KalmanParams, _| {
+            p.validate()?;
+            Ok(Box::new(Kalman::new(p)))
+        });
+        r.add_law("decoupled", |p: DecoupledParams, c| {
+            p.validate(c.features)?;
+            Ok(Box::new(Decoupled::new(p)))
+        });
+        r.add_law("dls", |p: DlsParams, c| {
+            p.validate(c.features)?;
+            Ok(Box::new(DampedLeastSquares::new(p)))
+        });
+        r.add_law("qp", |p: QpParams, c| {
+            p.validate(c.features)?;
+            Ok(Box::new(QpLaw::new(p)))
+        });
+        r
+    }
+
+    /// Register an estimator: its kind, parameter type and constructor (which
+    /// validates the parameters).
+    pub fn add_estimator<P>(
+        &mut self,
+        kind: &str,
+        build: impl Fn(P, Context) -> Result<Box<dyn JacobianEstimator>, ParamError>
+        + Send
+        + Sync
+        + 'static,
+    ) where
+        P: Serialize + DeserializeOwned + 'static,
+    {
+        self.estimators.insert(kind.to_string(), factory(build));
+    }
+
+    /// Register a servo law: its kind, parameter type and constructor (which
+    /// validates the parameters).
+    pub fn add_law<P>(
+        &mut self,
+        kind: &str,
+        build: impl Fn(P, Context) -> Result<Box<dyn ServoLaw>, ParamError> + Send + Sync + 'static,
+    ) where
+        P: Serialize + DeserializeOwned + 'static,
+    {
+        self.laws.insert(kind.to_string(), factory(build));
+    }
+
+    /// The registered estimator kinds.
+    pub fn estimator_kinds(&self) -> Vec<&str> {
+        self.estimators.keys().map(String::as_str).collect()
+    }
+
+    /// The registered law kinds.
+    pub fn law_kinds(&self) -> Vec<&str> {
+        self.laws.keys().map(String::as_str).collect()
+    }
+
+    fn lookup<'a, T: ?Sized>(
+        table: &'a BTreeMap<String, Build<T>>,
+        what: &str,
+        kind: &str,
+    ) -> Result<&'a Build<T>, ParamError> {
+        table.get(kind).ok_or_else(|| {
+            let known: Vec<&str> = table.keys().map(String::as_str).collect();
+            (
+                "kind".to_string(),
+                format!("unknown {what} {kind:?}; known: {known:?}"),
+            )
+        })
+    }
+
+    /// Build an estimator; also returns its parameters with every default filled in.
+    pub fn estimator(
+        &self,
+        c: &Component,
+        context: Context,
+    ) -> Result<(Box<dyn JacobianEstimator>, toml::Table), ParamError> {
+        Self::lookup(&self.estimators, "estimator", &c.kind)?(&c.params, context)
+    }
+
+    /// Build a law; also returns its parameters with every default filled in.
+    pub fn law(
+        &self,
+        c: &Component,
+        context: Context,
+    ) -> Result<(Box<dyn ServoLaw>, toml::Table), ParamError> {
+        Self::lookup(&self.laws, "law", &c.kind)?(&c.params, context)
     }
 }
 
-/// Build the law a group names.
-pub fn law(config: &LawConfig) -> Box<dyn ServoLaw> {
-    match config {
-        LawConfig::Decoupled(p) => Box::new(Decoupled::new(p.clone())),
+impl Default for Registry {
+    fn default() -> Self {
+        Self::builtin()
     }
 }
 
@@ -33,13 +190,17 @@ pub fn extractor(config: &VisionConfig) -> Box<dyn FeatureExtractor> {
     }
 }
 
-/// Build the task for one group, with its estimator and law.
-pub fn task(config: &ExperimentConfig, group: &GroupConfig) -> Box<dyn Task> {
-    match &config.task {
-        TaskConfig::AlignTriangles(p) => Box::new(AlignTriangles::new(
-            p.clone(),
-            estimator(&group.estimator),
-            law(&group.law),
-        )),
-    }
+/// Build the task for one group, with its estimator and law. The config was
+/// validated at load, so building cannot fail here.
+pub fn task(
+    registry: &Registry,
+    config: &ExperimentConfig,
+    group: &GroupConfig,
+) -> Result<Box<dyn Task>, ParamError> {
+    let context = config.context();
+    let (estimator, _) = registry.estimator(&group.estimator, context)?;
+    let (law, _) = registry.law(&group.law, context)?;
+    Ok(match &config.task {
+        TaskConfig::AlignTriangles(p) => Box::new(AlignTriangles::new(p.clone(), estimator, law)),
+    })
 }

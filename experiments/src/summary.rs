@@ -80,6 +80,8 @@ pub struct GroupSummary {
     pub outcomes: BTreeMap<String, usize>,
     /// Trials that ended in a collision.
     pub collisions: usize,
+    /// Law steps beyond a motor's limits, summed over trials (clamped before sending).
+    pub limit_violations: usize,
     /// Relative Jacobian error at the first image-guided move (median over trials).
     pub jacobian_error_first: f64,
     /// Relative Jacobian error at the last image-guided move (median over trials).
@@ -207,8 +209,8 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 *outcomes.entry(key).or_insert(0) += 1;
             }
             GroupSummary {
-                estimator: g.estimator.kind().to_string(),
-                law: g.law.kind().to_string(),
+                estimator: g.estimator.kind.clone(),
+                law: g.law.kind.clone(),
                 trials: rs.len(),
                 succeeded,
                 success_rate: if rs.is_empty() {
@@ -220,6 +222,7 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 moves: Spread::of(rs.iter().map(|r| r.moves as f64)),
                 probe_moves: Spread::of(rs.iter().map(|r| r.probe_moves as f64)).median,
                 collisions: rs.iter().filter(|r| r.outcome == Outcome::Collided).count(),
+                limit_violations: rs.iter().map(|r| r.limit_violations).sum(),
                 outcomes,
                 jacobian_error_first: Spread::of(
                     rs.iter().filter_map(|r| r.jacobian_error.first().copied()),

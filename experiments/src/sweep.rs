@@ -3,12 +3,13 @@
 //! (seed, trial index) alone, and records are sorted before summarising.
 
 use crate::config::ExperimentConfig;
+use crate::registry::Registry;
 use crate::trial::{self, TrialRecord};
 use indicatif::{ParallelProgressIterator, ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 /// Run every (group, trial) pair; records come back sorted by group order, then trial.
-pub fn run(config: &ExperimentConfig, progress: bool) -> Vec<TrialRecord> {
+pub fn run(registry: &Registry, config: &ExperimentConfig, progress: bool) -> Vec<TrialRecord> {
     let jobs: Vec<(usize, usize)> = (0..config.groups.len())
         .flat_map(|g| (0..config.trials).map(move |t| (g, t)))
         .collect();
@@ -25,7 +26,7 @@ pub fn run(config: &ExperimentConfig, progress: bool) -> Vec<TrialRecord> {
     let mut records: Vec<(usize, TrialRecord)> = jobs
         .par_iter()
         .progress_with(bar.clone())
-        .map(|&(g, t)| (g, trial::run(config, &config.groups[g], t)))
+        .map(|&(g, t)| (g, trial::run(registry, config, &config.groups[g], t)))
         .collect();
     bar.finish_and_clear();
     records.sort_by_key(|(g, r)| (*g, r.trial));

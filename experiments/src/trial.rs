@@ -2,7 +2,7 @@
 //! task finishes, and record what happened against ground truth.
 
 use crate::config::{ExperimentConfig, GroupConfig, RigConfig};
-use crate::registry;
+use crate::registry::{self, Registry};
 use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
 use nalgebra::DMatrix;
 use rand::SeedableRng;
@@ -39,6 +39,30 @@ pub struct TrialRecord {
     pub jacobian_error: Vec<f64>,
     /// Camera placements redrawn at setup because something was out of view.
     pub setup_redraws: u32,
+    /// Steps the law proposed beyond a motor's range or per-move bound (each
+    /// was clamped before it was sent; the rig refuses any that is not).
+    pub limit_violations: usize,
+}
+
+impl TrialRecord {
+    /// A record of a trial that has not run (yet): set-up failed.
+    pub fn empty(group: &str, trial: usize, seed: u64) -> Self {
+        Self {
+            group: group.to_string(),
+            trial,
+            seed,
+            outcome: Outcome::SetupFailed,
+            success: false,
+            detail: String::new(),
+            final_error_mm: f64::NAN,
+            moves: 0,
+            probe_moves: 0,
+            error_mm: Vec::new(),
+            jacobian_error: Vec::new(),
+            setup_redraws: 0,
+            limit_violations: 0,
+        }
+    }
 }
 
 /// Trial `trial`'s seed: a SplitMix64 mix of the master seed and the index, so
@@ -69,14 +93,22 @@ pub fn sim_rig(
     )
 }
 
-/// Run one trial of one group.
-pub fn run(config: &ExperimentConfig, group: &GroupConfig, trial: usize) -> TrialRecord {
-    run_with(
-        config,
-        &group.display_name(),
-        trial,
-        registry::task(config, group),
-    )
+/// Run one trial of one group, its components built from `registry`.
+pub fn run(
+    registry: &Registry,
+    config: &ExperimentConfig,
+    group: &GroupConfig,
+    trial: usize,
+) -> TrialRecord {
+    match registry::task(registry, config, group) {
+        Ok(task) => run_with(config, &group.display_name(), trial, task),
+        Err((key, message)) => {
+            let seed = trial_seed(config.seed, trial);
+            let mut record = TrialRecord::empty(&group.display_name(), trial, seed);
+            record.detail = format!("cannot build the group's components: {key}: {message}");
+            record
+        }
+    }
 }
 
 /// Run one trial with a task built by the caller (e.g. one holding an estimator
@@ -87,21 +119,7 @@ pub fn run_with(
     trial: usize,
     mut task: Box<dyn Task>,
 ) -> TrialRecord {
-    let seed = trial_seed(config.seed, trial);
-    let mut record = TrialRecord {
-        group: group.to_string(),
-        trial,
-        seed,
-        outcome: Outcome::SetupFailed,
-        success: false,
-        detail: String::new(),
-        final_error_mm: f64::NAN,
-        moves: 0,
-        probe_moves: 0,
-        error_mm: Vec::new(),
-        jacobian_error: Vec::new(),
-        setup_redraws: 0,
-    };
+    let mut record = TrialRecord::empty(group, trial, trial_seed(config.seed, trial));
     let mut rig = match sim_rig(config, trial) {
         Ok(rig) => rig,
         Err(e) => {
@@ -115,6 +133,7 @@ pub fn run_with(
         registry::extractor(&config.vision),
     ];
     run_loop(&mut rig, task.as_mut(), &mut extractors, &mut record);
+    record.limit_violations = task.snapshot().limit_violations;
     record.final_error_mm = distance(&rig);
     record.success =
         record.outcome == Outcome::Converged && record.final_error_mm <= config.metrics.success_mm;

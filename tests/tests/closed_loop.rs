@@ -4,6 +4,7 @@ use nalgebra::{DMatrix, DVector};
 use uvs_controllers::Decoupled;
 use uvs_estimators::{JacobianEstimator, ThreeProbe, Update};
 use uvs_experiments::config::{self, DEFAULT_CONFIG, TaskConfig};
+use uvs_experiments::registry::Registry;
 use uvs_experiments::tasks::{AlignTriangles, Outcome};
 use uvs_experiments::{summary, sweep, trial};
 
@@ -14,7 +15,7 @@ fn small_config(trials: usize) -> config::ExperimentConfig {
 #[test]
 fn the_paper_experiment_converges_within_two_millimetres() {
     let config = small_config(24);
-    let records = sweep::run(&config, false);
+    let records = sweep::run(&Registry::builtin(), &config, false);
     let s = summary::summarize(&config, &records);
     let g = &s.groups[0];
     eprintln!("{}", summary::table(&s));
@@ -51,7 +52,7 @@ fn same_seed_same_summary_for_any_thread_count() {
             .num_threads(threads)
             .build()
             .expect("pool");
-        let records = pool.install(|| sweep::run(&config, false));
+        let records = pool.install(|| sweep::run(&Registry::builtin(), &config, false));
         serde_json::to_string(&summary::summarize(&config, &records)).expect("json")
     };
     let one = run(1);
@@ -64,7 +65,7 @@ fn same_seed_same_summary_for_any_thread_count() {
         &["trials=6".into(), "seed=2".into()],
     )
     .expect("config");
-    let records = sweep::run(&other, false);
+    let records = sweep::run(&Registry::builtin(), &other, false);
     assert_ne!(
         one,
         serde_json::to_string(&summary::summarize(&other, &records)).expect("json")

@@ -2,6 +2,7 @@
 
 use std::path::Path;
 use uvs_experiments::config;
+use uvs_experiments::registry::Registry;
 use uvs_experiments::{summary, sweep};
 
 fn run(file: &str, trials: usize) -> summary::Summary {
@@ -10,7 +11,7 @@ fn run(file: &str, trials: usize) -> summary::Summary {
         .join(file);
     let config =
         config::load_file(&path, &[format!("trials={trials}")]).expect("shipped config is valid");
-    let records = sweep::run(&config, false);
+    let records = sweep::run(&Registry::builtin(), &config, false);
     let s = summary::summarize(&config, &records);
     eprintln!("{}", summary::table(&s));
     s

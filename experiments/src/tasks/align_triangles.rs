@@ -102,6 +102,7 @@ pub struct AlignTriangles {
     stalled: usize,
     first_error: Option<f64>,
     error: Option<DVector<f64>>,
+    limit_violations: usize,
 }
 
 impl AlignTriangles {
@@ -123,6 +124,7 @@ impl AlignTriangles {
             stalled: 0,
             first_error: None,
             error: None,
+            limit_violations: 0,
         }
     }
 
@@ -176,9 +178,10 @@ impl AlignTriangles {
             .iter()
             .zip(rig.positions)
             .map(|(m, &p)| {
+                // Never past the range ends or the per-move bound; zero always allowed.
                 (
-                    f64::from((m.min - p).max(-m.max_step)),
-                    f64::from((m.max - p).min(m.max_step)),
+                    f64::from((m.min - p).max(-m.max_step).min(0)),
+                    f64::from((m.max - p).min(m.max_step).max(0)),
                 )
             })
             .unzip();
@@ -267,6 +270,9 @@ impl Task for AlignTriangles {
             Ok(step) => step,
             Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),
         };
+        if !bounds.contains(&step) {
+            self.limit_violations += 1;
+        }
         // Whole counts, never past the bounds.
         let delta: Vec<i32> = step
             .iter()
@@ -297,6 +303,7 @@ impl Task for AlignTriangles {
         TaskProbe {
             image_error_px: self.error.clone(),
             jacobian: self.estimator.jacobian().cloned(),
+            limit_violations: self.limit_violations,
         }
     }
 }

@@ -95,6 +95,8 @@ pub struct TaskProbe {
     pub image_error_px: Option<DVector<f64>>,
     /// The current Jacobian estimate, if any.
     pub jacobian: Option<DMatrix<f64>>,
+    /// Steps the law proposed outside the motor bounds (clamped before sending).
+    pub limit_violations: usize,
 }
 
 /// A task.

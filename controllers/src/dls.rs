@@ -1,0 +1,312 @@
+//! Damped least squares (Levenberg-Marquardt): the step that best removes a
+//! fraction of the error in the weighted least-squares sense, with a penalty on
+//! the step's length,
+//!
+//! dm = (J^T W J + lambda I)^-1 J^T W (gain e),
+//!
+//! then shrunk uniformly into the step bounds. Unlike the decoupled law it needs
+//! no square J and stays finite when J is near singular: the damping shortens
+//! the step along directions J barely sees, where an estimated J is least
+//! trustworthy.
+
+use crate::{LawError, ServoInput, ServoLaw, check_shapes};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the damped least-squares law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DlsParams {
+    /// Fraction of the error the step is asked to remove (1 = the full Gauss-Newton step);
+    /// below 1 it leaves a margin for the error of the estimated J.
+    pub gain: f64,
+    /// Damping lambda, px^2/count^2, added to the diagonal of J^T W J (whose entries are
+    /// ~0.1 for J ~ 0.3 px/count): 1e-3 barely changes well-seen directions.
+    pub damping: f64,
+    /// Per-feature weights W (all >= 0); empty means all 1.
+    pub weights: Vec<f64>,
+}
+
+impl Default for DlsParams {
+    fn default() -> Self {
+        Self {
+            gain: 0.8,
+            damping: 1e-3,
+            weights: Vec::new(),
+        }
+    }
+}
+
+impl DlsParams {
+    /// Check values the law cannot run with; the message names the key.
+    pub fn validate(&self, features: usize) -> Result<(), (String, String)> {
+        if !(self.gain > 0.0 && self.gain <= 1.0) {
+            return Err((
+                "gain".into(),
+                format!("must be in (0, 1], got {}", self.gain),
+            ));
+        }
+        if !(self.damping.is_finite() && self.damping >= 0.0) {
+            return Err((
+                "damping".into(),
+                format!("must be a finite number >= 0, got {}", self.damping),
+            ));
+        }
+        validate_weights(&self.weights, features)
+    }
+}
+
+/// Weights must be empty (all 1) or one finite non-negative value per feature.
+pub(crate) fn validate_weights(weights: &[f64], features: usize) -> Result<(), (String, String)> {
+    if !weights.is_empty() && weights.len() != features {
+        return Err((
+            "weights".into(),
+            format!(
+                "needs one weight per feature ({features}) or none, got {}",
+                weights.len()
+            ),
+        ));
+    }
+    if let Some(w) = weights.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
+        return Err((
+            "weights".into(),
+            format!("must be finite and >= 0, got {w}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The weight of feature `i` (empty weights: 1).
+pub(crate) fn weight(weights: &[f64], i: usize) -> f64 {
+    weights.get(i).copied().unwrap_or(1.0)
+}
+
+/// J^T W J + lambda I and J^T W r: the normal equations of
+/// min ||W^(1/2) (J dm - r)||^2 + lambda ||dm||^2.
+pub(crate) fn normal_equations(
+    jacobian: &DMatrix<f64>,
+    weights: &[f64],
+    damping: f64,
+    rhs: &DVector<f64>,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let mut wj = jacobian.clone();
+    for (i, mut row) in wj.row_iter_mut().enumerate() {
+        row *= weight(weights, i);
+    }
+    let mut m = jacobian.transpose() * &wj;
+    for i in 0..m.ncols() {
+        m[(i, i)] += damping;
+    }
+    (m, wj.transpose() * rhs)
+}
+
+/// The unbounded damped least-squares step for the wanted change `rhs`, or
+/// `None` if the normal matrix is singular (lambda = 0 and J rank deficient).
+pub(crate) fn dls_step(
+    jacobian: &DMatrix<f64>,
+    weights: &[f64],
+    damping: f64,
+    rhs: &DVector<f64>,
+) -> Option<DVector<f64>> {
+    let (m, b) = normal_equations(jacobian, weights, damping, rhs);
+    m.cholesky()
+        .map(|c| c.solve(&b))
+        .filter(|dm| dm.iter().all(|v| v.is_finite()))
+}
+
+/// The damped least-squares law.
+#[derive(Debug, Clone, Default)]
+pub struct DampedLeastSquares {
+    params: DlsParams,
+}
+
+impl DampedLeastSquares {
+    /// A damped least-squares law with the given parameters.
+    pub fn new(params: DlsParams) -> Self {
+        Self { params }
+    }
+}
+
+impl ServoLaw for DampedLeastSquares {
+    fn name(&self) -> &str {
+        "dls"
+    }
+
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+        check_shapes(input)?;
+        self.params
+            .validate(input.error.len())
+            .map_err(|(key, message)| LawError::InvalidParams { key, message })?;
+        let wanted = input.error * self.params.gain;
+        let dm = dls_step(
+            input.jacobian,
+            &self.params.weights,
+            self.params.damping,
+            &wanted,
+        )
+        .ok_or(LawError::SingularJacobian)?;
+        Ok(input.bounds.scale_into(&dm))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::StepBounds;
+
+    fn wide(k: usize) -> StepBounds {
+        StepBounds {
+            lower: DVector::from_element(k, -1e6),
+            upper: DVector::from_element(k, 1e6),
+        }
+    }
+
+    fn j3() -> DMatrix<f64> {
+        DMatrix::from_row_slice(
+            3,
+            3,
+            &[0.3, -0.1, 0.02, 0.12, 0.28, -0.01, 0.05, 0.07, -0.33],
+        )
+    }
+
+    fn step(law: &mut DampedLeastSquares, j: &DMatrix<f64>, e: &DVector<f64>) -> DVector<f64> {
+        law.step(&ServoInput {
+            error: e,
+            features: e,
+            jacobian: j,
+            bounds: &wide(j.ncols()),
+            limits: None,
+        })
+        .expect("a step")
+    }
+
+    #[test]
+    fn undamped_full_gain_is_the_gauss_newton_step() {
+        let j = j3();
+        let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
+        let mut law = DampedLeastSquares::new(DlsParams {
+            gain: 1.0,
+            damping: 0.0,
+            weights: vec![],
+        });
+        let dm = step(&mut law, &j, &e);
+        let newton = j.clone().lu().solve(&e).expect("invertible");
+        assert!(
+            (&dm - &newton).norm() < 1e-9 * newton.norm(),
+            "{dm} vs {newton}"
+        );
+        // Weights do not change the step when J is square and invertible.
+        let mut weighted = DampedLeastSquares::new(DlsParams {
+            gain: 1.0,
+            damping: 0.0,
+            weights: vec![1.0, 5.0, 0.2],
+        });
+        let dw = step(&mut weighted, &j, &e);
+        assert!((&dw - &newton).norm() < 1e-9 * newton.norm());
+    }
+
+    #[test]
+    fn damping_shrinks_the_step() {
+        let j = j3();
+        let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
+        let mut last = f64::INFINITY;
+        for damping in [0.0, 1e-3, 1e-2, 1e-1, 1.0] {
+            let mut law = DampedLeastSquares::new(DlsParams {
+                gain: 1.0,
+                damping,
+                weights: vec![],
+            });
+            let n = step(&mut law, &j, &e).norm();
+            assert!(n < last, "damping {damping}: |dm| = {n} not below {last}");
+            last = n;
+        }
+    }
+
+    #[test]
+    fn gain_scales_and_bounds_clip() {
+        let j = j3();
+        let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
+        let full = step(
+            &mut DampedLeastSquares::new(DlsParams {
+                gain: 1.0,
+                ..DlsParams::default()
+            }),
+            &j,
+            &e,
+        );
+        let mut law = DampedLeastSquares::default();
+        let dm = step(&mut law, &j, &e);
+        assert!((&dm - &full * 0.8).norm() < 1e-9 * full.norm());
+        let tight = StepBounds {
+            lower: DVector::from_element(3, -50.0),
+            upper: DVector::from_element(3, 50.0),
+        };
+        let clipped = law
+            .step(&ServoInput {
+                error: &e,
+                features: &e,
+                jacobian: &j,
+                bounds: &tight,
+                limits: None,
+            })
+            .expect("a step");
+        assert!(tight.contains(&clipped));
+        assert!((clipped.normalize() - dm.normalize()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_redundant_arm_gets_a_finite_step_and_singular_undamped_j_an_error() {
+        // 3 features, 4 motors: J^T J is singular, the damping keeps it solvable.
+        let j = DMatrix::from_row_slice(
+            3,
+            4,
+            &[
+                0.3, -0.1, 0.02, 0.1, 0.12, 0.28, -0.01, 0.0, 0.05, 0.07, -0.33, 0.2,
+            ],
+        );
+        let e = DVector::from_vec(vec![10.0, -5.0, -60.0]);
+        let dm = step(&mut DampedLeastSquares::default(), &j, &e);
+        // The damping leaves a residual of about lambda / sigma_min^2 (~1 %).
+        let wanted = &e * 0.8;
+        assert!((&j * &dm - &wanted).norm() < 0.01 * wanted.norm());
+        let mut undamped = DampedLeastSquares::new(DlsParams {
+            damping: 0.0,
+            ..DlsParams::default()
+        });
+        let r = undamped.step(&ServoInput {
+            error: &e,
+            features: &e,
+            jacobian: &DMatrix::zeros(3, 4),
+            bounds: &wide(4),
+            limits: None,
+        });
+        assert_eq!(r, Err(LawError::SingularJacobian));
+    }
+
+    #[test]
+    fn bad_params_are_reported_by_key() {
+        let p = DlsParams {
+            weights: vec![1.0, 1.0],
+            ..DlsParams::default()
+        };
+        assert_eq!(p.validate(3).map_err(|e| e.0), Err("weights".to_string()));
+        let p = DlsParams {
+            gain: 1.5,
+            ..DlsParams::default()
+        };
+        assert_eq!(p.validate(3).map_err(|e| e.0), Err("gain".to_string()));
+        let e = DVector::from_element(3, 1.0);
+        let r = DampedLeastSquares::new(DlsParams {
+            weights: vec![1.0],
+            ..DlsParams::default()
+        })
+        .step(&ServoInput {
+            error: &e,
+            features: &e,
+            jacobian: &j3(),
+            bounds: &wide(3),
+            limits: None,
+        });
+        assert!(matches!(r, Err(LawError::InvalidParams { key, .. }) if key == "weights"));
+    }
+}
