@@ -431,7 +431,7 @@ mod tests {
         let e = load(text, "f.toml", &[]).expect_err("typo");
         let msg = e.to_string();
         assert!(
-            msg.contains("descend_fracton") && msg.contains("line 6"),
+            msg.contains("descend_fracton") && msg.contains("f.toml:6"),
             "{msg}"
         );
         let text = "experiment = \"x\"\ntrials = \"many\"\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";

@@ -60,9 +60,20 @@ fn load(registry: &Registry, path: Option<&PathBuf>, set: &[String]) -> Result<E
     })
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    // Errors are for people: the message and its causes, no backtrace.
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     let registry = Registry::builtin();
-    match Cli::parse().command {
+    match cli.command {
         Command::Run {
             config,
             set,

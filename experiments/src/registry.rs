@@ -4,7 +4,7 @@
 //! crate adds its own with one line:
 //!
 //! ```ignore
-//! registry.add_law("trust-region", |p: TrustRegionParams, _| Ok(Box::new(TrustRegion::new(p))));
+//! r.add_law("trust-region", |p, _| Ok(Box::new(uvs_law_trust_region::TrustRegion::new(p)?)));
 //! ```
 
 use crate::config::{Component, ExperimentConfig, GroupConfig, TaskConfig, VisionConfig};
@@ -103,6 +103,10 @@ impl Registry {
         r.add_law("qp", |p: QpParams, c| {
             p.validate(c.features)?;
             Ok(Box::new(QpLaw::new(p)))
+        });
+        // A law from its own crate (examples/trust-region-law): one line.
+        r.add_law("trust-region", |p, _| {
+            Ok(Box::new(uvs_law_trust_region::TrustRegion::new(p)?))
         });
         r
     }

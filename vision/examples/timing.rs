@@ -72,22 +72,33 @@ fn main() {
     let hand: Tri = [(350.3, 300.6), (322.0, 246.0), (371.0, 249.0)];
     let target: Tri = [(380.7, 380.2), (350.0, 446.0), (412.0, 444.0)];
     let merged_hand: Tri = [(380.9, 381.4), (352.0, 326.0), (401.0, 329.0)];
+    // The separate scene with the camera rolled 40 deg about the image centre.
+    let roll = |t: Tri| -> Tri {
+        let (c, s) = (40f64.to_radians().cos(), 40f64.to_radians().sin());
+        t.map(|(x, y)| {
+            let (dx, dy) = (x - 384.0, y - 288.0);
+            (384.0 + c * dx - s * dy, 288.0 + s * dx + c * dy)
+        })
+    };
+    let (rolled_hand, rolled_target) = (roll(hand), roll(target));
     let img = frame(&[hand, target]);
     let img_merged = frame(&[merged_hand, target]);
+    let img_rolled = frame(&[rolled_hand, rolled_target]);
     let n = 200;
 
     let no_roi = TriangleTipParams {
         roi_margin_px: 0.0,
         ..Default::default()
     };
-    for (label, image, h) in [
-        ("separate", &img, hand),
-        ("merged", &img_merged, merged_hand),
+    for (label, image, h, t) in [
+        ("separate", &img, hand, target),
+        ("merged", &img_merged, merged_hand, target),
+        ("rolled 40 deg", &img_rolled, rolled_hand, rolled_target),
     ] {
         let mut ex = TriangleTipExtractor::new(no_roi.clone());
         match ex.extract(image) {
             Ok(obs) => {
-                for (name, truth) in [(HAND_TIP, h[0]), (TARGET_TIP, target[0])] {
+                for (name, truth) in [(HAND_TIP, h[0]), (TARGET_TIP, t[0])] {
                     if let Some(p) = obs.point(name) {
                         let e = ((p.position.x - truth.0).powi(2)
                             + (p.position.y - truth.1).powi(2))
@@ -153,6 +164,21 @@ fn main() {
         time(n, || {
             uvs_vision::triangles::find_triangles(&blobs, Rect::full(768, 576), &no_roi)
         }),
+    );
+    let level_m = otsu_level(&img_merged);
+    let merged_blobs = find_blobs(&img_merged, level_m, Rect::full(768, 576), 200, 60_000);
+    if let Some(hourglass) = merged_blobs.first() {
+        report(
+            "ours: split_at_waist of the merged blob",
+            time(n, || {
+                uvs_vision::triangles::split_at_waist(hourglass, no_roi.waist_ratio)
+            }),
+        );
+    }
+    let shapes = uvs_vision::triangles::find_triangles(&blobs, Rect::full(768, 576), &no_roi).0;
+    report(
+        "ours: orient (apex readings of both triangles)",
+        time(n, || uvs_vision::orientation::orient(&shapes, &no_roi)),
     );
     let sampler = uvs_vision::edges::Sampler::new(&img);
     report(

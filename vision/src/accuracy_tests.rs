@@ -8,11 +8,11 @@ use crate::{
 use image::GrayImage;
 use nalgebra::Point2;
 
-const SIZE: (u32, u32) = (768, 576);
-const LEVELS: (f64, f64) = (25.0, 230.0);
-const BLUR: f64 = 0.7;
+pub(crate) const SIZE: (u32, u32) = (768, 576);
+pub(crate) const LEVELS: (f64, f64) = (25.0, 230.0);
+pub(crate) const BLUR: f64 = 0.7;
 
-fn random_hand(rng: &mut Rng, tip: Point2<f64>) -> Tri {
+pub(crate) fn random_hand(rng: &mut Rng, tip: Point2<f64>) -> Tri {
     let (w, h) = (rng.uniform(35.0, 60.0), rng.uniform(40.0, 65.0));
     let (tilt, skew, slope) = (
         rng.uniform(-22.0, 22.0),
@@ -22,7 +22,7 @@ fn random_hand(rng: &mut Rng, tip: Point2<f64>) -> Tri {
     triangle(tip, w, h, tilt, skew, slope, true)
 }
 
-fn random_target(rng: &mut Rng, tip: Point2<f64>) -> Tri {
+pub(crate) fn random_target(rng: &mut Rng, tip: Point2<f64>) -> Tri {
     let (w, h) = (rng.uniform(45.0, 80.0), rng.uniform(50.0, 80.0));
     let (tilt, skew, slope) = (
         rng.uniform(-22.0, 22.0),
@@ -33,7 +33,7 @@ fn random_target(rng: &mut Rng, tip: Point2<f64>) -> Tri {
 }
 
 /// Tip errors (px) of one extraction, or the error.
-fn tip_errors(
+pub(crate) fn tip_errors(
     ex: &mut TriangleTipExtractor,
     img: &GrayImage,
     hand: &Tri,
@@ -47,23 +47,23 @@ fn tip_errors(
     Ok([err(HAND_TIP, hand[0]), err(TARGET_TIP, target[0])])
 }
 
-struct Stats {
-    errors: Vec<f64>,
+pub(crate) struct Stats {
+    pub(crate) errors: Vec<f64>,
     /// Scenes in which the two triangles were one merged blob.
-    merged: usize,
+    pub(crate) merged: usize,
 }
 
 impl Stats {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Stats {
             errors: Vec::new(),
             merged: 0,
         }
     }
-    fn rms(&self) -> f64 {
+    pub(crate) fn rms(&self) -> f64 {
         (self.errors.iter().map(|e| e * e).sum::<f64>() / self.errors.len() as f64).sqrt()
     }
-    fn max(&self) -> f64 {
+    pub(crate) fn max(&self) -> f64 {
         self.errors.iter().copied().fold(0.0, f64::max)
     }
 }

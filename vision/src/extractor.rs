@@ -2,6 +2,7 @@
 
 use crate::blobs::{Rect, find_blobs};
 use crate::edges::{EdgeSearch, Sampler};
+use crate::orientation::orient;
 use crate::params::TriangleTipParams;
 use crate::threshold::{Levels, levels};
 use crate::tip::{TipFit, TipSearch, fit_tip};
@@ -39,6 +40,9 @@ pub struct TriangleReport {
     pub tip: Point2<f64>,
     /// Corners of the boundary polygon (pixel accuracy), apex first.
     pub corners: [Point2<f64>; 3],
+    /// Signed tilt of the apex axis from the image vertical, degrees (polygon corners).
+    #[serde(default)]
+    pub tilt_deg: f64,
     /// Whether the triangle was cut out of a merged hourglass blob.
     pub merged: bool,
     /// Number of foreground pixels.
@@ -64,8 +68,16 @@ pub struct ExtractionReport {
     pub search_rect: [u32; 4],
     /// Blobs within the area limits.
     pub blobs: usize,
-    /// Blobs that were not triangles, and why.
+    /// Blobs that were not triangles (or were tilted too far), and why.
     pub rejected: Vec<Rejection>,
+    /// Common tilt of the hand and target triangles (camera roll plus
+    /// perspective), degrees, when one triangle pointing each way was found.
+    #[serde(default)]
+    pub roll_deg: Option<f64>,
+    /// How much better (in cost units of [`crate::orientation`]) the chosen
+    /// reading of the triangles' apexes is than the next best; small is doubtful.
+    #[serde(default)]
+    pub orientation_margin: Option<f64>,
     /// The hand's triangle, if found.
     pub hand: Option<TriangleReport>,
     /// The target's triangle, if found.
@@ -144,6 +156,8 @@ impl TriangleTipExtractor {
             search_rect: rect_arr,
             blobs: 0,
             rejected: Vec::new(),
+            roll_deg: None,
+            orientation_margin: None,
             hand: None,
             target: None,
         };
@@ -167,10 +181,27 @@ impl TriangleTipExtractor {
             p.min_area_px.ceil() as usize,
             p.max_area_px.floor() as usize,
         );
-        let (cands, rejected) = find_triangles(&blobs, rect, p);
+        let (shapes, mut rejected) = find_triangles(&blobs, rect, p);
+        let oriented = orient(&shapes, p);
+        rejected.extend(oriented.rejected);
         report.blobs = blobs.len();
         report.rejected = rejected;
-        let result = self.refine(image, &lv, &cands, &mut report);
+        report.roll_deg = oriented.roll_deg;
+        report.orientation_margin = oriented.margin;
+        let mut result = self.refine(image, &lv, &oriented.candidates, &mut report);
+        let doubtful = oriented.margin.filter(|&m| m < p.min_orientation_margin);
+        if let (Some(m), true) = (doubtful, result.is_ok()) {
+            // A missing triangle is the more basic error; the refined tips
+            // stay in the report, for inspection.
+            result = Err(VisionError::Ambiguous {
+                feature: HAND_TIP,
+                candidates: 2,
+                reason: format!(
+                    "the triangles read with other apexes (or hand and target swapped) fit nearly as well: orientation margin {m:.2} < min_orientation_margin {}",
+                    p.min_orientation_margin
+                ),
+            });
+        }
         self.last = Some(report);
         result
     }
@@ -292,6 +323,7 @@ fn triangle_report(f: &TipFit, cand: &TriangleCandidate) -> TriangleReport {
     TriangleReport {
         tip: f.tip,
         corners: cand.corners(),
+        tilt_deg: cand.tilt_deg,
         merged: cand.merged,
         area_px: cand.area_px,
         residual_px: f.residual_px(),

@@ -16,8 +16,11 @@
 //! 3. [`contour`]: the outer boundary of a blob.
 //! 4. [`polygon`]: Douglas-Peucker approximation and the three dominant
 //!    corners of a boundary.
-//! 5. [`triangles`]: which blobs are triangles, which way they point, and the
-//!    splitting of a merged "hourglass" blob (hand tip touching target tip).
+//! 5. [`triangles`]: which blobs are triangles, and the splitting of a merged
+//!    "hourglass" blob (hand tip touching target tip) at any angle;
+//!    [`orientation`]: which corner of each is the apex and which way it
+//!    points, chosen for all triangles together so that a camera rolled by up
+//!    to about 50 degrees is no problem.
 //! 6. [`edges`]: sub-pixel edge points (mid-level crossings of intensity
 //!    profiles), total-least-squares lines and their intersections;
 //!    [`tip`]: the two sides next to an apex and their intersection.
@@ -35,6 +38,7 @@ pub mod blobs;
 pub mod contour;
 pub mod edges;
 pub mod extractor;
+pub mod orientation;
 pub mod params;
 pub mod polygon;
 pub mod threshold;
@@ -43,6 +47,8 @@ pub mod triangles;
 
 #[cfg(test)]
 mod accuracy_tests;
+#[cfg(test)]
+mod roll_tests;
 #[cfg(test)]
 mod synth;
 

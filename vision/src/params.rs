@@ -31,9 +31,11 @@ pub struct TriangleTipParams {
     pub triangle_fill_min: f64,
     /// Largest accepted ratio blob area / area of its three-corner polygon.
     pub triangle_fill_max: f64,
-    /// Largest accepted tilt of a triangle's apex axis from the image vertical (degrees).
+    /// Largest accepted tilt of a triangle's apex axis (apex minus base midpoint) from the image vertical, degrees: camera roll plus perspective. A triangle whose best reading is tilted more is rejected, not read the other way up.
     pub max_axis_tilt_deg: f64,
-    /// A blob that is not a triangle is split at its narrowest row when that row is at most this fraction as wide as the widest rows above and below.
+    /// The triangles' apexes are reported as ambiguous when reading another triangle or corner as the hand's or the target's costs less than this much more (cost units of the `orientation` module, where 0.6 is a 50 degree tilt preference; 0 disables).
+    pub min_orientation_margin: f64,
+    /// A blob that is not a triangle is split across its narrowest one-pixel slice (perpendicular to the line through its two halves) when that slice is at most this fraction as wide as the widest slices on either side.
     pub waist_ratio: f64,
     /// Half length of the intensity profile searched across a side for its edge (px).
     pub edge_search_half_width_px: f64,
@@ -61,7 +63,8 @@ impl Default for TriangleTipParams {
             polygon_epsilon_px: 2.0,
             triangle_fill_min: 0.8,
             triangle_fill_max: 1.3,
-            max_axis_tilt_deg: 40.0,
+            max_axis_tilt_deg: 55.0,
+            min_orientation_margin: 0.25,
             waist_ratio: 0.35,
             edge_search_half_width_px: 4.0,
             edge_sample_spacing_px: 1.0,
@@ -126,6 +129,16 @@ impl TriangleTipParams {
                 && self.max_axis_tilt_deg < 90.0,
             "max_axis_tilt_deg",
             || format!("must be in (0, 90), got {}", self.max_axis_tilt_deg),
+        )?;
+        check(
+            self.min_orientation_margin.is_finite() && self.min_orientation_margin >= 0.0,
+            "min_orientation_margin",
+            || {
+                format!(
+                    "must be finite and >= 0, got {}",
+                    self.min_orientation_margin
+                )
+            },
         )?;
         check(
             self.waist_ratio.is_finite() && self.waist_ratio > 0.0 && self.waist_ratio < 1.0,

@@ -56,6 +56,33 @@ pub(crate) fn triangle(
     ]
 }
 
+/// Signed tilt (degrees) of `t`'s apex axis (apex minus base midpoint) from
+/// the image vertical in its pointing direction; the convention of
+/// [`crate::orientation`]: rotating by `a` adds `a`.
+pub(crate) fn axis_tilt_deg(t: &Tri) -> f64 {
+    let axis = t[0] - Point2::from((t[1].coords + t[2].coords) * 0.5);
+    let reference = if axis.y >= 0.0 {
+        Vector2::new(0.0, 1.0)
+    } else {
+        Vector2::new(0.0, -1.0)
+    };
+    reference
+        .perp(&axis)
+        .atan2(reference.dot(&axis))
+        .to_degrees()
+}
+
+/// `t` rotated by `deg` about `centre`.
+pub(crate) fn rotate_about(t: &Tri, centre: Point2<f64>, deg: f64) -> Tri {
+    let rot = Rotation2::new(deg.to_radians());
+    t.map(|p| centre + rot * (p - centre))
+}
+
+/// `t` rotated about its apex so that its apex axis is tilted `deg`.
+pub(crate) fn with_axis_tilt(t: &Tri, deg: f64) -> Tri {
+    rotate_about(t, t[0], deg - axis_tilt_deg(t))
+}
+
 /// Inward unit normals and offsets of a triangle's edges: `n . p + c >= 0` inside.
 fn half_planes(t: &Tri) -> [(Vector2<f64>, f64); 3] {
     let orient = (t[1] - t[0]).perp(&(t[2] - t[0])).signum();

@@ -1,0 +1,232 @@
+//! A servo law as its own crate: a Gauss-Newton step inside a trust region in
+//! image space, which grows when the last move did what J predicted and shrinks
+//! when it did not. It shows everything a new law needs: a parameter type
+//! (serde, defaults, validation) and an implementation of [`ServoLaw`].
+//!
+//! Register it with one line (in `experiments/src/registry.rs`):
+//!
+//! ```ignore
+//! r.add_law("trust-region", |p: TrustRegionParams, _| Ok(Box::new(TrustRegion::new(p?))));
+//! ```
+//! and choose it in a config with `law = { kind = "trust-region" }`.
+
+use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+use uvs_controllers::{LawError, ServoInput, ServoLaw, check_shapes};
+
+/// Parameters of the trust-region law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrustRegionParams {
+    /// Largest predicted image motion of the first move, pixels.
+    pub initial_radius_px: f64,
+    /// The radius never shrinks below this, pixels.
+    pub min_radius_px: f64,
+    /// The radius never grows beyond this, pixels.
+    pub max_radius_px: f64,
+    /// Grow the radius by this factor after a move that did what J predicted.
+    pub expand: f64,
+    /// Shrink the radius by this factor after a move that did not.
+    pub shrink: f64,
+    /// A move "did what J predicted" when the actual error reduction is at
+    /// least this fraction of the predicted one; below a quarter of it, it did not.
+    pub good_ratio: f64,
+}
+
+impl Default for TrustRegionParams {
+    fn default() -> Self {
+        Self {
+            initial_radius_px: 80.0,
+            min_radius_px: 2.0,
+            max_radius_px: 600.0,
+            expand: 2.5,
+            shrink: 0.4,
+            good_ratio: 0.7,
+        }
+    }
+}
+
+impl TrustRegionParams {
+    /// Check values the law cannot run with; the message names the key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !(self.min_radius_px > 0.0
+            && self.min_radius_px <= self.initial_radius_px
+            && self.initial_radius_px <= self.max_radius_px)
+        {
+            return Err((
+                "initial_radius_px".into(),
+                "needs 0 < min_radius_px <= initial_radius_px <= max_radius_px".into(),
+            ));
+        }
+        if self.expand.is_nan() || self.expand < 1.0 {
+            return Err((
+                "expand".into(),
+                format!("must be at least 1, got {}", self.expand),
+            ));
+        }
+        if !(self.shrink > 0.0 && self.shrink < 1.0) {
+            return Err((
+                "shrink".into(),
+                format!("must be in (0, 1), got {}", self.shrink),
+            ));
+        }
+        if !(self.good_ratio > 0.25 && self.good_ratio <= 1.0) {
+            return Err((
+                "good_ratio".into(),
+                format!("must be in (0.25, 1], got {}", self.good_ratio),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The trust-region law.
+#[derive(Debug, Clone)]
+pub struct TrustRegion {
+    params: TrustRegionParams,
+    radius: f64,
+    /// The error before the last move and the error J predicted after it.
+    last: Option<(DVector<f64>, DVector<f64>)>,
+}
+
+impl TrustRegion {
+    /// A trust-region law; fails on parameters it cannot run with.
+    pub fn new(params: TrustRegionParams) -> Result<Self, (String, String)> {
+        params.validate()?;
+        Ok(Self {
+            radius: params.initial_radius_px,
+            params,
+            last: None,
+        })
+    }
+
+    /// The current radius, pixels.
+    pub fn radius(&self) -> f64 {
+        self.radius
+    }
+}
+
+impl ServoLaw for TrustRegion {
+    fn name(&self) -> &str {
+        "trust-region"
+    }
+
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+        check_shapes(input)?;
+        let e = input.error;
+        // Judge the last move: did the error fall as much as J said it would?
+        if let Some((before, predicted)) = self.last.take() {
+            let promised = before.norm() - predicted.norm();
+            let achieved = before.norm() - e.norm();
+            let ratio = if promised > 1e-9 {
+                achieved / promised
+            } else {
+                1.0
+            };
+            let p = &self.params;
+            self.radius = if ratio >= p.good_ratio {
+                (self.radius * p.expand).min(p.max_radius_px)
+            } else if ratio < 0.25 {
+                (self.radius * p.shrink).max(p.min_radius_px)
+            } else {
+                self.radius
+            };
+        }
+        // Gauss-Newton: the move that removes the whole error, if J is right.
+        let full = input
+            .jacobian
+            .clone()
+            .svd(true, true)
+            .solve(e, 1e-12)
+            .map_err(|_| LawError::SingularJacobian)?;
+        let mut dm = if e.norm() > self.radius {
+            full * (self.radius / e.norm())
+        } else {
+            full
+        };
+        dm = input.bounds.scale_into(&dm);
+        if dm.iter().any(|v| !v.is_finite()) {
+            return Err(LawError::SingularJacobian);
+        }
+        self.last = Some((e.clone(), e - input.jacobian * &dm));
+        Ok(dm)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+    use uvs_controllers::StepBounds;
+
+    #[test]
+    fn radius_limits_the_first_step_and_grows_when_j_is_right() {
+        let j = DMatrix::from_row_slice(3, 3, &[0.5, 0.1, 0.0, 0.2, 0.4, 0.0, -0.1, 0.0, 0.4]);
+        let bounds = StepBounds {
+            lower: DVector::from_element(3, -1e4),
+            upper: DVector::from_element(3, 1e4),
+        };
+        let mut law = TrustRegion::new(TrustRegionParams::default()).expect("valid defaults");
+        let mut e = DVector::from_vec(vec![40.0, -30.0, -280.0]);
+        let mut radii = Vec::new();
+        for _ in 0..6 {
+            let input = ServoInput {
+                error: &e,
+                features: &e,
+                jacobian: &j,
+                bounds: &bounds,
+                limits: None,
+            };
+            let dm = law.step(&input).expect("invertible J");
+            let moved = &j * dm;
+            assert!(
+                moved.norm() <= law.radius() + 1e-9,
+                "step larger than the radius"
+            );
+            e -= moved; // the world is exactly J
+            radii.push(law.radius());
+        }
+        assert!(
+            radii.windows(2).all(|w| w[1] >= w[0]),
+            "a right J only grows the radius: {radii:?}"
+        );
+        assert!(e.norm() < 1e-6, "converged: {e}");
+    }
+
+    #[test]
+    fn radius_shrinks_when_j_is_wrong_and_bad_params_are_refused() {
+        let j = DMatrix::identity(3, 3);
+        let bounds = StepBounds {
+            lower: DVector::from_element(3, -1e4),
+            upper: DVector::from_element(3, 1e4),
+        };
+        let mut law = TrustRegion::new(TrustRegionParams::default()).expect("valid defaults");
+        let e = DVector::from_vec(vec![100.0, 0.0, 0.0]);
+        fn input<'a>(
+            e: &'a DVector<f64>,
+            j: &'a DMatrix<f64>,
+            bounds: &'a StepBounds,
+        ) -> ServoInput<'a> {
+            ServoInput {
+                error: e,
+                features: e,
+                jacobian: j,
+                bounds,
+                limits: None,
+            }
+        }
+        law.step(&input(&e, &j, &bounds)).expect("step");
+        // The world moved the other way: the error grew.
+        let worse = DVector::from_vec(vec![150.0, 0.0, 0.0]);
+        law.step(&input(&worse, &j, &bounds)).expect("step");
+        assert!(law.radius() < TrustRegionParams::default().initial_radius_px);
+        let bad = TrustRegionParams {
+            shrink: 1.5,
+            ..Default::default()
+        };
+        assert_eq!(
+            TrustRegion::new(bad).map(|_| ()).map_err(|e| e.0),
+            Err("shrink".to_string())
+        );
+    }
+}

@@ -1,0 +1,421 @@
+//! Which corner of each triangle is its apex, and which way it points.
+//!
+//! Any corner of a triangle can be read as its apex: that choice fixes the
+//! apex axis (from the middle of the opposite side through the corner), so
+//! whether it points down (hand) or up (target) and how far it is tilted from
+//! the image vertical. A rolled camera tilts every axis by the same angle,
+//! perspective by up to about 25 degrees more, so tilts up to
+//! `max_axis_tilt_deg` (55 by default) must be accepted. Over that range the
+//! tilt alone cannot decide: a triangle with a 50 degree apex, pointing up
+//! and tilted 50 degrees, read from a base corner is a triangle pointing down
+//! tilted about -5 degrees; an equilateral one looks the same rotated by
+//! 60 degrees. Nor can the shape alone: a camera 40 degrees to the side and
+//! 30 degrees down shears a 53 degree isosceles triangle so much that one leg
+//! is shorter than the base and a base corner has the two most nearly equal
+//! sides. So every reading gets a cost from several cues, and the readings of
+//! all triangles in the image are chosen together:
+//!
+//! * shape: a base shorter than both legs (apex angle below 60 degrees, as
+//!   both triangles have) is rewarded; a longer base is not penalised, so
+//!   wide or sheared triangles fall back on the other cues;
+//! * tilt: a weak preference for small tilts (a camera is usually upright);
+//! * the pair, when there is one triangle pointing each way: the same roll
+//!   for both (tilts within a few degrees), the hand not larger than the
+//!   target, the hand's centroid above the target's in the frame of that
+//!   roll (the hand's triangle hangs above the table the target stands on),
+//!   and, when the triangles nearly touch, their apexes being the nearest
+//!   corners (tips meet tips);
+//! * a scene with two or more triangles but no pair pays a fixed penalty.
+//!
+//! The pair cues carry most of the weight: reading both triangles the other
+//! way round turns the estimated roll by 40-65 degrees, which moves the
+//! hand from above the target to beside or below it. A part of a merged
+//! hourglass has a single reading: its apex is the corner at the waist.
+//!
+//! The weights were set by simulating corner sets of synthetic scenes (hand
+//! 35-60 px wide, target 45-80 px, apex angles 30-77 degrees, skewed bases,
+//! oblique-view shear) rolled by up to 50 degrees, and checked end to end by
+//! the crate tests: with the hand above, diagonal to or touching the target,
+//! no reading is wrong. With the hand level beside the target the layout cue
+//! is weak: up to 25 degrees of roll no reading is wrong; up to 50 degrees
+//! (test `survey_level_beside_at_large_roll`) generator shapes gave 0 wrong
+//! and 4 ambiguous readings in 500 scenes, sheared plates with independent
+//! sizes 13 wrong and 21 ambiguous (2 wrong and 10 ambiguous with the hand
+//! 0.72-0.88 times as wide as the target, as in the rig).
+//!
+//! Readings are chosen without the tilt limit, which is applied afterwards:
+//! a triangle whose best reading is tilted too far is rejected instead of
+//! being read the other way round. The cost gap to the best reading that
+//! takes another hand or target triangle or apex is reported as a margin.
+
+use crate::params::TriangleTipParams;
+use crate::triangles::{Pointing, Rejection, TriangleCandidate, TriangleShape};
+use nalgebra::{Point2, Vector2};
+
+/// Cost per unit of `ln(base / shorter leg)` below 0.
+const W_BASE: f64 = 2.0;
+/// Cost per 50 degrees of tilt of each triangle.
+const W_TILT: f64 = 0.6;
+/// Cost per 50 degrees of tilt difference (beyond [`ROLL_SLACK_DEG`]) from the pair's roll.
+const W_ROLL: f64 = 2.0;
+/// Tilt difference between triangles that perspective alone explains, degrees.
+const ROLL_SLACK_DEG: f64 = 5.0;
+/// Cost per unit of `ln(hand area / target area)` above 0.
+const W_SIZE: f64 = 2.0;
+/// Cost per unit of shortfall of the hand's elevation over the target.
+const W_LAYOUT: f64 = 8.0;
+/// Sine of the smallest elevation (in the roll's frame) of the hand's
+/// centroid over the target's that costs nothing.
+const MIN_ELEVATION_SIN: f64 = 0.4;
+/// Cost per 20 px by which the apexes of nearly touching triangles are
+/// farther apart than their nearest corners.
+const W_TIPS: f64 = 1.0;
+/// Triangles whose corners come this close are nearly touching (px).
+const TOUCH_PX: f64 = 15.0;
+/// Cost of a scene with two or more triangles but none pointing one of the ways.
+const MISSING_PAIR: f64 = 4.0;
+/// Largest number of triangles whose readings are chosen jointly (3^n
+/// combinations); beyond it each triangle takes its own best reading.
+const MAX_JOINT: usize = 6;
+
+/// One reading of a triangle: which corner is the apex.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// Index of the apex among the shape's corners.
+    pub apex: usize,
+    /// Which way it then points.
+    pub pointing: Pointing,
+    /// Signed tilt of its axis from the image vertical, degrees (see
+    /// [`TriangleCandidate::tilt_deg`]).
+    pub tilt_deg: f64,
+    /// Cost of the reading on its own (shape and tilt).
+    pub cost: f64,
+}
+
+/// Signed angle (degrees) from the image vertical, in the direction the axis
+/// points, to `axis`; and that direction.
+fn tilt_of(axis: Vector2<f64>) -> (Pointing, f64) {
+    let (pointing, reference) = if axis.y >= 0.0 {
+        (Pointing::Down, Vector2::new(0.0, 1.0))
+    } else {
+        (Pointing::Up, Vector2::new(0.0, -1.0))
+    };
+    let cross = reference.x * axis.y - reference.y * axis.x;
+    (pointing, cross.atan2(reference.dot(&axis)).to_degrees())
+}
+
+/// The reading of `corners` with corner `k` as the apex.
+pub fn reading(corners: &[Point2<f64>; 3], k: usize) -> Reading {
+    let (a, b, c) = (corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]);
+    let axis = a - Point2::from((b.coords + c.coords) * 0.5);
+    let (pointing, tilt_deg) = tilt_of(axis);
+    let shorter_leg = (b - a).norm().min((c - a).norm()).max(1e-9);
+    let base = (b - c).norm().max(1e-9);
+    let shape = W_BASE * (base / shorter_leg).ln().min(0.0);
+    Reading {
+        apex: k,
+        pointing,
+        tilt_deg,
+        cost: shape + W_TILT * tilt_deg.abs() / 50.0,
+    }
+}
+
+/// The possible readings of a shape: all three corners, or only the waist
+/// corner of a merged part.
+pub fn readings(shape: &TriangleShape) -> Vec<Reading> {
+    match shape.waist_corner {
+        Some(k) => vec![reading(&shape.corners, k)],
+        None => (0..3).map(|k| reading(&shape.corners, k)).collect(),
+    }
+}
+
+/// Cost of reading `hand` (pointing down) and `target` (pointing up) as the
+/// pair, with their chosen readings; and the pair's roll (degrees).
+fn pair_cost(hand: (&TriangleShape, &Reading), target: (&TriangleShape, &Reading)) -> (f64, f64) {
+    let ((hs, hr), (ts, tr)) = (hand, target);
+    let roll = 0.5 * (hr.tilt_deg + tr.tilt_deg);
+    let mut cost = W_ROLL * ((hr.tilt_deg - tr.tilt_deg).abs() - ROLL_SLACK_DEG).max(0.0) / 50.0;
+    cost += W_SIZE * (hs.area_px as f64 / ts.area_px.max(1) as f64).ln().max(0.0);
+    let to_target = ts.centroid - hs.centroid;
+    if to_target.norm() > 0.0 {
+        let roll_rad = roll.to_radians();
+        // The image "down" turned by the roll (rotating by `a` adds `a` to tilts).
+        let down = Vector2::new(-roll_rad.sin(), roll_rad.cos());
+        // Sine of the target's depression below the hand: > 0 as it should be.
+        let below = to_target.dot(&down) / to_target.norm();
+        cost += W_LAYOUT * (MIN_ELEVATION_SIN - below).max(0.0);
+    }
+    let nearest = hs
+        .corners
+        .iter()
+        .flat_map(|p| ts.corners.iter().map(move |q| (p - q).norm()))
+        .fold(f64::INFINITY, f64::min);
+    if nearest < TOUCH_PX {
+        let apexes = (hs.corners[hr.apex] - ts.corners[tr.apex]).norm();
+        cost += W_TIPS * (apexes - nearest) / 20.0;
+    }
+    (cost, roll)
+}
+
+/// Index of the largest shape whose reading points `want`.
+fn largest(shapes: &[TriangleShape], pick: &[Reading], want: Pointing) -> Option<usize> {
+    (0..shapes.len())
+        .filter(|&i| pick[i].pointing == want)
+        .max_by_key(|&i| shapes[i].area_px)
+}
+
+/// Which triangles (shape index, apex corner) a scene reading takes for the
+/// hand and the target.
+type PairKey = (Option<(usize, usize)>, Option<(usize, usize)>);
+
+/// Cost of a whole scene reading (one reading per shape), its roll, and the
+/// hand and target it implies.
+fn scene_cost(shapes: &[TriangleShape], pick: &[Reading]) -> (f64, Option<f64>, PairKey) {
+    let own: f64 = pick.iter().map(|r| r.cost).sum();
+    let h = largest(shapes, pick, Pointing::Down);
+    let t = largest(shapes, pick, Pointing::Up);
+    let key = (h.map(|i| (i, pick[i].apex)), t.map(|i| (i, pick[i].apex)));
+    let (Some(h), Some(t)) = (h, t) else {
+        let missing = if shapes.len() >= 2 { MISSING_PAIR } else { 0.0 };
+        return (own + missing, None, key);
+    };
+    let (pair, roll) = pair_cost((&shapes[h], &pick[h]), (&shapes[t], &pick[t]));
+    // Further triangles (distractors) share the camera's roll too.
+    let others: f64 = (0..shapes.len())
+        .filter(|&i| i != h && i != t)
+        .map(|i| W_ROLL * ((pick[i].tilt_deg - roll).abs() - ROLL_SLACK_DEG).max(0.0) / 50.0)
+        .sum();
+    (own + pair + others, Some(roll), key)
+}
+
+/// The outcome of [`orient`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Orientation {
+    /// Triangles with their apex chosen and tilted no more than allowed.
+    pub candidates: Vec<TriangleCandidate>,
+    /// Triangles rejected for their tilt.
+    pub rejected: Vec<Rejection>,
+    /// Common tilt of the hand-target pair (camera roll plus perspective), degrees.
+    pub roll_deg: Option<f64>,
+    /// Cost gap between the chosen scene reading and the best one that takes
+    /// another hand or target triangle or apex; small means a doubtful choice.
+    pub margin: Option<f64>,
+}
+
+/// Chooses the apex of every shape jointly (see the module documentation)
+/// and rejects the triangles tilted more than `params.max_axis_tilt_deg`.
+pub fn orient(shapes: &[TriangleShape], params: &TriangleTipParams) -> Orientation {
+    let options: Vec<Vec<Reading>> = shapes.iter().map(readings).collect();
+    // Every scene reading: (cost, readings, roll, hand and target).
+    let mut scored: Vec<(f64, Vec<Reading>, Option<f64>, PairKey)> = Vec::new();
+    if shapes.len() <= MAX_JOINT {
+        let mut idx = vec![0usize; shapes.len()];
+        loop {
+            let pick: Vec<Reading> = idx.iter().zip(&options).map(|(&i, o)| o[i]).collect();
+            let (cost, roll, key) = scene_cost(shapes, &pick);
+            scored.push((cost, pick, roll, key));
+            // Next combination (odometer).
+            let mut k = 0;
+            while k < idx.len() {
+                idx[k] += 1;
+                if idx[k] < options[k].len() {
+                    break;
+                }
+                idx[k] = 0;
+                k += 1;
+            }
+            if k == idx.len() {
+                break;
+            }
+        }
+    } else {
+        let pick: Vec<Reading> = options
+            .iter()
+            .filter_map(|o| o.iter().copied().min_by(|a, b| a.cost.total_cmp(&b.cost)))
+            .collect();
+        let (cost, roll, key) = scene_cost(shapes, &pick);
+        scored.push((cost, pick, roll, key));
+    }
+    let Some(best) = (0..scored.len()).min_by(|&a, &b| scored[a].0.total_cmp(&scored[b].0)) else {
+        return Orientation {
+            candidates: Vec::new(),
+            rejected: Vec::new(),
+            roll_deg: None,
+            margin: None,
+        };
+    };
+    let (cost, key) = (scored[best].0, scored[best].3);
+    // Only readings that change the hand or the target make the choice doubtful.
+    let runner_up = scored
+        .iter()
+        .filter(|s| s.3 != key)
+        .map(|s| s.0)
+        .fold(f64::INFINITY, f64::min);
+    let (_, pick, roll_deg, _) = scored.swap_remove(best);
+    let mut out = Orientation {
+        candidates: Vec::new(),
+        rejected: Vec::new(),
+        roll_deg,
+        margin: runner_up.is_finite().then_some(runner_up - cost),
+    };
+    for (shape, r) in shapes.iter().zip(pick) {
+        let k = r.apex;
+        if r.tilt_deg.abs() > params.max_axis_tilt_deg {
+            out.rejected.push(Rejection {
+                centroid: (shape.centroid.x, shape.centroid.y),
+                area_px: shape.area_px,
+                reason: format!(
+                    "triangle pointing {} with its apex axis tilted {:.0} deg from vertical (max_axis_tilt_deg {})",
+                    if r.pointing == Pointing::Down { "down" } else { "up" },
+                    r.tilt_deg,
+                    params.max_axis_tilt_deg
+                ),
+            });
+            continue;
+        }
+        out.candidates.push(TriangleCandidate {
+            apex: shape.corners[k],
+            base: [shape.corners[(k + 1) % 3], shape.corners[(k + 2) % 3]],
+            pointing: r.pointing,
+            tilt_deg: r.tilt_deg,
+            area_px: shape.area_px,
+            merged: shape.merged,
+            blob: shape.blob,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation2;
+
+    fn p(x: f64, y: f64) -> Point2<f64> {
+        Point2::new(x, y)
+    }
+
+    /// Isosceles triangle, apex first, `width` x `height`, pointing down
+    /// (`down`) or up, rotated by `deg` about the apex and moved to `tip`.
+    fn iso(tip: Point2<f64>, width: f64, height: f64, down: bool, deg: f64) -> [Point2<f64>; 3] {
+        let h = if down { -height } else { height };
+        let r = Rotation2::new(deg.to_radians());
+        [
+            tip,
+            tip + r * Vector2::new(-width / 2.0, h),
+            tip + r * Vector2::new(width / 2.0, h),
+        ]
+    }
+
+    fn shape(corners: [Point2<f64>; 3], area_scale: f64) -> TriangleShape {
+        let c = Point2::from((corners[0].coords + corners[1].coords + corners[2].coords) / 3.0);
+        TriangleShape {
+            // Corners in another order than apex first, as the polygon gives them.
+            corners: [corners[1], corners[2], corners[0]],
+            area_px: (area_scale
+                * crate::polygon::triangle_area(corners[0], corners[1], corners[2]))
+                as usize,
+            centroid: c,
+            merged: false,
+            blob: 0,
+            waist_corner: None,
+        }
+    }
+
+    #[test]
+    fn tilt_sign_follows_a_rotation() {
+        // Rotating the image by +30 deg (x towards y) tilts both ways by +30.
+        let r = Rotation2::new(30f64.to_radians());
+        let (pd, td) = tilt_of(r * Vector2::new(0.0, 1.0));
+        let (pu, tu) = tilt_of(r * Vector2::new(0.0, -1.0));
+        assert_eq!((pd, pu), (Pointing::Down, Pointing::Up));
+        assert!(
+            (td - 30.0).abs() < 1e-9 && (tu - 30.0).abs() < 1e-9,
+            "{td} {tu}"
+        );
+    }
+
+    #[test]
+    fn rolled_pairs_are_read_right() {
+        let params = TriangleTipParams::default();
+        for roll in [-50.0, -30.0, 0.0, 25.0, 50.0] {
+            let rot = Rotation2::new(f64::to_radians(roll));
+            let c = p(384.0, 288.0);
+            let place = |q: Point2<f64>| c + rot * (q - c);
+            let hand = iso(p(380.0, 250.0), 40.0, 40.0, true, 0.0).map(place);
+            let target = iso(p(384.0, 330.0), 50.0, 50.0, false, 0.0).map(place);
+            let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params);
+            assert_eq!(o.candidates.len(), 2, "roll {roll}: {o:?}");
+            for (cand, truth, want) in [
+                (&o.candidates[0], hand, Pointing::Down),
+                (&o.candidates[1], target, Pointing::Up),
+            ] {
+                assert_eq!(cand.pointing, want, "roll {roll}");
+                assert!((cand.apex - truth[0]).norm() < 1e-9, "roll {roll}");
+                assert!((cand.tilt_deg - roll).abs() < 1e-6, "roll {roll}");
+            }
+            let r = o.roll_deg.expect("pair");
+            assert!((r - roll).abs() < 1e-6, "{r}");
+        }
+    }
+
+    #[test]
+    fn too_tilted_triangles_are_rejected_not_flipped() {
+        let params = TriangleTipParams::default();
+        // Narrow triangles rolled 70 deg: reading a base corner as the apex
+        // would give triangles pointing the other way, tilted about 25 deg.
+        let rot = Rotation2::new(70f64.to_radians());
+        let c = p(384.0, 288.0);
+        let place = |q: Point2<f64>| c + rot * (q - c);
+        let hand = iso(p(380.0, 250.0), 30.0, 55.0, true, 0.0).map(place);
+        let target = iso(p(384.0, 330.0), 36.0, 65.0, false, 0.0).map(place);
+        let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params);
+        assert!(o.candidates.is_empty(), "{:?}", o.candidates);
+        assert_eq!(o.rejected.len(), 2);
+        assert!(
+            o.rejected[0].reason.contains("tilted 70"),
+            "{:?}",
+            o.rejected
+        );
+    }
+
+    #[test]
+    fn merged_parts_point_at_the_waist() {
+        let params = TriangleTipParams::default();
+        let hand = iso(p(200.0, 200.0), 60.0, 40.0, true, 40.0);
+        let target = iso(p(200.0, 201.0), 60.0, 45.0, false, 40.0);
+        let mut shapes = [shape(hand, 1.0), shape(target, 1.0)];
+        for s in &mut shapes {
+            s.merged = true;
+            s.waist_corner = Some(2); // apex is last in `shape`'s order
+        }
+        let o = orient(&shapes, &params);
+        assert_eq!(o.candidates.len(), 2);
+        assert_eq!(o.candidates[0].pointing, Pointing::Down);
+        assert_eq!(o.candidates[1].pointing, Pointing::Up);
+        assert!((o.candidates[0].tilt_deg - 40.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn symmetric_readings_have_no_margin() {
+        // An equilateral triangle tilted 30 deg pointing up is also one
+        // tilted -30 deg pointing down.
+        let params = TriangleTipParams::default();
+        let t = iso(p(300.0, 300.0), 50.0, 50.0 * 0.75f64.sqrt(), false, 30.0);
+        let o = orient(&[shape(t, 1.0)], &params);
+        let m = o.margin.expect("three readings");
+        assert!(m.abs() < 1e-6, "{m}");
+    }
+
+    #[test]
+    fn a_lone_triangle_takes_its_least_tilted_reading() {
+        let params = TriangleTipParams::default();
+        // Equilateral: readings 0 and +-60 deg; the upright one wins.
+        let t = iso(p(300.0, 300.0), 50.0, 43.3, false, 0.0);
+        let o = orient(&[shape(t, 1.0)], &params);
+        assert_eq!(o.candidates.len(), 1);
+        assert_eq!(o.candidates[0].pointing, Pointing::Up);
+        assert!((o.candidates[0].apex - t[0]).norm() < 1e-9);
+        assert!(o.roll_deg.is_none());
+    }
+}
