@@ -9,11 +9,13 @@
 //! the task, the estimator and the law only ever see a `Rig`, so nothing in the
 //! control path can read the truth.
 
+pub mod rtx;
 pub mod sim;
 
 use image::GrayImage;
 use nalgebra::{DMatrix, Point3};
 
+pub use rtx::{RtxRig, RtxRigConfig};
 pub use sim::{SimConfig, SimRig};
 
 /// One capture of both cameras, taken at the same instant.

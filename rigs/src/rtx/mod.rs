@@ -1,0 +1,22 @@
+//! The real UMI RTX arm over its serial line (shared/RTX.md).
+//!
+//! - [`codec`]: every command and reply as bytes, no I/O.
+//! - [`emulator`]: the two intelligent peripherals as a state machine; [`pty`]
+//!   serves it on a pseudo-terminal.
+//! - [`transport`] and [`driver`]: the host side over the `serialport` crate.
+//! - [`rig`]: [`RtxRig`], the arm as a [`crate::Rig`]; [`camera`]: its image sources.
+
+pub mod camera;
+pub mod codec;
+pub mod driver;
+pub mod emulator;
+pub mod pty;
+pub mod rig;
+pub mod transport;
+
+pub use camera::{CameraSource, ImageSequence, RawPipe};
+pub use driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
+pub use emulator::{Emulator, EmulatorConfig, Faults};
+pub use pty::EmulatorHandle;
+pub use rig::{RtxRig, RtxRigConfig};
+pub use transport::{LinkError, LinkTiming, Transport};
