@@ -86,6 +86,160 @@ impl Default for VisionConfig {
 pub enum RigConfig {
     /// The simulated RTX with rendered cameras.
     Sim(SimConfig),
+    /// The UMI RTX over its serial line: a real arm, or the emulator on a pty.
+    Rtx(RtxConfig),
+}
+
+/// `rig.device` value that means: an emulated arm on a fresh pty per trial.
+pub const EMULATOR_DEVICE: &str = "emulator";
+
+/// The serial RTX rig (`rig.kind = "rtx"`); every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtxConfig {
+    /// Serial device of the arm (e.g. "/dev/ttyUSB0"), or "emulator": spawn the
+    /// in-process emulator on a fresh pty for each trial and drive it through
+    /// the OS serial layer like a real arm.
+    pub device: String,
+    /// The commanded motors, in order (from "zed", "shoulder", "elbow", "yaw").
+    pub motors: Vec<String>,
+    /// Where the images come from.
+    pub cameras: RtxCameras,
+    /// The simulated scene, cameras, renderer and arm model behind `sim-render`
+    /// and the emulator (its `arm` also gives the real arm's ranges and per-move
+    /// bound); `sim.motors` follows `rig.motors`.
+    pub sim: SimConfig,
+    /// Speed parameter written to every commanded motor at start-up (RTX.md: 30-150 are used).
+    pub speed: i16,
+    /// Real arm only: define home (counters := 0) at start-up, for an arm that
+    /// already stands at its home pose.
+    pub define_home: bool,
+    /// Timing of the serial line and of moves.
+    pub link: RtxLinkConfig,
+    /// The emulated arm (device = "emulator").
+    pub emulator: RtxEmulatorConfig,
+    /// Set (by the `uvs` binary's Ctrl-C handler) to stop the arm: checked
+    /// between moves and while a move is waited for. A run-time handle, not a
+    /// setting: never read from or written to TOML.
+    #[serde(skip)]
+    pub interrupt: Interrupt,
+}
+
+impl Default for RtxConfig {
+    fn default() -> Self {
+        let sim = SimConfig::default();
+        Self {
+            device: EMULATOR_DEVICE.into(),
+            motors: sim.motors.clone(),
+            cameras: RtxCameras::SimRender,
+            sim,
+            speed: 100,
+            define_home: false,
+            link: RtxLinkConfig::default(),
+            emulator: RtxEmulatorConfig::default(),
+            interrupt: Interrupt::default(),
+        }
+    }
+}
+
+impl RtxConfig {
+    /// Whether this drives the emulator rather than a real device.
+    pub fn is_emulator(&self) -> bool {
+        self.device == EMULATOR_DEVICE
+    }
+}
+
+/// Where the serial rig's images come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum RtxCameras {
+    /// The simulator's renderer, posed by the emulator's joints (device = "emulator" only).
+    SimRender,
+    /// Two folders of PNGs, replayed in name order, one pair per capture.
+    ImageSequence {
+        /// Folder of the left camera's PNGs.
+        left: std::path::PathBuf,
+        /// Folder of the right camera's PNGs.
+        right: std::path::PathBuf,
+    },
+    /// Raw 8-bit grey frames from two shell commands' stdout (e.g. ffmpeg).
+    Pipe {
+        /// Shell command streaming the left camera.
+        left: String,
+        /// Shell command streaming the right camera.
+        right: String,
+        /// Frame width, pixels.
+        width: u32,
+        /// Frame height, pixels.
+        height: u32,
+    },
+}
+
+/// Timing of the serial line and of moves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtxLinkConfig {
+    /// Least time between frames, ms (RTX.md: drivers leave >= 8-10 ms; at least 8 on a real arm).
+    pub pacing_ms: u64,
+    /// How long to wait for a reply, ms (RTX.md: ~100 ms).
+    pub reply_timeout_ms: u64,
+    /// Give up on a move that has not finished after this long, s.
+    pub move_timeout_s: f64,
+}
+
+impl Default for RtxLinkConfig {
+    fn default() -> Self {
+        Self {
+            pacing_ms: 10,
+            reply_timeout_ms: 100,
+            move_timeout_s: 30.0,
+        }
+    }
+}
+
+/// The emulated arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtxEmulatorConfig {
+    /// Motion speed, counts per second per unit of the speed parameter
+    /// (10 with speed 100: 1000 counts/s, a plausible arm; larger for fast tests).
+    pub counts_per_sec_per_speed: f64,
+}
+
+impl Default for RtxEmulatorConfig {
+    fn default() -> Self {
+        Self {
+            counts_per_sec_per_speed: 10.0,
+        }
+    }
+}
+
+/// A stop request shared between a signal handler and the trials: clones share it.
+#[derive(Debug, Clone, Default)]
+pub struct Interrupt(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl Interrupt {
+    /// Ask every trial holding this to stop its arm.
+    pub fn trigger(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+
+    /// Whether a stop was asked for.
+    pub fn is_set(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// The shared flag, for a driver.
+    pub fn flag(&self) -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+        std::sync::Arc::clone(&self.0)
+    }
+}
+
+impl PartialEq for Interrupt {
+    /// A run-time handle is no part of what a config says: any two are equal.
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 impl Default for RigConfig {
@@ -344,6 +498,7 @@ impl ExperimentConfig {
     pub fn context(&self) -> Context {
         let motors = match &self.rig {
             RigConfig::Sim(sim) => sim.motors.len(),
+            RigConfig::Rtx(rtx) => rtx.motors.len(),
         };
         Context {
             features: 3,
@@ -369,8 +524,25 @@ impl ExperimentConfig {
                 "must be a positive number".into(),
             ));
         }
-        match &self.rig {
+        match &mut self.rig {
             RigConfig::Sim(sim) => sim.validate()?,
+            RigConfig::Rtx(rtx) => {
+                rtx.validate()?;
+                // One arm, one place: a real arm runs one trial per `uvs run`.
+                if !rtx.is_emulator() && self.trials * self.groups.len() != 1 {
+                    return Err((
+                        "trials".into(),
+                        format!(
+                            "a real arm (rig.device = {:?}) runs one trial of one group per run \
+                             (a person sets the arm and the target up between runs); got {} \
+                             trials x {} groups",
+                            rtx.device,
+                            self.trials,
+                            self.groups.len()
+                        ),
+                    ));
+                }
+            }
         }
         match &self.vision {
             VisionConfig::TriangleTips(p) => p
@@ -409,6 +581,119 @@ impl ExperimentConfig {
                 .law(&group.law, context)
                 .map_err(|(k, m)| (key(i, "law", k), m))?;
             group.law.params = params;
+        }
+        Ok(())
+    }
+}
+
+impl RtxConfig {
+    /// Check the serial rig's values, and make `sim.motors` follow `motors`;
+    /// each message names the key.
+    pub fn validate(&mut self) -> Result<(), (String, String)> {
+        let bad = |key: &str, why: String| Err((key.to_string(), why));
+        if self.device.trim().is_empty() {
+            return bad(
+                "rig.device",
+                format!(
+                    "needs a serial device path (e.g. \"/dev/ttyUSB0\") or {EMULATOR_DEVICE:?}"
+                ),
+            );
+        }
+        let default_motors = SimConfig::default().motors;
+        if self.sim.motors != self.motors && self.sim.motors != default_motors {
+            return bad(
+                "rig.sim.motors",
+                "the motors are set by rig.motors; leave rig.sim.motors out".into(),
+            );
+        }
+        self.sim.motors.clone_from(&self.motors);
+        // The sim's keys are relative to its own table: here it sits under rig.sim.
+        self.sim.validate().map_err(|(key, why)| {
+            let key = match key.strip_prefix("rig.") {
+                Some("motors") => key,
+                Some(rest) => format!("rig.sim.{rest}"),
+                None => key,
+            };
+            (key, why)
+        })?;
+        match &self.cameras {
+            RtxCameras::SimRender if !self.is_emulator() => {
+                return bad(
+                    "rig.cameras",
+                    format!(
+                        "sim-render renders the simulator's scene, which only the emulator \
+                         moves: it needs rig.device = {EMULATOR_DEVICE:?}, not {:?}; give a real \
+                         arm image-sequence or pipe cameras",
+                        self.device
+                    ),
+                );
+            }
+            RtxCameras::SimRender => {}
+            RtxCameras::ImageSequence { left, right } => {
+                for (key, dir) in [("rig.cameras.left", left), ("rig.cameras.right", right)] {
+                    if !dir.is_dir() {
+                        return bad(key, format!("{} is not a folder", dir.display()));
+                    }
+                }
+            }
+            RtxCameras::Pipe {
+                left,
+                right,
+                width,
+                height,
+            } => {
+                for (key, cmd) in [("rig.cameras.left", left), ("rig.cameras.right", right)] {
+                    if cmd.trim().is_empty() {
+                        return bad(key, "needs a shell command".into());
+                    }
+                }
+                if *width == 0 || *height == 0 {
+                    return bad(
+                        "rig.cameras.width",
+                        format!("frame {width}x{height} is empty"),
+                    );
+                }
+            }
+        }
+        if !(1..=1000).contains(&self.speed) {
+            return bad(
+                "rig.speed",
+                format!("must be in 1..=1000, got {}", self.speed),
+            );
+        }
+        if self.is_emulator() && self.define_home {
+            return bad(
+                "rig.define_home",
+                "the emulator's counters already read the simulator's counts; only a real arm \
+                 may define home"
+                    .into(),
+            );
+        }
+        let l = &self.link;
+        if !self.is_emulator() && l.pacing_ms < 8 {
+            return bad(
+                "rig.link.pacing_ms",
+                format!(
+                    "a real arm needs at least 8 ms between frames (RTX.md), got {}",
+                    l.pacing_ms
+                ),
+            );
+        }
+        if l.reply_timeout_ms == 0 {
+            return bad("rig.link.reply_timeout_ms", "must be at least 1".into());
+        }
+        if !(l.move_timeout_s.is_finite() && l.move_timeout_s > 0.0) {
+            return bad(
+                "rig.link.move_timeout_s",
+                format!("must be a positive number, got {}", l.move_timeout_s),
+            );
+        }
+        let v = self.emulator.counts_per_sec_per_speed;
+        if !(v.is_finite() && v > 0.0) {
+            return bad(
+                "rig.emulator.counts_per_sec_per_speed",
+                format!("must be a positive number, got {v}"),
+            );
         }
         Ok(())
     }
@@ -466,7 +751,9 @@ mod tests {
         )
         .expect("valid overrides");
         assert_eq!(c.trials, 7);
-        let RigConfig::Sim(sim) = &c.rig;
+        let RigConfig::Sim(sim) = &c.rig else {
+            panic!("the built-in config is a sim rig")
+        };
         assert_eq!(sim.render.noise_sigma, 3.5);
         assert_eq!(
             c.groups[0].law.params["descend_fraction"].as_float(),
@@ -476,5 +763,53 @@ mod tests {
         assert!(e.to_string().contains("nois"), "{e}");
         let e = load(DEFAULT_CONFIG, "d", &["trials".into()]).expect_err("no value");
         assert!(matches!(e, ConfigError::Override { .. }));
+    }
+
+    const RTX: &str = "experiment = \"x\"\ntrials = 1\n[rig]\nkind = \"rtx\"\ndevice = \"/dev/ttyUSB0\"\ncameras = { kind = \"pipe\", left = \"cat l\", right = \"cat r\", width = 64, height = 48 }\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";
+
+    #[test]
+    fn a_real_arm_config_loads_with_defaults_and_follows_its_motors() {
+        let c = load(
+            RTX,
+            "r.toml",
+            &["rig.motors=[\"zed\", \"shoulder\", \"elbow\"]".into()],
+        )
+        .expect("valid real-arm config");
+        let RigConfig::Rtx(rtx) = &c.rig else {
+            panic!("rtx rig")
+        };
+        assert!(!rtx.is_emulator());
+        assert_eq!(rtx.sim.motors, rtx.motors, "sim.motors follows rig.motors");
+        assert_eq!(rtx.link.pacing_ms, 10);
+        assert_eq!(c.context().motors, 3);
+    }
+
+    #[test]
+    fn real_arm_values_a_trial_cannot_run_with_name_the_key() {
+        for (set, key) in [
+            ("trials=2", "trials"),
+            ("rig.link.pacing_ms=2", "rig.link.pacing_ms"),
+            ("rig.speed=0", "rig.speed"),
+            ("rig.cameras.width=0", "rig.cameras.width"),
+            ("rig.sim.motors=[\"zed\"]", "rig.sim.motors"),
+            ("rig.sim.cameras.pixel_um=-1", "rig.sim.cameras.pixel_um"),
+            (
+                "rig.cameras={ kind = \"image-sequence\", left = \"/nonexistent/l\", right = \"/tmp\" }",
+                "rig.cameras.left",
+            ),
+            ("rig.device=\"emulator\"", "rig.emulator"),
+        ] {
+            let over: Vec<String> = if key == "rig.emulator" {
+                vec![set.into(), "rig.emulator.counts_per_sec_per_speed=0".into()]
+            } else {
+                vec![set.into()]
+            };
+            match load(RTX, "r.toml", &over) {
+                Err(ConfigError::Invalid { key: k, .. }) => {
+                    assert!(k.starts_with(key), "{set}: key {k}, expected {key}")
+                }
+                other => panic!("{set}: {other:?}"),
+            }
+        }
     }
 }

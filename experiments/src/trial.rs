@@ -1,14 +1,28 @@
 //! One trial: set up the rig, run capture -> extract -> decide -> move until the
 //! task finishes, and record what happened against ground truth.
 
-use crate::config::{ExperimentConfig, GroupConfig, RigConfig};
+//!
+//! The loop runs on any [`Rig`] ([`TrialRig`] adds what the recorder needs).
+//! Ground truth is optional: the simulator and the emulated RTX with rendered
+//! cameras have it; a real arm (or any rig whose images are not rendered) has
+//! none. Without it, `final_error_mm` is NaN, `error_mm` and `jacobian_error`
+//! stay empty, collisions cannot be seen, and `success` is the task's own
+//! verdict: the trial converged, i.e. the image error fell below the task's
+//! tolerance (`task.tolerance_px`), with no 3-D check.
+
+use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig};
 use crate::registry::{self, Registry};
 use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
 use nalgebra::DMatrix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use uvs_rigs::{GroundTruth, Rig, SimRig};
+use std::time::Duration;
+use uvs_rigs::rtx::{
+    CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
+};
+use uvs_rigs::sim::SimConfig;
+use uvs_rigs::{EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, SimRig};
 use uvs_vision::FeatureExtractor;
 
 /// Everything recorded about one trial (one line of trials.jsonl).
@@ -22,17 +36,20 @@ pub struct TrialRecord {
     pub seed: u64,
     /// How the trial ended.
     pub outcome: Outcome,
-    /// Converged within `metrics.success_mm` of the target.
+    /// Converged within `metrics.success_mm` of the target (without ground
+    /// truth: converged, by the task's image tolerance alone).
     pub success: bool,
     /// The task's reason for finishing.
     pub detail: String,
-    /// True 3-D distance between hand point and target point at the end, mm.
+    /// True 3-D distance between hand point and target point at the end, mm
+    /// (NaN without ground truth).
     pub final_error_mm: f64,
     /// Image-guided moves after the probes.
     pub moves: usize,
     /// Probe moves.
     pub probe_moves: usize,
-    /// True 3-D error after each move, from the start (index 0) on, mm.
+    /// True 3-D error after each move, from the start (index 0) on, mm
+    /// (empty without ground truth).
     pub error_mm: Vec<f64>,
     /// Relative error ||J_hat - J||_F / ||J||_F of the estimate each image-guided
     /// move used, against the true local Jacobian where it was used (recorder only).
@@ -78,19 +95,82 @@ fn splitmix(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Build trial `trial`'s simulated rig.
+/// Build trial `trial`'s simulated rig (for an `rtx` rig: the scene its
+/// emulator and renderer use).
 pub fn sim_rig(
     config: &ExperimentConfig,
     trial: usize,
 ) -> Result<SimRig, uvs_rigs::sim::SetupError> {
-    let seed = trial_seed(config.seed, trial);
-    let RigConfig::Sim(sim) = &config.rig;
+    let sim = match &config.rig {
+        RigConfig::Sim(sim) => sim,
+        RigConfig::Rtx(rtx) => &rtx.sim,
+    };
+    sim_rig_from(sim, config.seed, trial)
+}
+
+fn sim_rig_from(
+    sim: &SimConfig,
+    master_seed: u64,
+    trial: usize,
+) -> Result<SimRig, uvs_rigs::sim::SetupError> {
+    let seed = trial_seed(master_seed, trial);
     let mut scene_rng = ChaCha8Rng::seed_from_u64(seed);
     SimRig::new(
         sim.clone(),
         &mut scene_rng,
         splitmix(seed ^ 0x0123_4567_89AB_CDEF),
     )
+}
+
+/// What the trial loop needs of a rig beyond [`Rig`]: the recorder's ground
+/// truth (if any), the scenario's events, and a stop for Ctrl-C.
+pub trait TrialRig: Rig {
+    /// The truth about the scene the cameras see, if the rig knows it.
+    fn ground_truth(&self) -> Option<&dyn GroundTruth>;
+    /// Called after image-guided move number `moves` (1-based): scenario events.
+    fn after_servo_move(&mut self, _moves: usize) {}
+    /// Stop the robot now (the operator asked); Ok if it is stopped.
+    fn stop(&mut self) -> Result<(), RigError> {
+        Ok(())
+    }
+}
+
+impl TrialRig for SimRig {
+    fn ground_truth(&self) -> Option<&dyn GroundTruth> {
+        Some(self)
+    }
+
+    fn after_servo_move(&mut self, moves: usize) {
+        if moves == self.config().bump.after_move {
+            let bump = self.config().bump.clone();
+            self.bump_camera(&bump);
+        }
+    }
+}
+
+impl TrialRig for EmulatedRtx {
+    fn ground_truth(&self) -> Option<&dyn GroundTruth> {
+        // The simulator's truth is about the rendered scene only.
+        if self.renders() { Some(self) } else { None }
+    }
+
+    fn after_servo_move(&mut self, moves: usize) {
+        self.sim_mut().after_servo_move(moves);
+    }
+
+    fn stop(&mut self) -> Result<(), RigError> {
+        EmulatedRtx::stop(self)
+    }
+}
+
+impl TrialRig for RtxRig {
+    fn ground_truth(&self) -> Option<&dyn GroundTruth> {
+        None
+    }
+
+    fn stop(&mut self) -> Result<(), RigError> {
+        RtxRig::stop(self)
+    }
 }
 
 /// Run one trial of one group, its components built from `registry`.
@@ -112,32 +192,157 @@ pub fn run(
 }
 
 /// Run one trial with a task built by the caller (e.g. one holding an estimator
-/// or law that is not in the registry), recorded under `group`.
+/// or law that is not in the registry), recorded under `group`, on the rig
+/// `config.rig` names.
 pub fn run_with(
     config: &ExperimentConfig,
     group: &str,
     trial: usize,
-    mut task: Box<dyn Task>,
+    task: Box<dyn Task>,
 ) -> TrialRecord {
     let mut record = TrialRecord::empty(group, trial, trial_seed(config.seed, trial));
-    let mut rig = match sim_rig(config, trial) {
-        Ok(rig) => rig,
+    match &config.rig {
+        RigConfig::Sim(_) => match sim_rig(config, trial) {
+            Ok(mut rig) => {
+                record.setup_redraws = rig.setup_redraws;
+                run_on(config, &mut rig, None, task, &mut record);
+            }
+            Err(e) => record.detail = e.to_string(),
+        },
+        RigConfig::Rtx(rtx) => run_rtx(config, rtx, trial, task, &mut record),
+    }
+    record
+}
+
+/// Build the serial rig for one trial and run it.
+fn run_rtx(
+    config: &ExperimentConfig,
+    rtx: &RtxConfig,
+    trial: usize,
+    task: Box<dyn Task>,
+    record: &mut TrialRecord,
+) {
+    if rtx.interrupt.is_set() {
+        record.outcome = Outcome::RigFailed;
+        record.detail =
+            "interrupted by the operator before the trial started; nothing moved".into();
+        return;
+    }
+    let setup = |e: RigError| format!("setting up the RTX rig: {e}");
+    let rig_config = rtx_rig_config(rtx);
+    let camera = match rtx_camera(&rtx.cameras) {
+        Ok(c) => c,
         Err(e) => {
-            record.detail = e.to_string();
-            return record;
+            record.detail = setup(e);
+            return;
         }
     };
-    record.setup_redraws = rig.setup_redraws;
+    let interrupt = Some(&rtx.interrupt);
+    if rtx.is_emulator() {
+        let sim = match sim_rig_from(&rtx.sim, config.seed, trial) {
+            Ok(sim) => sim,
+            Err(e) => {
+                record.detail = e.to_string();
+                return;
+            }
+        };
+        record.setup_redraws = sim.setup_redraws;
+        let emulator = EmulatorConfig {
+            counts_per_sec_per_speed: rtx.emulator.counts_per_sec_per_speed,
+            ..EmulatorConfig::default()
+        };
+        match EmulatedRtx::new(sim, &rig_config, &emulator, camera) {
+            Ok(mut rig) => {
+                rig.set_interrupt(rtx.interrupt.flag());
+                run_on(config, &mut rig, interrupt, task, record);
+            }
+            Err(e) => record.detail = setup(e),
+        }
+    } else {
+        // Validation refuses sim-render here, so a source is always given.
+        let Some(camera) = camera else {
+            record.detail = setup(RigError::Device("a real arm needs a camera source".into()));
+            return;
+        };
+        match RtxRig::open(&rtx.device, &rig_config, camera) {
+            Ok(mut rig) => {
+                rig.set_interrupt(rtx.interrupt.flag());
+                run_on(config, &mut rig, interrupt, task, record);
+            }
+            Err(e) => record.detail = setup(e),
+        }
+    }
+}
+
+/// The rig-level settings of an `rtx` config.
+pub fn rtx_rig_config(rtx: &RtxConfig) -> RtxRigConfig {
+    RtxRigConfig {
+        motors: rtx.motors.clone(),
+        arm: rtx.sim.arm.clone(),
+        driver: DriverConfig {
+            timing: LinkTiming {
+                pacing: Duration::from_millis(rtx.link.pacing_ms),
+                reply_timeout: Duration::from_millis(rtx.link.reply_timeout_ms),
+            },
+            move_timeout: Duration::from_secs_f64(rtx.link.move_timeout_s),
+            ..DriverConfig::default()
+        },
+        speed: rtx.speed,
+        define_home: rtx.define_home,
+    }
+}
+
+/// The camera source of an `rtx` config; `None` for sim-render (the rig renders).
+fn rtx_camera(cameras: &RtxCameras) -> Result<Option<Box<dyn CameraSource>>, RigError> {
+    let shell = |cmd: &str| {
+        let mut c = std::process::Command::new("sh");
+        c.arg("-c").arg(cmd);
+        c
+    };
+    Ok(match cameras {
+        RtxCameras::SimRender => None,
+        RtxCameras::ImageSequence { left, right } => {
+            Some(Box::new(ImageSequence::open(left, right)?))
+        }
+        RtxCameras::Pipe {
+            left,
+            right,
+            width,
+            height,
+        } => Some(Box::new(RawPipe::spawn(
+            shell(left),
+            shell(right),
+            *width,
+            *height,
+        )?)),
+    })
+}
+
+/// Run the loop on a set-up rig and score it.
+fn run_on<R: TrialRig>(
+    config: &ExperimentConfig,
+    rig: &mut R,
+    interrupt: Option<&crate::config::Interrupt>,
+    mut task: Box<dyn Task>,
+    record: &mut TrialRecord,
+) {
     let mut extractors = [
         registry::extractor(&config.vision),
         registry::extractor(&config.vision),
     ];
-    run_loop(&mut rig, task.as_mut(), &mut extractors, &mut record);
+    run_loop(rig, interrupt, task.as_mut(), &mut extractors, record);
     record.limit_violations = task.snapshot().limit_violations;
-    record.final_error_mm = distance(&rig);
-    record.success =
-        record.outcome == Outcome::Converged && record.final_error_mm <= config.metrics.success_mm;
-    record
+    let converged = record.outcome == Outcome::Converged;
+    match rig.ground_truth() {
+        Some(truth) => {
+            record.final_error_mm = distance(truth);
+            record.success = converged && record.final_error_mm <= config.metrics.success_mm;
+        }
+        None => {
+            record.final_error_mm = f64::NAN;
+            record.success = converged;
+        }
+    }
 }
 
 fn distance(truth: &dyn GroundTruth) -> f64 {
@@ -145,16 +350,28 @@ fn distance(truth: &dyn GroundTruth) -> f64 {
 }
 
 /// The control loop. The task only ever sees observations and encoder counts;
-/// ground truth goes to the record, never back into the loop.
-fn run_loop(
-    rig: &mut SimRig,
+/// ground truth goes to the record, never back into the loop. An `interrupt`
+/// is checked before every capture, i.e. between moves: once set, the rig is
+/// stopped and the trial ends.
+fn run_loop<R: TrialRig>(
+    rig: &mut R,
+    interrupt: Option<&crate::config::Interrupt>,
     task: &mut dyn Task,
     extractors: &mut [Box<dyn FeatureExtractor>; 2],
     record: &mut TrialRecord,
 ) {
-    record.error_mm.push(distance(rig));
-    let bump = rig.config().bump.clone();
+    if let Some(truth) = rig.ground_truth() {
+        record.error_mm.push(distance(truth));
+    }
     loop {
+        if interrupt.is_some_and(crate::config::Interrupt::is_set) {
+            record.outcome = Outcome::RigFailed;
+            record.detail = match rig.stop() {
+                Ok(()) => "interrupted by the operator between moves; arm stopped (dead stop sent to both IPs)".into(),
+                Err(e) => format!("interrupted by the operator between moves; {e}"),
+            };
+            return;
+        }
         let frame = match rig.capture() {
             Ok(f) => f,
             Err(e) => {
@@ -187,10 +404,11 @@ fn run_loop(
                 // The estimate this move is based on, against the truth where it is used.
                 if kind == MoveKind::Servo
                     && let Some(j) = task.snapshot().jacobian
+                    && let Some(truth) = rig.ground_truth()
                 {
                     record
                         .jacobian_error
-                        .push(relative_error(&j, &rig.true_jacobian()));
+                        .push(relative_error(&j, &truth.true_jacobian()));
                 }
                 if let Err(e) = rig.move_by(&delta) {
                     record.outcome = Outcome::RigFailed;
@@ -201,16 +419,17 @@ fn run_loop(
                     MoveKind::Probe => record.probe_moves += 1,
                     MoveKind::Servo => {
                         record.moves += 1;
-                        if record.moves == bump.after_move {
-                            rig.bump_camera(&bump);
-                        }
+                        rig.after_servo_move(record.moves);
                     }
                 }
-                record.error_mm.push(distance(rig));
-                if let Some(hit) = rig.collision() {
-                    record.outcome = Outcome::Collided;
-                    record.detail = format!("hit the {} ({:.2} mm deep)", hit.with, hit.depth_mm);
-                    return;
+                if let Some(truth) = rig.ground_truth() {
+                    record.error_mm.push(distance(truth));
+                    if let Some(hit) = truth.collision() {
+                        record.outcome = Outcome::Collided;
+                        record.detail =
+                            format!("hit the {} ({:.2} mm deep)", hit.with, hit.depth_mm);
+                        return;
+                    }
                 }
             }
         }

@@ -15,7 +15,7 @@ pub mod sim;
 use image::GrayImage;
 use nalgebra::{DMatrix, Point3};
 
-pub use rtx::{RtxRig, RtxRigConfig};
+pub use rtx::{EmulatedRtx, RtxRig, RtxRigConfig};
 pub use sim::{SimConfig, SimRig};
 
 /// One capture of both cameras, taken at the same instant.

@@ -21,6 +21,8 @@ use super::codec::{
 };
 use super::emulator::EmulatorConfig;
 use super::transport::{LinkError, LinkTiming, Transport};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Driver settings; every field has a default.
@@ -164,6 +166,13 @@ pub enum DriverError {
         /// Its general status byte.
         status: u8,
     },
+    /// The operator asked to stop (the interrupt flag was set, e.g. by Ctrl-C)
+    /// before or during a move.
+    #[error("interrupted by the operator {when}")]
+    Interrupted {
+        /// Before or during which step.
+        when: &'static str,
+    },
     /// A move finished away from its target.
     #[error("{ip} {ctl}: move ended at {position} counts, target {target}")]
     NotArrived {
@@ -194,6 +203,8 @@ pub struct RtxDriver {
     link: Transport,
     config: DriverConfig,
     listening: Option<Ip>,
+    /// Set from outside (a Ctrl-C handler) to end the current move early.
+    interrupt: Option<Arc<AtomicBool>>,
 }
 
 impl RtxDriver {
@@ -219,6 +230,22 @@ impl RtxDriver {
             link,
             config,
             listening: None,
+            interrupt: None,
+        }
+    }
+
+    /// A flag that, once set (e.g. by a Ctrl-C handler on another thread), makes
+    /// [`RtxDriver::move_to`] refuse to start a move and stop waiting for one in
+    /// progress with [`DriverError::Interrupted`]. The caller then stops the arm
+    /// ([`RtxDriver::emergency_stop`]): this driver never moves on by itself.
+    pub fn set_interrupt(&mut self, flag: Arc<AtomicBool>) {
+        self.interrupt = Some(flag);
+    }
+
+    fn check_interrupt(&self, when: &'static str) -> Result<(), DriverError> {
+        match &self.interrupt {
+            Some(f) if f.load(Ordering::SeqCst) => Err(DriverError::Interrupted { when }),
+            _ => Ok(()),
         }
     }
 
@@ -493,6 +520,8 @@ impl RtxDriver {
         let start = Instant::now();
         for &ip in ips {
             loop {
+                // Checked on every poll: a long move ends at the next status poll.
+                self.check_interrupt("while waiting for a move to finish")?;
                 let s = self.general_status(ip)?;
                 if s.has(GeneralFlags::ERROR_LIMIT) {
                     return Err(DriverError::ErrorLimit {
@@ -519,6 +548,7 @@ impl RtxDriver {
     /// Move joints: write each new_position, numeric go per IP, wait for
     /// completion, read every position back. Returns the positions read, in order.
     pub fn move_to(&mut self, targets: &[JointTarget]) -> Result<Vec<i16>, DriverError> {
+        self.check_interrupt("before a move")?;
         for t in targets {
             self.write_param(t.ip, t.ctl, Param::NewPosition, t.counts)?;
         }

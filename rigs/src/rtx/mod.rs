@@ -5,10 +5,13 @@
 //!   serves it on a pseudo-terminal.
 //! - [`transport`] and [`driver`]: the host side over the `serialport` crate.
 //! - [`rig`]: [`RtxRig`], the arm as a [`crate::Rig`]; [`camera`]: its image sources.
+//! - [`emulated`]: [`EmulatedRtx`], the simulator's scene driven through an
+//!   [`RtxRig`] on an emulator's pty (the serial path, end to end, in CI).
 
 pub mod camera;
 pub mod codec;
 pub mod driver;
+pub mod emulated;
 pub mod emulator;
 pub mod pty;
 pub mod rig;
@@ -16,7 +19,8 @@ pub mod transport;
 
 pub use camera::{CameraSource, ImageSequence, RawPipe};
 pub use driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
+pub use emulated::EmulatedRtx;
 pub use emulator::{Emulator, EmulatorConfig, Faults};
-pub use pty::EmulatorHandle;
+pub use pty::{EmulatorHandle, PtyError, serve_forever};
 pub use rig::{RtxRig, RtxRigConfig};
 pub use transport::{LinkError, LinkTiming, Transport};

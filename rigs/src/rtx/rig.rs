@@ -5,6 +5,8 @@ use super::codec::{Command, Ctl, Ip, Mode, Param};
 use super::driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
 use crate::sim::arm::{ArmConfig, ELBOW, JOINT_NAMES, SHOULDER, YAW, ZED};
 use crate::{MotorSpec, Rig, RigError, StereoFrame, check_move};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 /// How to set up the real rig; every field has a default.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,6 +166,19 @@ impl RtxRig {
             }
             Err(e) => Err(self.fail(&e)),
         }
+    }
+
+    /// Stop the arm now: 0x24 dead stop to both IPs (e.g. after Ctrl-C between moves).
+    pub fn stop(&mut self) -> Result<(), RigError> {
+        self.driver
+            .emergency_stop()
+            .map_err(|e| RigError::Device(format!("RTX: stopping the arm failed: {e}")))
+    }
+
+    /// A flag that, once set (e.g. by a Ctrl-C handler), makes the next or the
+    /// current move fail; the rig then stops the arm and says so in the error.
+    pub fn set_interrupt(&mut self, flag: Arc<AtomicBool>) {
+        self.driver.set_interrupt(flag);
     }
 
     /// The driver, e.g. for its dry-run log.

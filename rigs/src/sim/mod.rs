@@ -437,11 +437,46 @@ impl Rig for SimRig {
 
     fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
         check_move(&self.specs, &self.positions(), target)?;
-        let from = self.q_real();
         let mut to = self.q;
         for (&j, &t) in self.commanded.iter().zip(target) {
             to[j] = t;
         }
+        self.follow_path(to);
+        Ok(())
+    }
+}
+
+impl SimRig {
+    /// All four joint counts (zed, shoulder, elbow, yaw: `arm::JOINT_NAMES` order).
+    pub fn joint_counts(&self) -> [i32; 4] {
+        self.q
+    }
+
+    /// Put the joints at `q` (zed, shoulder, elbow, yaw) as if the arm had moved
+    /// there itself, e.g. where an emulated RTX's encoders say it went: the hand
+    /// follows the same joint-space path with the same collision check as
+    /// [`Rig::move_to`], but no per-move bound applies (the arm already moved).
+    /// A joint outside its range is refused and nothing moves.
+    pub fn set_joint_counts(&mut self, q: [i32; 4]) -> Result<(), RigError> {
+        for (j, &v) in q.iter().enumerate() {
+            let [min, max] = self.arm.range(j);
+            if v < min || v > max {
+                return Err(RigError::OutOfRange {
+                    motor: JOINT_NAMES[j].to_string(),
+                    target: i64::from(v),
+                    min,
+                    max,
+                });
+            }
+        }
+        self.follow_path(q);
+        Ok(())
+    }
+
+    /// Move the joints to `to` along a straight joint-space path, stopping where
+    /// the hand first hits something (recorded as the collision).
+    fn follow_path(&mut self, to: [i32; 4]) {
+        let from = self.q_real();
         // Follow the path in joint space and stop where the hand first hits something.
         let largest = from
             .iter()
@@ -457,11 +492,10 @@ impl Rig for SimRig {
             {
                 self.collision = Some(hit);
                 self.q = q.map(|v| v.round() as i32);
-                return Ok(());
+                return;
             }
         }
         self.q = to;
-        Ok(())
     }
 }
 
