@@ -1,25 +1,10 @@
 //! The adaptive estimators against the fixed three-probe J on the same trials.
 
-use std::path::Path;
-use uvs_experiments::config;
-use uvs_experiments::registry::Registry;
-use uvs_experiments::{summary, sweep};
-
-fn run(file: &str, trials: usize) -> summary::Summary {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../experiments/configs")
-        .join(file);
-    let config =
-        config::load_file(&path, &[format!("trials={trials}")]).expect("shipped config is valid");
-    let records = sweep::run(&Registry::builtin(), &config, false);
-    let s = summary::summarize(&config, &records);
-    eprintln!("{}", summary::table(&s));
-    s
-}
+mod common;
 
 #[test]
 fn adaptive_estimators_end_with_a_better_jacobian_than_the_fixed_one() {
-    let s = run("compare-estimators.toml", 12);
+    let s = common::run_shipped("compare-estimators.toml", &["trials=12"]);
     let fixed = &s.groups[0];
     assert_eq!(fixed.estimator, "three-probe");
     assert!(

@@ -1,18 +1,10 @@
 //! Servo laws on the same trials: the QP law takes the full safe step.
 
-use std::path::Path;
-use uvs_experiments::config;
-use uvs_experiments::registry::Registry;
-use uvs_experiments::{summary, sweep};
+mod common;
 
 #[test]
 fn the_qp_law_needs_far_fewer_moves_without_collisions_or_limit_violations() {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/configs/compare-laws.toml");
-    let config = config::load_file(&path, &["trials=10".into()]).expect("shipped config is valid");
-    let records = sweep::run(&Registry::builtin(), &config, false);
-    let s = summary::summarize(&config, &records);
-    eprintln!("{}", summary::table(&s));
+    let s = common::run_shipped("compare-laws.toml", &["trials=10"]);
     let group = |name: &str| {
         s.groups
             .iter()
