@@ -69,6 +69,11 @@ fn raw_pipe_reads_ffmpeg_test_frames() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !have_ffmpeg {
+        // CI installs ffmpeg and sets this, so there the test cannot skip.
+        assert!(
+            std::env::var_os("UVS_REQUIRE_FFMPEG").is_none(),
+            "UVS_REQUIRE_FFMPEG is set but ffmpeg is not on PATH"
+        );
         println!("note: ffmpeg is not on PATH; skipping the ffmpeg pipe test");
         return;
     }

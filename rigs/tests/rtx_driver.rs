@@ -195,3 +195,24 @@ fn every_move_sent_was_checked_first() {
     }
     assert!(allowed > 0, "the test made no legal move");
 }
+
+#[test]
+fn homing_runs_the_firmware_init_and_waits_for_it() {
+    let mut start = [[0; 5]; 2];
+    start[1] = [100, 300, -500, 40, 0]; // elbow, shoulder, zed, yaw, gripper
+    start[0] = [0, 0, -200, 150, 0]; // wrist1, wrist2 at ctl 2, 3
+    let emu = emulator(EmulatorConfig {
+        start_counts: start,
+        ..EmulatorConfig::default()
+    });
+    let mut driver = RtxDriver::open(emu.path(), DriverConfig::default()).expect("open");
+    driver.start_up().expect("start-up");
+    driver.home().expect("homing");
+    // Both IPs got INIT, and every joint now stands at home and reads 0.
+    assert_eq!(frames_starting(&emu, 0x08), 2);
+    assert_eq!(emu.arm_counts(), [0, 0, 0, 0]);
+    for ctl in [0, 1, 2] {
+        let ctl = Ctl::new(ctl).expect("controller number");
+        assert_eq!(driver.read_position(Ip::Ip1, ctl).expect("read"), 0);
+    }
+}

@@ -40,6 +40,8 @@ pub struct DriverConfig {
     pub poll_interval: Duration,
     /// A joint within this many counts of its target has arrived.
     pub arrival_tolerance: i32,
+    /// Give up waiting for homing after this long (the firmware's INIT takes ~80 s).
+    pub home_timeout: Duration,
 }
 
 impl Default for DriverConfig {
@@ -51,6 +53,7 @@ impl Default for DriverConfig {
             move_timeout: Duration::from_secs(30),
             poll_interval: Duration::from_millis(10),
             arrival_tolerance: 2,
+            home_timeout: Duration::from_secs(150),
         }
     }
 }
@@ -473,6 +476,21 @@ impl RtxDriver {
             Reply::ParamWritten(ck) => self.check_echo(ip, write, value, ck),
             other => Err(self.unexpected(write, other)),
         }
+    }
+
+    /// Home the arm with the firmware's own sequence: 0x08 INIT on both IPs
+    /// (end stops, define home; ~80 s on a real arm), then wait until neither
+    /// IP has a task in progress. This driver uses the firmware variant; the
+    /// host-driven end-stop sequence of RTX.md does the same work in more frames.
+    pub fn home(&mut self) -> Result<(), DriverError> {
+        for ip in [Ip::Ip0, Ip::Ip1] {
+            self.send_ack(ip, Command::Init)?;
+        }
+        let moves = self.config.move_timeout;
+        self.config.move_timeout = self.config.home_timeout;
+        let done = self.wait_until_done(&[Ip::Ip0, Ip::Ip1]);
+        self.config.move_timeout = moves;
+        done
     }
 
     /// Define home on `ip`: every current position := 0.
