@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use uvs_experiments::config::{
     self, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME, ExperimentConfig, Interrupt, RigConfig,
 };
+use uvs_experiments::output::RunDir;
 use uvs_experiments::registry::Registry;
 use uvs_experiments::{output, summary, sweep};
 
@@ -35,6 +36,23 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Continue a killed run in DIR: skip its finished trials, run the rest,
+        /// end with the summary an uninterrupted run gives.
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "out", "shard"])]
+        resume: Option<PathBuf>,
+        /// Run only share K of N of the trials (0 <= K < N), for sweeps split
+        /// over machines; `uvs merge` joins the shares.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<sweep::Shard>,
+    },
+    /// Merge the run folders of a sharded sweep into the summary one run gives.
+    Merge {
+        /// The shards' run folders.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Where to write the merged summary.json, trials.jsonl and config.toml.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Serve an emulated RTX (both IPs) on a new pseudo-terminal until Ctrl-C:
     /// prints the device path to point a host driver at.
@@ -97,8 +115,25 @@ fn run(cli: Cli) -> Result<()> {
             out,
             threads,
             quiet,
+            resume,
+            shard,
         } => {
-            let config = load(&registry, config.as_ref(), &set)?;
+            let (config, dir, shard, done) = match resume {
+                Some(dir) => {
+                    let run = RunDir::open(&dir);
+                    let config = config::load_file_with(&registry, &run.config_path(), &[])?;
+                    let done = run.records()?;
+                    (config, run, run_shard(&dir)?, done)
+                }
+                None => {
+                    let config = load(&registry, config.as_ref(), &set)?;
+                    let dir = out.unwrap_or_else(|| {
+                        output::fresh_run_dir(std::path::Path::new("runs"), &config.experiment)
+                    });
+                    let run = RunDir::create(&dir, &config, shard)?;
+                    (config, run, shard, Vec::new())
+                }
+            };
             let mut threads = threads;
             let mut interrupt = None;
             if let RigConfig::Rtx(rtx) = &config.rig {
@@ -113,24 +148,39 @@ fn run(cli: Cli) -> Result<()> {
                 .num_threads(threads)
                 .build()
                 .context("starting the worker threads")?;
-            let records = pool.install(|| sweep::run(&registry, &config, !quiet));
+            let jobs = sweep::jobs(&config, shard, &done);
+            if !done.is_empty() {
+                eprintln!(
+                    "resuming: {} trials done, {} to run",
+                    done.len(),
+                    jobs.len()
+                );
+            }
+            let appender = dir.appender()?;
+            let mut records = pool.install(|| {
+                sweep::run_jobs(&registry, &config, &jobs, !quiet, |r| appender.append(r))
+            });
+            appender.finish()?;
+            records.extend(done);
+            let records = sweep::sorted(&config, records);
             let summary = summary::summarize(&config, &records);
             print!("{}", summary::table(&summary));
-            let dir = out.unwrap_or_else(|| {
-                output::fresh_run_dir(std::path::Path::new("runs"), &config.experiment)
-            });
-            output::write(&dir, &config, &summary, &records)
-                .with_context(|| format!("writing results to {}", dir.display()))?;
-            println!("wrote {}", dir.display());
+            dir.finish(&summary, &records)?;
+            println!("wrote {}", dir.path().display());
             if interrupt.as_ref().is_some_and(Interrupt::is_set) {
                 for r in records.iter().filter(|r| r.detail.contains("interrupted")) {
                     eprintln!("trial {} ({}): {}", r.trial, r.group, r.detail);
                 }
                 anyhow::bail!(
                     "interrupted by Ctrl-C; the trials so far are in {}",
-                    dir.display()
+                    dir.path().display()
                 );
             }
+        }
+        Command::Merge { dirs, out } => {
+            let merged = merge(&registry, &dirs, &out)?;
+            print!("{}", summary::table(&merged));
+            println!("wrote {}", out.display());
         }
         Command::RtxEmulator {
             counts_per_sec_per_speed,
@@ -168,6 +218,54 @@ fn run(cli: Cli) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn run_shard(dir: &std::path::Path) -> Result<Option<sweep::Shard>> {
+    Ok(RunDir::open(dir).shard()?)
+}
+
+/// Join the shards' records: one config (the same in every shard), every
+/// (group, trial) exactly once; write the folder one run would have written.
+fn merge(registry: &Registry, dirs: &[PathBuf], out: &std::path::Path) -> Result<summary::Summary> {
+    let first = RunDir::open(&dirs[0]);
+    let text = std::fs::read_to_string(first.config_path())
+        .with_context(|| format!("reading {}", first.config_path().display()))?;
+    let config = config::load_file_with(registry, &first.config_path(), &[])?;
+    let mut records = Vec::new();
+    for dir in dirs {
+        let run = RunDir::open(dir);
+        let other = std::fs::read_to_string(run.config_path())
+            .with_context(|| format!("reading {}", run.config_path().display()))?;
+        anyhow::ensure!(
+            other == text,
+            "{} was run with another config than {}",
+            dir.display(),
+            dirs[0].display()
+        );
+        records.extend(run.records()?);
+    }
+    let records = sweep::sorted(&config, records);
+    let mut seen = std::collections::BTreeSet::new();
+    for r in &records {
+        anyhow::ensure!(
+            seen.insert((r.group.clone(), r.trial)),
+            "trial {} of group {} is in more than one shard",
+            r.trial,
+            r.group
+        );
+    }
+    let missing = sweep::jobs(&config, None, &records);
+    if let Some(&(g, t)) = missing.first() {
+        anyhow::bail!(
+            "{} trials are missing, e.g. trial {t} of group {}: is a shard unfinished (uvs run --resume)?",
+            missing.len(),
+            config.groups[g].display_name()
+        );
+    }
+    let merged = summary::summarize(&config, &records);
+    let run = RunDir::create(out, &config, None)?;
+    run.finish(&merged, &records)?;
+    Ok(merged)
 }
 
 /// First Ctrl-C: ask the running trial to stop the arm (it sends the dead stop

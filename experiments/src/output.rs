@@ -42,26 +42,229 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
     (yoe + era * 400 + i64::from(m <= 2), m, d)
 }
 
-/// Write summary.json, trials.jsonl and config.toml (the resolved config) into `dir`.
-pub fn write(
-    dir: &Path,
-    config: &ExperimentConfig,
-    summary: &Summary,
-    records: &[TrialRecord],
-) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let mut json = serde_json::to_string_pretty(summary).map_err(std::io::Error::other)?;
-    json.push('\n');
-    std::fs::write(dir.join("summary.json"), json)?;
-    let mut trials = std::io::BufWriter::new(std::fs::File::create(dir.join("trials.jsonl"))?);
-    for r in records {
-        serde_json::to_writer(&mut trials, r).map_err(std::io::Error::other)?;
-        trials.write_all(b"\n")?;
+/// Why a run folder could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum RunDirError {
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// A line of trials.jsonl is not a trial record.
+    #[error("{path}:{line}: not a trial record: {message}")]
+    BadRecord {
+        /// The file.
+        path: String,
+        /// 1-based line.
+        line: usize,
+        /// What the parser said.
+        message: String,
+    },
+    /// The folder already holds trials of a run.
+    #[error(
+        "{0} already holds trials; continue it with `uvs run --resume {0}` or choose another --out"
+    )]
+    NotEmpty(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
+    move |source| RunDirError::Io {
+        path: path.display().to_string(),
+        source,
     }
-    trials.flush()?;
-    let resolved = toml::to_string_pretty(config).map_err(std::io::Error::other)?;
-    std::fs::write(dir.join("config.toml"), resolved)?;
-    Ok(())
+}
+
+/// A run's folder: `config.toml` (the resolved config, written first, so the
+/// run can be resumed), `shard` (when the run is one share of a sweep),
+/// `trials.jsonl` (one record appended and flushed as each trial ends) and, at
+/// the end, `summary.json` with trials.jsonl rewritten in (group, trial) order.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    path: PathBuf,
+}
+
+impl RunDir {
+    /// Start a run in `path` (created if needed; refused if it already holds trials).
+    pub fn create(
+        path: &Path,
+        config: &ExperimentConfig,
+        shard: Option<crate::sweep::Shard>,
+    ) -> Result<Self, RunDirError> {
+        let dir = Self {
+            path: path.to_path_buf(),
+        };
+        let trials = dir.trials_path();
+        if trials.metadata().is_ok_and(|m| m.len() > 0) {
+            return Err(RunDirError::NotEmpty(path.display().to_string()));
+        }
+        std::fs::create_dir_all(path).map_err(io_err(path))?;
+        let resolved = toml::to_string_pretty(config).map_err(|e| RunDirError::Io {
+            path: dir.config_path().display().to_string(),
+            source: std::io::Error::other(e),
+        })?;
+        std::fs::write(dir.config_path(), resolved).map_err(io_err(&dir.config_path()))?;
+        let shard_path = path.join("shard");
+        match shard {
+            Some(s) => {
+                std::fs::write(&shard_path, format!("{s}\n")).map_err(io_err(&shard_path))?
+            }
+            None => {
+                let _ = std::fs::remove_file(&shard_path);
+            }
+        }
+        std::fs::write(&trials, b"").map_err(io_err(&trials))?;
+        Ok(dir)
+    }
+
+    /// An existing run folder.
+    pub fn open(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+        }
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The resolved config the run was started with.
+    pub fn config_path(&self) -> PathBuf {
+        self.path.join("config.toml")
+    }
+
+    fn trials_path(&self) -> PathBuf {
+        self.path.join("trials.jsonl")
+    }
+
+    /// The share of the sweep this run holds, if it is a shard.
+    pub fn shard(&self) -> Result<Option<crate::sweep::Shard>, RunDirError> {
+        let path = self.path.join("shard");
+        match std::fs::read_to_string(&path) {
+            Ok(text) => text
+                .trim()
+                .parse()
+                .map(Some)
+                .map_err(|message| RunDirError::BadRecord {
+                    path: path.display().to_string(),
+                    line: 1,
+                    message,
+                }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(io_err(&path)(e)),
+        }
+    }
+
+    /// The trials recorded so far. A last line cut short by a kill is dropped
+    /// (and cut from the file); any other bad line is an error naming it.
+    pub fn records(&self) -> Result<Vec<TrialRecord>, RunDirError> {
+        let path = self.trials_path();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(io_err(&path)(e)),
+        };
+        let complete = text.rfind('\n').map_or(0, |i| i + 1);
+        if complete < text.len() {
+            let file = std::fs::OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .map_err(io_err(&path))?;
+            file.set_len(complete as u64).map_err(io_err(&path))?;
+        }
+        text[..complete]
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| {
+                serde_json::from_str(l).map_err(|e| RunDirError::BadRecord {
+                    path: path.display().to_string(),
+                    line: i + 1,
+                    message: e.to_string(),
+                })
+            })
+            .collect()
+    }
+
+    /// A sink that appends each record to trials.jsonl and flushes it at once.
+    pub fn appender(&self) -> Result<Appender, RunDirError> {
+        let path = self.trials_path();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io_err(&path))?;
+        Ok(Appender {
+            path,
+            file: std::sync::Mutex::new(file),
+            error: std::sync::Mutex::new(None),
+        })
+    }
+
+    /// Write summary.json and rewrite trials.jsonl sorted, atomically (through
+    /// a temporary file), so a finished folder is the same however it was run.
+    pub fn finish(&self, summary: &Summary, records: &[TrialRecord]) -> Result<(), RunDirError> {
+        let mut lines = String::new();
+        for r in records {
+            lines.push_str(&serde_json::to_string(r).map_err(|e| RunDirError::Io {
+                path: self.trials_path().display().to_string(),
+                source: std::io::Error::other(e),
+            })?);
+            lines.push('\n');
+        }
+        let tmp = self.path.join("trials.jsonl.tmp");
+        std::fs::write(&tmp, lines).map_err(io_err(&tmp))?;
+        std::fs::rename(&tmp, self.trials_path()).map_err(io_err(&tmp))?;
+        let mut json = serde_json::to_string_pretty(summary).map_err(|e| RunDirError::Io {
+            path: "summary.json".into(),
+            source: std::io::Error::other(e),
+        })?;
+        json.push('\n');
+        let summary_path = self.path.join("summary.json");
+        std::fs::write(&summary_path, json).map_err(io_err(&summary_path))
+    }
+}
+
+/// Appends records to trials.jsonl as trials end; remembers the first write error.
+pub struct Appender {
+    path: PathBuf,
+    file: std::sync::Mutex<std::fs::File>,
+    error: std::sync::Mutex<Option<std::io::Error>>,
+}
+
+impl Appender {
+    /// Append one record as a line and flush it to the file.
+    pub fn append(&self, record: &TrialRecord) {
+        let result = serde_json::to_string(record)
+            .map_err(std::io::Error::other)
+            .and_then(|mut line| {
+                line.push('\n');
+                let mut file = self.file.lock().unwrap_or_else(|p| p.into_inner());
+                // One write call per line keeps lines whole; flush before the next trial.
+                file.write_all(line.as_bytes())?;
+                file.flush()
+            });
+        if let Err(e) = result {
+            self.error
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get_or_insert(e);
+        }
+    }
+
+    /// The first error any append met, if one did.
+    pub fn finish(self) -> Result<(), RunDirError> {
+        match self.error.into_inner().unwrap_or_else(|p| p.into_inner()) {
+            Some(source) => Err(RunDirError::Io {
+                path: self.path.display().to_string(),
+                source,
+            }),
+            None => Ok(()),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -16,7 +16,7 @@ use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Tas
 use nalgebra::DMatrix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use uvs_rigs::rtx::{
     CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
@@ -26,7 +26,7 @@ use uvs_rigs::{EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, Si
 use uvs_vision::FeatureExtractor;
 
 /// Everything recorded about one trial (one line of trials.jsonl).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialRecord {
     /// The group's name.
     pub group: String,
@@ -42,7 +42,8 @@ pub struct TrialRecord {
     /// The task's reason for finishing.
     pub detail: String,
     /// True 3-D distance between hand point and target point at the end, mm
-    /// (NaN without ground truth).
+    /// (NaN without ground truth; written as null).
+    #[serde(deserialize_with = "null_as_nan")]
     pub final_error_mm: f64,
     /// Image-guided moves after the probes.
     pub moves: usize,
@@ -50,15 +51,29 @@ pub struct TrialRecord {
     pub probe_moves: usize,
     /// True 3-D error after each move, from the start (index 0) on, mm
     /// (empty without ground truth).
+    #[serde(deserialize_with = "nulls_as_nan")]
     pub error_mm: Vec<f64>,
     /// Relative error ||J_hat - J||_F / ||J||_F of the estimate each image-guided
     /// move used, against the true local Jacobian where it was used (recorder only).
+    #[serde(deserialize_with = "nulls_as_nan")]
     pub jacobian_error: Vec<f64>,
     /// Camera placements redrawn at setup because something was out of view.
     pub setup_redraws: u32,
     /// Steps the law proposed beyond a motor's range or per-move bound (each
     /// was clamped before it was sent; the rig refuses any that is not).
     pub limit_violations: usize,
+}
+
+/// JSON has no NaN: serde_json writes it as null; read null back as NaN.
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn nulls_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    Ok(Vec::<Option<f64>>::deserialize(d)?
+        .into_iter()
+        .map(|v| v.unwrap_or(f64::NAN))
+        .collect())
 }
 
 impl TrialRecord {

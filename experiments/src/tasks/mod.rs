@@ -7,7 +7,7 @@ mod align_triangles;
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 
 use nalgebra::{DMatrix, DVector};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use uvs_rigs::MotorSpec;
 use uvs_vision::{Observation, VisionError};
 
@@ -44,7 +44,7 @@ pub enum MoveKind {
 }
 
 /// How a trial ended. Recorded data, not an error.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Outcome {
     /// The image error fell below the tolerance.
@@ -67,6 +67,8 @@ pub enum Outcome {
     RigFailed,
     /// The scene could not be set up (unreachable, not visible).
     SetupFailed,
+    /// The trial's code panicked; the record keeps the message and the seed.
+    Panicked,
 }
 
 /// A task's decision after one capture.
