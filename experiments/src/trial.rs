@@ -22,7 +22,9 @@ use uvs_rigs::rtx::{
     CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
 };
 use uvs_rigs::sim::SimConfig;
-use uvs_rigs::{EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, SimRig};
+use uvs_rigs::{
+    BlockEvent, BlocksTruth, EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, SimRig,
+};
 use uvs_vision::FeatureExtractor;
 
 /// Everything recorded about one trial (one line of trials.jsonl).
@@ -62,6 +64,9 @@ pub struct TrialRecord {
     /// Steps the law proposed beyond a motor's range or per-move bound (each
     /// was clamped before it was sent; the rig refuses any that is not).
     pub limit_violations: usize,
+    /// Stacking: image-guided moves spent on each block (absent for other tasks).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub moves_per_block: Vec<usize>,
 }
 
 /// JSON has no NaN: serde_json writes it as null; read null back as NaN.
@@ -93,6 +98,7 @@ impl TrialRecord {
             jacobian_error: Vec::new(),
             setup_redraws: 0,
             limit_violations: 0,
+            moves_per_block: Vec::new(),
         }
     }
 }
@@ -346,17 +352,56 @@ fn run_on<R: TrialRig>(
         registry::extractor(&config.vision),
     ];
     run_loop(rig, interrupt, task.as_mut(), &mut extractors, record);
-    record.limit_violations = task.snapshot().limit_violations;
+    let probe = task.snapshot();
+    record.limit_violations = probe.limit_violations;
+    record.moves_per_block = probe.moves_per_block;
     let converged = record.outcome == Outcome::Converged;
     match rig.ground_truth() {
-        Some(truth) => {
-            record.final_error_mm = distance(truth);
-            record.success = converged && record.final_error_mm <= config.metrics.success_mm;
-        }
+        Some(truth) => match truth.blocks() {
+            Some(blocks) => score_blocks(&blocks, record),
+            None => {
+                record.final_error_mm = distance(truth);
+                record.success = converged && record.final_error_mm <= config.metrics.success_mm;
+            }
+        },
         None => {
             record.final_error_mm = f64::NAN;
             record.success = converged;
         }
+    }
+}
+
+/// A stacking trial succeeds when every block stands in one tower (ground
+/// truth); its final error is the tower's largest offset between blocks. The
+/// first thing that went wrong with a block (a missed grasp, a drop, a
+/// topple) is what the trial is recorded as, whatever the task noticed later.
+fn score_blocks(blocks: &BlocksTruth, record: &mut TrialRecord) {
+    let tower = blocks.tallest_stack == blocks.blocks;
+    record.success = tower && record.outcome == Outcome::Converged;
+    record.final_error_mm = if tower {
+        blocks.stack_offset_mm
+    } else {
+        f64::NAN
+    };
+    let failure = blocks.events.iter().find_map(|e| match e {
+        BlockEvent::MissedGrasp { block, reason } => Some((
+            Outcome::MissedGrasp,
+            format!("missed grasp of block {block:?}: {reason}"),
+        )),
+        BlockEvent::Dropped { block, reason } => {
+            Some((Outcome::Dropped, format!("dropped block {block}: {reason}")))
+        }
+        BlockEvent::Toppled { block, reason } => {
+            Some((Outcome::Toppled, format!("block {block} toppled: {reason}")))
+        }
+        _ => None,
+    });
+    if let Some((outcome, why)) = failure
+        && !record.success
+        && record.outcome != Outcome::Collided
+    {
+        record.detail = format!("{why}; the task then: {}", record.detail);
+        record.outcome = outcome;
     }
 }
 
@@ -407,6 +452,7 @@ fn run_loop<R: TrialRig>(
             RigState {
                 positions: &positions,
                 motors: rig.motors(),
+                gripper: rig.gripper_counts(),
             },
         );
         match decision {
@@ -414,6 +460,18 @@ fn run_loop<R: TrialRig>(
                 record.outcome = outcome;
                 record.detail = detail;
                 return;
+            }
+            Decision::Grip(command) => {
+                if let Err(e) = rig.grip(command) {
+                    record.outcome = Outcome::RigFailed;
+                    record.detail = e.to_string();
+                    return;
+                }
+                if let Some(hit) = rig.ground_truth().and_then(GroundTruth::collision) {
+                    record.outcome = Outcome::Collided;
+                    record.detail = format!("hit the {} ({:.2} mm deep)", hit.with, hit.depth_mm);
+                    return;
+                }
             }
             Decision::Move { delta, kind } => {
                 // The estimate this move is based on, against the truth where it is used.

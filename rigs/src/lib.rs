@@ -80,6 +80,19 @@ pub enum RigError {
     /// The camera or the robot did not answer.
     #[error("device: {0}")]
     Device(String),
+    /// The rig has no such device (e.g. no gripper). Nothing moved.
+    #[error("this rig has no {0}; nothing moved")]
+    Unsupported(&'static str),
+}
+
+/// What the gripper is told to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GripperCommand {
+    /// Open the fingers fully.
+    Open,
+    /// Close the fingers until they meet something (or each other).
+    Close,
 }
 
 /// What the controller may use: cameras in, motor counts out.
@@ -109,6 +122,18 @@ pub trait Rig: Send {
             .map(|(c, d)| c.saturating_add(*d))
             .collect();
         self.move_to(&target)
+    }
+
+    /// Open or close the gripper and wait until it stops. Rigs without one
+    /// answer [`RigError::Unsupported`].
+    fn grip(&mut self, _command: GripperCommand) -> Result<(), RigError> {
+        Err(RigError::Unsupported("gripper"))
+    }
+
+    /// The gripper's encoder counts (its opening; about 0 when closed on
+    /// nothing), if the rig has one: how a task knows a grasp missed.
+    fn gripper_counts(&self) -> Option<i32> {
+        None
     }
 }
 
@@ -163,6 +188,76 @@ pub trait GroundTruth {
     /// of the hand point, pixels per count), by central finite differences of the
     /// noise-free projection.
     fn true_jacobian(&self) -> DMatrix<f64>;
+    /// The blocks of a stacking scene and what happened to them; `None` for
+    /// scenes without blocks.
+    fn blocks(&self) -> Option<BlocksTruth> {
+        None
+    }
+}
+
+/// The truth about a stacking scene, for the recorder.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BlocksTruth {
+    /// Blocks in the tallest stack (1 = nothing stacked).
+    pub tallest_stack: usize,
+    /// Blocks in the scene.
+    pub blocks: usize,
+    /// Largest horizontal offset between the centres of two blocks resting
+    /// on each other in the tallest stack, mm (0 for a single block).
+    pub stack_offset_mm: f64,
+    /// What happened to the blocks, in order (grasps, misses, drops, topples).
+    pub events: Vec<BlockEvent>,
+}
+
+/// Something that happened to a block, as the simulator's contact rules decided.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum BlockEvent {
+    /// The fingers closed around a block and hold it.
+    Grasped {
+        /// The block's index.
+        block: usize,
+    },
+    /// The fingers closed but did not hold a block (misaligned, off centre, too high).
+    MissedGrasp {
+        /// The block nearest the fingers, if any.
+        block: Option<usize>,
+        /// Why the grasp failed.
+        reason: String,
+    },
+    /// A block was pushed by the fingers without being grasped.
+    Pushed {
+        /// The block's index.
+        block: usize,
+    },
+    /// A held block came out of the fingers other than by opening them over a support.
+    Dropped {
+        /// The block's index.
+        block: usize,
+        /// Why.
+        reason: String,
+    },
+    /// A released block came to rest on another block.
+    Placed {
+        /// The block released.
+        block: usize,
+        /// The block it rests on.
+        on: usize,
+        /// Horizontal offset between their centres, mm.
+        offset_mm: f64,
+    },
+    /// A released block landed on the table.
+    OnTable {
+        /// The block released.
+        block: usize,
+    },
+    /// A released block fell off its support (off centre, or dropped from too high).
+    Toppled {
+        /// The block released.
+        block: usize,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// The paper's feature vector p = (x_L, x_R, y_L) from one point's pixel

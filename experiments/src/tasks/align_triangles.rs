@@ -304,6 +304,7 @@ impl Task for AlignTriangles {
             image_error_px: self.error.clone(),
             jacobian: self.estimator.jacobian().cloned(),
             limit_violations: self.limit_violations,
+            moves_per_block: Vec::new(),
         }
     }
 }

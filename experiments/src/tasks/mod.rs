@@ -8,7 +8,7 @@ pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use uvs_rigs::MotorSpec;
+use uvs_rigs::{GripperCommand, MotorSpec};
 use uvs_vision::{Observation, VisionError};
 
 /// What the extractors found in one stereo frame.
@@ -31,6 +31,8 @@ pub struct RigState<'a> {
     pub positions: &'a [i32],
     /// The commanded motors and their limits.
     pub motors: &'a [MotorSpec],
+    /// The gripper's encoder counts, if the rig has a gripper.
+    pub gripper: Option<i32>,
 }
 
 /// Whether a move probes the Jacobian or is guided by the images.
@@ -69,11 +71,20 @@ pub enum Outcome {
     SetupFailed,
     /// The trial's code panicked; the record keeps the message and the seed.
     Panicked,
+    /// The fingers closed without holding the block.
+    MissedGrasp,
+    /// A held block came out of the fingers before it was placed.
+    Dropped,
+    /// A placed block fell off the one below.
+    Toppled,
 }
 
 /// A task's decision after one capture.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision {
+    /// Open or close the gripper (not a move: counted in neither `moves` nor
+    /// `probe_moves`).
+    Grip(GripperCommand),
     /// Move by these counts.
     Move {
         /// Relative counts per commanded motor.
@@ -99,6 +110,8 @@ pub struct TaskProbe {
     pub jacobian: Option<DMatrix<f64>>,
     /// Steps the law proposed outside the motor bounds (clamped before sending).
     pub limit_violations: usize,
+    /// Image-guided moves spent on each block so far (stacking; empty otherwise).
+    pub moves_per_block: Vec<usize>,
 }
 
 /// A task.
