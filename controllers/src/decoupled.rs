@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the decoupled law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct DecoupledParams {
     /// Indices of the error components that form the descent (p = (x_L, x_R, y_L): y_L is 2).

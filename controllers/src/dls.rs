@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the damped least-squares law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct DlsParams {
     /// Fraction of the error the step is asked to remove (1 = the full Gauss-Newton step);

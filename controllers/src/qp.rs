@@ -35,6 +35,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the constrained-step QP law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct QpParams {
     /// Fraction of the error the step aims to remove (1: the whole step the constraints allow).

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the Broyden estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct BroydenParams {
     /// Step factor alpha in (0, 1]: 1 satisfies the secant condition exactly,

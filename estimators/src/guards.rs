@@ -8,6 +8,7 @@ use crate::{Update, condition_number};
 /// When to skip a move, when to reject it as an outlier, when to call J
 /// ill-conditioned.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct Guards {
     /// Moves shorter than this (Euclidean norm of dm, counts) carry too little

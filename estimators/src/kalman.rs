@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the Kalman estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct KalmanParams {
     /// Variance added to each entry of J per move, (px / count)^2: how fast J may drift.

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of the RLS estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct RlsParams {
     /// Forgetting factor lambda in (0, 1]: 1 remembers everything.

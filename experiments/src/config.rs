@@ -7,7 +7,9 @@
 //! (impossible values name the key, and its line when the file has it).
 
 use crate::registry::{Context, Registry};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use uvs_rigs::SimConfig;
 use uvs_vision::TriangleTipParams;
 
@@ -17,7 +19,7 @@ pub const DEFAULT_CONFIG: &str = include_str!("../configs/paper-triangles.toml")
 pub const DEFAULT_CONFIG_NAME: &str = "experiments/configs/paper-triangles.toml (built in)";
 
 /// One experiment: what to run, how often, and which estimator/law pairs to compare.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentConfig {
     /// Name written into summary.json.
@@ -40,8 +42,14 @@ pub struct ExperimentConfig {
     /// How trials are scored from ground truth (simulated rigs only).
     #[serde(default)]
     pub metrics: MetricsConfig,
-    /// The compared estimator/law pairs: one summary group each.
+    /// The compared estimator/law pairs: one summary group each (per sweep cell).
     pub groups: Vec<GroupConfig>,
+    /// Conditions to sweep: each key is a dotted config key (as for `--set`,
+    /// in quotes: `"rig.render.noise_sigma" = [0.5, 1, 2]`) with the list of
+    /// values it takes. The run covers the cross product of the lists (the
+    /// cells); every cell runs every group on the same trials.
+    #[serde(default, skip_serializing_if = "SweepConfig::is_empty")]
+    pub sweep: SweepConfig,
 }
 
 fn default_seed() -> u64 {
@@ -52,12 +60,137 @@ fn default_trials() -> usize {
     200
 }
 
+/// The `[sweep]` table: dotted config key -> the values it takes. Keys are kept
+/// in alphabetical order, whatever order the file gives them in: the order of
+/// the cross product (the first key varies slowest) and of the keys in arm
+/// names, so a run, its resume and its shards always agree.
+///
+/// In TOML the key is quoted (`"rig.render.noise_sigma" = [0.5, 1, 2]`); the
+/// unquoted form (`rig.render.noise_sigma = [...]`, i.e. nested tables) means
+/// the same and is read as the dotted key.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct SweepConfig(pub BTreeMap<String, Vec<toml::Value>>);
+
+/// One cell of a sweep: each swept key with its value in this cell (empty
+/// without a sweep).
+pub type Conditions = BTreeMap<String, toml::Value>;
+
+/// Top-level keys a sweep may not vary: what makes trials comparable across
+/// cells (`trials`, `seed`), the compared groups themselves (`groups`: add
+/// groups to compare components), and the sweep and the experiment's name.
+pub const UNSWEEPABLE: [&str; 5] = ["groups", "sweep", "trials", "seed", "experiment"];
+
+impl SweepConfig {
+    /// No swept keys.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// How many cells the cross product has (1 without a sweep).
+    pub fn cell_count(&self) -> usize {
+        self.0.values().map(Vec::len).product()
+    }
+
+    /// Every cell, in order: the cross product of the value lists, the first
+    /// key varying slowest. Without a sweep: one cell with no conditions.
+    pub fn cells(&self) -> Vec<Conditions> {
+        let mut cells = vec![Conditions::new()];
+        for (key, values) in &self.0 {
+            cells = cells
+                .iter()
+                .flat_map(|cell| {
+                    values.iter().map(move |v| {
+                        let mut c = cell.clone();
+                        c.insert(key.clone(), v.clone());
+                        c
+                    })
+                })
+                .collect();
+        }
+        cells
+    }
+
+    /// A cell's conditions as text: `key=value, key=value` (values in TOML).
+    pub fn label(conditions: &Conditions) -> String {
+        conditions
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+impl<'de> Deserialize<'de> for SweepConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let table = toml::Table::deserialize(d)?;
+        let mut keys = BTreeMap::new();
+        flatten_sweep(&mut keys, "", table).map_err(serde::de::Error::custom)?;
+        Ok(Self(keys))
+    }
+}
+
+/// `[sweep]` entries to dotted keys: nested tables are the unquoted form.
+fn flatten_sweep(
+    out: &mut BTreeMap<String, Vec<toml::Value>>,
+    prefix: &str,
+    table: toml::Table,
+) -> Result<(), String> {
+    for (k, v) in table {
+        let key = if prefix.is_empty() {
+            k
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Array(values) => {
+                if out.insert(key.clone(), values).is_some() {
+                    return Err(format!("sweep key \"{key}\" is given twice"));
+                }
+            }
+            toml::Value::Table(t) => flatten_sweep(out, &key, t)?,
+            other => {
+                return Err(format!(
+                    "sweep key \"{key}\" needs a list of values, e.g. \"{key}\" = [{other}], not a single {}",
+                    other.type_str()
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+impl JsonSchema for SweepConfig {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "SweepConfig".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "object",
+            "description": "Swept conditions: each key is a dotted config key, as for `--set` \
+                (e.g. \"rig.render.noise_sigma\"), with the list of values it takes. Not under \
+                groups, sweep, trials, seed or experiment.",
+            "additionalProperties": {
+                "type": "array",
+                "minItems": 1,
+                "uniqueItems": true,
+                "description": "The values the key takes, one per cell of the cross product."
+            }
+        })
+    }
+}
+
 /// The task: what the hand must do and how it decides its moves.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum TaskConfig {
     /// The paper's first experiment: bring the hand triangle's tip onto the target triangle's tip.
     AlignTriangles(crate::tasks::AlignTrianglesParams),
+    /// The paper's second experiment: pick up the blocks one by one and stack
+    /// them on the middle one (needs `rig.blocks`, a "yaw" motor and
+    /// `vision.kind = "blocks"`).
+    StackBlocks(crate::tasks::StackBlocksParams),
 }
 
 impl Default for TaskConfig {
@@ -67,11 +200,13 @@ impl Default for TaskConfig {
 }
 
 /// The feature extractor.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum VisionConfig {
     /// Tips of a tip-down (hand) and a tip-up (target) triangle, sub-pixel.
     TriangleTips(TriangleTipParams),
+    /// Blocks, towers, the fingertips and a held block (the stacking scene).
+    Blocks(uvs_vision::BlockParams),
 }
 
 impl Default for VisionConfig {
@@ -81,7 +216,7 @@ impl Default for VisionConfig {
 }
 
 /// The rig.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum RigConfig {
     /// The simulated RTX with rendered cameras.
@@ -94,7 +229,7 @@ pub enum RigConfig {
 pub const EMULATOR_DEVICE: &str = "emulator";
 
 /// The serial RTX rig (`rig.kind = "rtx"`); every field has a default.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtxConfig {
     /// Serial device of the arm (e.g. "/dev/ttyUSB0"), or "emulator": spawn the
@@ -150,7 +285,7 @@ impl RtxConfig {
 }
 
 /// Where the serial rig's images come from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum RtxCameras {
     /// The simulator's renderer, posed by the emulator's joints (device = "emulator" only).
@@ -176,7 +311,7 @@ pub enum RtxCameras {
 }
 
 /// Timing of the serial line and of moves.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtxLinkConfig {
     /// Least time between frames, ms (RTX.md: drivers leave >= 8-10 ms; at least 8 on a real arm).
@@ -198,7 +333,7 @@ impl Default for RtxLinkConfig {
 }
 
 /// The emulated arm.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtxEmulatorConfig {
     /// Motion speed, counts per second per unit of the speed parameter
@@ -249,7 +384,7 @@ impl Default for RigConfig {
 }
 
 /// Scoring from ground truth; never seen by the controller.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
     /// A converged trial succeeds if the true 3-D distance is at most this, mm.
@@ -263,15 +398,17 @@ impl Default for MetricsConfig {
 }
 
 /// One compared estimator/law pair.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GroupConfig {
     /// Group name in the summary; default `"<estimator>+<law>"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
     /// The Jacobian estimator.
+    #[schemars(schema_with = "estimator_schema")]
     pub estimator: Component,
     /// The servo law.
+    #[schemars(schema_with = "law_schema")]
     pub law: Component,
 }
 
@@ -281,6 +418,97 @@ impl GroupConfig {
         self.name
             .clone()
             .unwrap_or_else(|| format!("{}+{}", self.estimator.kind, self.law.kind))
+    }
+}
+
+/// The JSON Schema of the experiment config, every key with its doc line
+/// (`uvs config schema`): `estimator` and `law` tables are one of the kinds
+/// `registry` knows, each with its parameters.
+pub fn schema(registry: &Registry) -> serde_json::Value {
+    let mut generator = schemars::generate::SchemaSettings::draft2020_12().into_generator();
+    let estimator = registry.estimator_schema(&mut generator).to_value();
+    let law = registry.law_schema(&mut generator).to_value();
+    generator
+        .definitions_mut()
+        .insert(ESTIMATOR_DEF.into(), estimator);
+    generator.definitions_mut().insert(LAW_DEF.into(), law);
+    let mut root = generator
+        .into_root_schema_for::<ExperimentConfig>()
+        .to_value();
+    describe_tags(&mut root);
+    root
+}
+
+const ESTIMATOR_DEF: &str = "Estimator";
+const LAW_DEF: &str = "Law";
+
+fn estimator_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    component_ref(generator, ESTIMATOR_DEF, "estimator")
+}
+
+fn law_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    component_ref(generator, LAW_DEF, "law")
+}
+
+/// A reference to the registry's schema of a component; [`schema`] puts it in
+/// the definitions first (a generator without it gets any `kind` table).
+fn component_ref(
+    generator: &mut schemars::SchemaGenerator,
+    name: &str,
+    what: &str,
+) -> schemars::Schema {
+    generator.definitions_mut().entry(name).or_insert_with(|| {
+        serde_json::json!({
+            "type": "object",
+            "description": format!("The {what}: a registered kind and its parameters."),
+            "properties": { "kind": {
+                "type": "string",
+                "description": format!("The {what}'s registry name."),
+            } },
+            "required": ["kind"],
+        })
+    });
+    let path = generator
+        .settings()
+        .definitions_path
+        .trim_start_matches('#');
+    let path = path.trim_end_matches('/');
+    schemars::Schema::new_ref(format!("#{path}/{name}"))
+}
+
+/// Give each tagged variant's `kind` property (added by schemars, without a
+/// doc line) its variant's description.
+fn describe_tags(node: &mut serde_json::Value) {
+    match node {
+        serde_json::Value::Object(map) => {
+            if let Some(serde_json::Value::Array(variants)) = map.get_mut("oneOf") {
+                for variant in variants.iter_mut() {
+                    let about = variant
+                        .get("description")
+                        .and_then(|d| d.as_str())
+                        .map(str::to_string);
+                    if let Some(kind) = variant.pointer_mut("/properties/kind")
+                        && let Some(tag) = kind.as_object_mut()
+                        && !tag.contains_key("description")
+                    {
+                        let value = tag
+                            .get("const")
+                            .map(ToString::to_string)
+                            .unwrap_or_default();
+                        let text = match about {
+                            Some(a) => format!("Selects {value}: {a}"),
+                            None => format!("Selects {value}."),
+                        };
+                        tag.insert("description".into(), text.into());
+                    }
+                }
+            }
+            for v in map.values_mut() {
+                describe_tags(v);
+            }
+        }
+        serde_json::Value::Array(items) => items.iter_mut().for_each(describe_tags),
+        _ => {}
     }
 }
 
@@ -456,6 +684,27 @@ fn set_path(node: &mut toml::Value, path: &[&str], value: toml::Value) -> Result
     set_path(child, rest, value)
 }
 
+/// A dotted key's parts; a part in double quotes may hold dots
+/// (`sweep."rig.render.noise_sigma"` is two parts).
+fn split_key(key: &str) -> Vec<String> {
+    let mut parts = Vec::new();
+    let mut rest = key;
+    loop {
+        let (part, tail) = match rest.strip_prefix('"').and_then(|r| r.split_once('"')) {
+            Some((quoted, tail)) => (quoted, tail.strip_prefix('.')),
+            None => match rest.split_once('.') {
+                Some((part, tail)) => (part, Some(tail)),
+                None => (rest, None),
+            },
+        };
+        parts.push(part.to_string());
+        match tail {
+            Some(t) => rest = t,
+            None => return parts,
+        }
+    }
+}
+
 /// The 1-based line where dotted `key` (list entries by index) is set in `text`,
 /// or where its nearest enclosing table is.
 pub fn key_line(text: &str, key: &str) -> Option<usize> {
@@ -463,7 +712,8 @@ pub fn key_line(text: &str, key: &str) -> Option<usize> {
     let doc = DeTable::parse(text).ok()?;
     let mut table: &DeTable<'_> = doc.get_ref();
     let mut best: Option<usize> = None;
-    let mut parts = key.split('.').peekable();
+    let segments = split_key(key);
+    let mut parts = segments.iter().map(String::as_str).peekable();
     let mut value: Option<&DeValue<'_>> = None;
     while let Some(part) = parts.next() {
         let entry = match value {
@@ -494,11 +744,55 @@ pub fn key_line(text: &str, key: &str) -> Option<usize> {
 }
 
 impl ExperimentConfig {
+    /// The commanded motors' names.
+    pub fn rig_motors(&self) -> &[String] {
+        match &self.rig {
+            RigConfig::Sim(sim) => &sim.motors,
+            RigConfig::Rtx(rtx) => &rtx.motors,
+        }
+    }
+
+    /// Stacking needs blocks, a wrist yaw and the block vision.
+    fn validate_stacking(&self) -> Result<(), (String, String)> {
+        let RigConfig::Sim(sim) = &self.rig else {
+            return Err((
+                "rig.kind".into(),
+                "stack-blocks runs on the simulated rig (rig.kind = \"sim\") only".into(),
+            ));
+        };
+        if sim.blocks.is_none() {
+            return Err((
+                "rig.blocks".into(),
+                "stack-blocks needs a [rig.blocks] table (the blocks scene)".into(),
+            ));
+        }
+        if !sim.motors.iter().any(|m| m == "yaw") {
+            return Err((
+                "rig.motors".into(),
+                "stack-blocks turns the hand: list \"yaw\" among the motors".into(),
+            ));
+        }
+        if !matches!(self.vision, VisionConfig::Blocks(_)) {
+            return Err((
+                "vision.kind".into(),
+                "stack-blocks needs vision.kind = \"blocks\"".into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// What components of this experiment may need to know.
     pub fn context(&self) -> Context {
         let motors = match &self.rig {
             RigConfig::Sim(sim) => sim.motors.len(),
             RigConfig::Rtx(rtx) => rtx.motors.len(),
+        };
+        // Stacking turns the wrist on its own loop: J maps the other motors.
+        let motors = match &self.task {
+            TaskConfig::StackBlocks(_) => {
+                motors - usize::from(self.rig_motors().iter().any(|m| m == "yaw"))
+            }
+            TaskConfig::AlignTriangles(_) => motors,
         };
         Context {
             features: 3,
@@ -509,6 +803,14 @@ impl ExperimentConfig {
     /// Check every value before any trial runs, and fill in every component's
     /// defaults; the error names the dotted key.
     pub fn validate(&mut self, registry: &Registry) -> Result<(), (String, String)> {
+        self.validate_setup()?;
+        self.resolve_groups(registry)?;
+        self.validate_sweep(registry)
+    }
+
+    /// Everything [`validate`](Self::validate) checks but the components and
+    /// the sweep: the trials, the rig, the vision and the task.
+    fn validate_setup(&mut self) -> Result<(), (String, String)> {
         if self.trials == 0 {
             return Err(("trials".into(), "must be at least 1".into()));
         }
@@ -548,13 +850,28 @@ impl ExperimentConfig {
             VisionConfig::TriangleTips(p) => p
                 .validate()
                 .map_err(|e| ("vision".to_string(), e.to_string()))?,
+            VisionConfig::Blocks(p) => p
+                .validate()
+                .map_err(|e| ("vision".to_string(), e.to_string()))?,
         }
         let context = self.context();
         match &self.task {
             TaskConfig::AlignTriangles(p) => p
                 .validate(context.motors)
                 .map_err(|(k, m)| (format!("task.{k}"), m))?,
+            TaskConfig::StackBlocks(p) => {
+                p.validate(context.motors)
+                    .map_err(|(k, m)| (format!("task.{k}"), m))?;
+                self.validate_stacking()?;
+            }
         }
+        Ok(())
+    }
+
+    /// Resolve every group's estimator and law in `registry`: parameters
+    /// checked, defaults filled in; group names unique.
+    fn resolve_groups(&mut self, registry: &Registry) -> Result<(), (String, String)> {
+        let context = self.context();
         let mut names = std::collections::BTreeSet::new();
         let key = |i: usize, part: &str, k: String| {
             if k.is_empty() {
@@ -583,6 +900,145 @@ impl ExperimentConfig {
             group.law.params = params;
         }
         Ok(())
+    }
+
+    /// Check the sweep: every key settable, every cell a valid experiment
+    /// (each value alone first, so an error names its key, then the whole
+    /// cross product). Errors name the key as `sweep."<key>"`.
+    fn validate_sweep(&self, registry: &Registry) -> Result<(), (String, String)> {
+        if self.sweep.is_empty() {
+            return Ok(());
+        }
+        if let RigConfig::Rtx(rtx) = &self.rig
+            && !rtx.is_emulator()
+        {
+            return Err((
+                "sweep".into(),
+                format!(
+                    "a real arm (rig.device = {:?}) runs one trial of one group per run: it \
+                     cannot sweep conditions",
+                    rtx.device
+                ),
+            ));
+        }
+        for (key, values) in &self.sweep.0 {
+            let name = sweep_key(key);
+            let path: Vec<&str> = key.split('.').collect();
+            if path.iter().any(|p| p.trim().is_empty()) {
+                return Err((name, "is not a dotted config key".into()));
+            }
+            if UNSWEEPABLE.contains(&path[0]) {
+                return Err((
+                    name,
+                    format!(
+                        "`{}` cannot be swept (none of {UNSWEEPABLE:?} can); to compare \
+                         estimators or laws, add [[groups]] entries",
+                        path[0]
+                    ),
+                ));
+            }
+            if values.is_empty() {
+                return Err((name, "needs at least one value".into()));
+            }
+            for (i, v) in values.iter().enumerate() {
+                if values[..i].iter().any(|w| same_value(v, w)) {
+                    return Err((name, format!("the value {v} is listed twice")));
+                }
+            }
+        }
+        let check = |cell: &Conditions| -> Result<(), (String, String)> {
+            let mut config = self.cell_config(cell)?;
+            config.resolve_groups(registry).map_err(|(k, m)| {
+                (
+                    blame(cell, &k),
+                    format!("in the cell {}: {k}: {m}", SweepConfig::label(cell)),
+                )
+            })
+        };
+        for (key, values) in &self.sweep.0 {
+            for v in values {
+                check(&Conditions::from([(key.clone(), v.clone())]))?;
+            }
+        }
+        if self.sweep.0.len() > 1 {
+            for cell in self.sweep.cells() {
+                check(&cell)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The experiment one sweep cell runs: this config (without its sweep)
+    /// with each of `conditions` set as by `--set`, its rig, vision and task
+    /// checked. The groups stay as they are (resolved at load). Errors name
+    /// the swept key as `sweep."<key>"`.
+    pub fn cell_config(&self, conditions: &Conditions) -> Result<Self, (String, String)> {
+        let mut base = self.clone();
+        base.sweep = SweepConfig::default();
+        if conditions.is_empty() {
+            return Ok(base);
+        }
+        let label = SweepConfig::label(conditions);
+        let mut table = toml::Table::try_from(&base).map_err(|e| {
+            (
+                "sweep".to_string(),
+                format!("cannot write the config as TOML: {e}"),
+            )
+        })?;
+        for (key, value) in conditions {
+            let path: Vec<&str> = key.split('.').collect();
+            // An rtx rig's sim.motors follows rig.motors (validation fills it in).
+            if path == ["rig", "motors"]
+                && let Some(toml::Value::Table(rig)) = table.get_mut("rig")
+                && let Some(toml::Value::Table(sim)) = rig.get_mut("sim")
+            {
+                sim.remove("motors");
+            }
+            let mut root = toml::Value::Table(std::mem::take(&mut table));
+            let result = set_path(&mut root, &path, value.clone());
+            if let toml::Value::Table(t) = root {
+                table = t;
+            }
+            result.map_err(|m| (sweep_key(key), format!("{label}: {m}")))?;
+        }
+        let mut cell: Self = table.try_into().map_err(|e: toml::de::Error| {
+            let message = e.message().trim_end().to_string();
+            (blame(conditions, &message), format!("{label}: {message}"))
+        })?;
+        // The run-time stop handle is no part of the TOML: share the original's.
+        if let (RigConfig::Rtx(to), RigConfig::Rtx(from)) = (&mut cell.rig, &self.rig) {
+            to.interrupt = from.interrupt.clone();
+        }
+        cell.validate_setup()
+            .map_err(|(k, m)| (blame(conditions, &k), format!("{label}: {k}: {m}")))?;
+        Ok(cell)
+    }
+}
+
+/// A swept key as it is named in errors: `sweep."rig.render.noise_sigma"`.
+fn sweep_key(key: &str) -> String {
+    format!("sweep.\"{key}\"")
+}
+
+/// The swept key to name for an error about `what` (a dotted key or a
+/// message) in a cell: the one `what` is about if it names one, else the first.
+fn blame(conditions: &Conditions, what: &str) -> String {
+    let hit = conditions.keys().find(|k| {
+        what.starts_with(k.as_str())
+            || k.starts_with(what)
+            || k.split('.')
+                .next_back()
+                .is_some_and(|leaf| what.contains(&format!("`{leaf}`")))
+    });
+    sweep_key(hit.or(conditions.keys().next()).map_or("", String::as_str))
+}
+
+/// Equal sweep values, an integer and a float of the same number included.
+fn same_value(a: &toml::Value, b: &toml::Value) -> bool {
+    match (a, b) {
+        (toml::Value::Integer(i), toml::Value::Float(f))
+        | (toml::Value::Float(f), toml::Value::Integer(i)) => *i as f64 == *f,
+        _ => a == b,
     }
 }
 
@@ -811,5 +1267,153 @@ mod tests {
                 other => panic!("{set}: {other:?}"),
             }
         }
+    }
+
+    /// The built-in config with a `[sweep]` table (lines 1.. of `sweep` after it).
+    fn with_sweep(sweep: &str) -> String {
+        format!("{DEFAULT_CONFIG}\n[sweep]\n{sweep}\n")
+    }
+
+    fn sweep_line(text: &str, needle: &str) -> usize {
+        text.lines()
+            .position(|l| l.contains(needle))
+            .map(|i| i + 1)
+            .expect("the needle is in the text")
+    }
+
+    #[test]
+    fn a_sweep_loads_with_its_keys_in_order_and_its_cells_apply() {
+        let text = with_sweep(
+            "\"rig.render.noise_sigma\" = [0.5, 1, 2]\nrig.cameras.jitter_position_mm = [20, 50]",
+        );
+        let c = load(&text, "s.toml", &[]).expect("a valid sweep");
+        let keys: Vec<&str> = c.sweep.0.keys().map(String::as_str).collect();
+        assert_eq!(
+            keys,
+            ["rig.cameras.jitter_position_mm", "rig.render.noise_sigma"],
+            "quoted and unquoted keys, alphabetical"
+        );
+        assert_eq!(c.sweep.cell_count(), 6);
+        let cells = c.sweep.cells();
+        assert_eq!(
+            SweepConfig::label(&cells[1]),
+            "rig.cameras.jitter_position_mm=20, rig.render.noise_sigma=1"
+        );
+        let cell = c.cell_config(&cells[5]).expect("a valid cell");
+        let RigConfig::Sim(sim) = &cell.rig else {
+            panic!("a sim rig")
+        };
+        assert_eq!(
+            (sim.cameras.jitter_position_mm, sim.render.noise_sigma),
+            (50.0, 2.0)
+        );
+        assert!(cell.sweep.is_empty(), "a cell is a plain experiment");
+        assert_eq!(cell.groups, c.groups);
+        // The resolved config (config.toml of a run) loads to the same sweep.
+        let written = toml::to_string_pretty(&c).expect("toml");
+        assert!(written.contains("[sweep]"), "{written}");
+        let again = load(&written, "config.toml", &[]).expect("reloads");
+        assert_eq!(again, c);
+        // Without a sweep nothing is written for it.
+        let plain = load(DEFAULT_CONFIG, "d", &[]).expect("valid");
+        assert!(
+            !toml::to_string_pretty(&plain)
+                .expect("toml")
+                .contains("sweep")
+        );
+        assert_eq!(plain.sweep.cells(), vec![Conditions::new()]);
+    }
+
+    #[test]
+    fn a_bad_sweep_names_the_key_and_its_line() {
+        for (sweep, needle, why) in [
+            ("\"rig.render.nois\" = [1, 2]", "rig.render.nois", "nois"),
+            (
+                "\"rig.cameras.width\" = [768, 8]",
+                "rig.cameras.width",
+                "too small",
+            ),
+            (
+                "\"rig.render.noise_sigma\" = [1, -2]",
+                "rig.render.noise_sigma",
+                "-2",
+            ),
+            (
+                "\"rig.render.noise_sigma\" = []",
+                "rig.render.noise_sigma",
+                "at least one",
+            ),
+            (
+                "\"rig.render.noise_sigma\" = [1, 1.0]",
+                "rig.render.noise_sigma",
+                "twice",
+            ),
+            ("\"trials\" = [10, 20]", "trials", "cannot be swept"),
+            ("\"seed\" = [1, 2]", "seed", "cannot be swept"),
+            (
+                "\"groups.0.law.descend_fraction\" = [0.3, 0.6]",
+                "groups.0.law.descend_fraction",
+                "cannot be swept",
+            ),
+            (
+                "\"task.tolerance_px\" = [1, \"x\"]",
+                "task.tolerance_px",
+                "invalid type",
+            ),
+            ("\"rig..x\" = [1]", "rig..x", "not a dotted config key"),
+        ] {
+            let text = with_sweep(&format!("{sweep}\n\"rig.render.blur_sigma_px\" = [0.5]"));
+            match load(&text, "s.toml", &[]) {
+                Err(ConfigError::Invalid {
+                    file,
+                    line,
+                    key,
+                    message,
+                }) => {
+                    assert_eq!(file, "s.toml");
+                    assert_eq!(key, format!("sweep.\"{needle}\""), "{sweep}: {message}");
+                    let quoted = format!("\"{needle}\"");
+                    assert_eq!(line, Some(sweep_line(&text, &quoted)), "{sweep}");
+                    assert!(message.contains(why), "{sweep}: {message}");
+                }
+                other => panic!("{sweep}: {other:?}"),
+            }
+        }
+        // A value that is not a list is a parse error at the sweep table.
+        let text = with_sweep("\"rig.render.noise_sigma\" = 3");
+        let e = load(&text, "s.toml", &[])
+            .expect_err("not a list")
+            .to_string();
+        assert!(
+            e.contains("needs a list of values") && e.contains("rig.render.noise_sigma"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn cells_that_are_fine_alone_but_not_together_fail_at_load() {
+        // Each value is fine with the other key's default; 5000 > 1000 is not.
+        let text = with_sweep(
+            "\"vision.min_area_px\" = [200, 5000]\n\"vision.max_area_px\" = [60000, 1000]",
+        );
+        match load(&text, "s.toml", &[]) {
+            Err(ConfigError::Invalid { key, message, .. }) => {
+                assert!(key.starts_with("sweep.\"vision."), "{key}: {message}");
+                assert!(
+                    message.contains("vision.max_area_px=1000, vision.min_area_px=5000")
+                        && message.contains("must exceed"),
+                    "{key}: {message}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn quoted_keys_find_their_line() {
+        let text = "a = 1\n[sweep]\n\"x.y\" = [1]\nz = [2]\n";
+        assert_eq!(key_line(text, "sweep.\"x.y\""), Some(3));
+        assert_eq!(key_line(text, "sweep.z"), Some(4));
+        assert_eq!(split_key("sweep.\"x.y\".z"), ["sweep", "x.y", "z"]);
     }
 }

@@ -5,7 +5,11 @@
 
 pub mod config;
 pub mod output;
+#[cfg(feature = "rerun")]
+pub mod recording;
 pub mod registry;
+pub mod replay;
+pub mod report;
 pub mod summary;
 pub mod sweep;
 pub mod tasks;

@@ -8,7 +8,7 @@ use uvs_experiments::config::{
 };
 use uvs_experiments::output::RunDir;
 use uvs_experiments::registry::Registry;
-use uvs_experiments::{output, summary, sweep};
+use uvs_experiments::{output, replay, summary, sweep};
 
 /// uvs: uncalibrated stereo visual servoing experiments.
 #[derive(Parser)]
@@ -44,6 +44,28 @@ enum Command {
         /// over machines; `uvs merge` joins the shares.
         #[arg(long, value_name = "K/N")]
         shard: Option<sweep::Shard>,
+        /// Also write a rerun recording of the first trials of the first group
+        /// (re-run from their seeds after the sweep) to this .rrd file.
+        #[arg(long, value_name = "FILE.rrd")]
+        rerun: Option<PathBuf>,
+        /// How many trials `--rerun` records.
+        #[arg(long, value_name = "K", default_value_t = 3, requires = "rerun")]
+        rerun_trials: usize,
+    },
+    /// Re-run one trial of a finished run from its seed and compare the new
+    /// record with the stored one, field by field; fails if they differ.
+    Replay {
+        /// The run folder (config.toml, trials.jsonl).
+        dir: PathBuf,
+        /// The trial's index.
+        #[arg(long)]
+        trial: usize,
+        /// Only this group (default: every group with a record of the trial).
+        #[arg(long)]
+        group: Option<String>,
+        /// Write a rerun recording of the replay to this .rrd file.
+        #[arg(long, value_name = "FILE.rrd")]
+        rerun: Option<PathBuf>,
     },
     /// Merge the run folders of a sharded sweep into the summary one run gives.
     Merge {
@@ -69,6 +91,14 @@ enum Command {
         )]
         start: Vec<i32>,
     },
+    /// Plots (SVG and PNG) and a Markdown report from a finished run folder.
+    Report {
+        /// The run folder (summary.json, trials.jsonl, config.toml).
+        dir: PathBuf,
+        /// Where to write the figures and report.md. Default: DIR.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Work with configs.
     Config {
         #[command(subcommand)]
@@ -86,6 +116,9 @@ enum ConfigCommand {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
+    /// Print the JSON Schema of experiment configs: every key with its doc
+    /// line; `estimator` and `law` list every registered kind's parameters.
+    Schema,
 }
 
 fn load(registry: &Registry, path: Option<&PathBuf>, set: &[String]) -> Result<ExperimentConfig> {
@@ -117,7 +150,10 @@ fn run(cli: Cli) -> Result<()> {
             quiet,
             resume,
             shard,
+            rerun,
+            rerun_trials,
         } => {
+            check_rerun(rerun.as_ref())?;
             let (config, dir, shard, done) = match resume {
                 Some(dir) => {
                     let run = RunDir::open(&dir);
@@ -167,6 +203,9 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", summary::table(&summary));
             dir.finish(&summary, &records)?;
             println!("wrote {}", dir.path().display());
+            if let Some(path) = &rerun {
+                record_first_trials(&registry, &config, &records, path, rerun_trials)?;
+            }
             if interrupt.as_ref().is_some_and(Interrupt::is_set) {
                 for r in records.iter().filter(|r| r.detail.contains("interrupted")) {
                     eprintln!("trial {} ({}): {}", r.trial, r.group, r.detail);
@@ -176,6 +215,15 @@ fn run(cli: Cli) -> Result<()> {
                     dir.path().display()
                 );
             }
+        }
+        Command::Replay {
+            dir,
+            trial,
+            group,
+            rerun,
+        } => {
+            check_rerun(rerun.as_ref())?;
+            replay(&registry, &dir, trial, group.as_deref(), rerun.as_deref())?;
         }
         Command::Merge { dirs, out } => {
             let merged = merge(&registry, &dirs, &out)?;
@@ -207,6 +255,14 @@ fn run(cli: Cli) -> Result<()> {
             })
             .context("serving the RTX emulator")?;
         }
+        Command::Report { dir, out } => {
+            let report = uvs_experiments::report::run(&dir, out.as_deref())?;
+            println!(
+                "wrote {} and {} figure files",
+                report.markdown.display(),
+                report.figures.len()
+            );
+        }
         Command::Config {
             command: ConfigCommand::Show { config, set },
         } => {
@@ -216,8 +272,147 @@ fn run(cli: Cli) -> Result<()> {
                 toml::to_string_pretty(&config).context("printing the config")?
             );
         }
+        Command::Config {
+            command: ConfigCommand::Schema,
+        } => {
+            let schema = config::schema(&registry);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&schema).context("printing the schema")?
+            );
+        }
     }
     Ok(())
+}
+
+/// `--rerun` needs the `rerun` feature: say so before anything runs.
+fn check_rerun(path: Option<&PathBuf>) -> Result<()> {
+    if path.is_some() && !cfg!(feature = "rerun") {
+        anyhow::bail!(
+            "--rerun: this uvs binary was built without rerun support (cargo feature `rerun`); \
+             rebuild it with `cargo build --release -p uvs-experiments --features rerun`"
+        );
+    }
+    Ok(())
+}
+
+/// `uvs replay`: re-run trial `trial` of every group (or of `group`) in `dir`,
+/// print whether each record is identical, fail if any differs.
+fn replay(
+    registry: &Registry,
+    dir: &std::path::Path,
+    trial: usize,
+    group: Option<&str>,
+    rerun: Option<&std::path::Path>,
+) -> Result<()> {
+    let plan = replay::ReplayPlan::load(registry, dir, trial, group)?;
+    #[cfg(feature = "rerun")]
+    let stream = rerun.map(uvs_experiments::recording::create).transpose()?;
+    let mut differing = 0;
+    for job in &plan.jobs {
+        #[cfg(feature = "rerun")]
+        let mut recorder = stream
+            .as_ref()
+            .map(|s| uvs_experiments::recording::TrialRecorder::new(s, &job.stored.group, trial));
+        #[cfg(feature = "rerun")]
+        let observer = recorder
+            .as_mut()
+            .map(|r| r as &mut dyn replay::TrialObserver);
+        #[cfg(not(feature = "rerun"))]
+        let observer = None;
+        let result = job.run(registry, observer);
+        #[cfg(feature = "rerun")]
+        if let Some(r) = recorder {
+            r.finish()
+                .map_err(|e| anyhow::anyhow!("recording trial {trial}: {e}"))?;
+        }
+        let r = &result.replayed;
+        let head = format!("trial {trial} of {} (seed {})", r.group, r.seed);
+        if result.differences.is_empty() {
+            println!(
+                "{head}: identical ({:?}, {} moves + {} probes, final error {:.3} mm)",
+                r.outcome, r.moves, r.probe_moves, r.final_error_mm
+            );
+        } else {
+            differing += 1;
+            println!("{head}: {} fields differ:", result.differences.len());
+            const SHOWN: usize = 20;
+            for d in result.differences.iter().take(SHOWN) {
+                println!("  {d}");
+            }
+            if result.differences.len() > SHOWN {
+                println!("  ... and {} more", result.differences.len() - SHOWN);
+            }
+        }
+    }
+    #[cfg(feature = "rerun")]
+    if let (Some(stream), Some(path)) = (&stream, rerun) {
+        uvs_experiments::recording::finish(stream, path)?;
+        println!("wrote {}", path.display());
+    }
+    #[cfg(not(feature = "rerun"))]
+    let _ = rerun;
+    anyhow::ensure!(
+        differing == 0,
+        "trial {trial} did not replay identically: {differing} of {} groups differ from {}",
+        plan.jobs.len(),
+        dir.join("trials.jsonl").display()
+    );
+    Ok(())
+}
+
+/// `uvs run --rerun`: record the first `count` trials of the first group that
+/// this run holds, re-run from their seeds; warn if one does not reproduce.
+#[cfg(feature = "rerun")]
+fn record_first_trials(
+    registry: &Registry,
+    config: &ExperimentConfig,
+    records: &[uvs_experiments::trial::TrialRecord],
+    path: &std::path::Path,
+    count: usize,
+) -> Result<()> {
+    use uvs_experiments::recording;
+    let Some((name, group_config, group)) = replay::first_group(config) else {
+        return Ok(());
+    };
+    let stream = recording::create(path)?;
+    let mut recorded = 0;
+    for stored in records.iter().filter(|r| r.group == name).take(count) {
+        let mut recorder = recording::TrialRecorder::new(&stream, &name, stored.trial);
+        let again = replay::run_trial(
+            registry,
+            &group_config,
+            &group,
+            &name,
+            stored.trial,
+            Some(&mut recorder),
+        );
+        recorder
+            .finish()
+            .map_err(|e| anyhow::anyhow!("recording trial {}: {e}", stored.trial))?;
+        let differences = replay::differences(stored, &again);
+        if let Some(d) = differences.first() {
+            eprintln!(
+                "warning: the recorded trial {} of {name} differs from the sweep's ({d})",
+                stored.trial
+            );
+        }
+        recorded += 1;
+    }
+    recording::finish(&stream, path)?;
+    println!("recorded {recorded} trials of {name} in {}", path.display());
+    Ok(())
+}
+
+#[cfg(not(feature = "rerun"))]
+fn record_first_trials(
+    _: &Registry,
+    _: &ExperimentConfig,
+    _: &[uvs_experiments::trial::TrialRecord],
+    _: &std::path::Path,
+    _: usize,
+) -> Result<()> {
+    check_rerun(Some(&PathBuf::new()))
 }
 
 fn run_shard(dir: &std::path::Path) -> Result<Option<sweep::Shard>> {
@@ -255,11 +450,11 @@ fn merge(registry: &Registry, dirs: &[PathBuf], out: &std::path::Path) -> Result
         );
     }
     let missing = sweep::jobs(&config, None, &records);
-    if let Some(&(g, t)) = missing.first() {
+    if let Some(&(a, t)) = missing.first() {
         anyhow::bail!(
             "{} trials are missing, e.g. trial {t} of group {}: is a shard unfinished (uvs run --resume)?",
             missing.len(),
-            config.groups[g].display_name()
+            sweep::arms(&config)[a].name
         );
     }
     let merged = summary::summarize(&config, &records);

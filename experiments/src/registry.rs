@@ -8,7 +8,8 @@
 //! ```
 
 use crate::config::{Component, ExperimentConfig, GroupConfig, TaskConfig, VisionConfig};
-use crate::tasks::{AlignTriangles, Task};
+use crate::tasks::{AlignTriangles, StackBlocks, Task};
+use schemars::{JsonSchema, Schema, SchemaGenerator};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
@@ -37,14 +38,19 @@ type Build<T> =
     Box<dyn Fn(&toml::Table, Context) -> Result<(Box<T>, toml::Table), ParamError> + Send + Sync>;
 
 /// The parameters of empty-parameter components (e.g. the three-probe estimator).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NoParams {}
+
+/// A kind's parameter schema (its type's `JsonSchema::json_schema`).
+type SchemaFn = fn(&mut SchemaGenerator) -> Schema;
 
 /// Known estimators and laws, by kind.
 pub struct Registry {
     estimators: BTreeMap<String, Build<dyn JacobianEstimator>>,
     laws: BTreeMap<String, Build<dyn ServoLaw>>,
+    estimator_schemas: BTreeMap<String, SchemaFn>,
+    law_schemas: BTreeMap<String, SchemaFn>,
 }
 
 fn factory<P, T: ?Sized + 'static>(
@@ -71,6 +77,8 @@ impl Registry {
         Self {
             estimators: BTreeMap::new(),
             laws: BTreeMap::new(),
+            estimator_schemas: BTreeMap::new(),
+            law_schemas: BTreeMap::new(),
         }
     }
 
@@ -112,7 +120,8 @@ impl Registry {
     }
 
     /// Register an estimator: its kind, parameter type and constructor (which
-    /// validates the parameters).
+    /// validates the parameters). The parameter type's JSON Schema (its doc
+    /// comments) describes the kind in `uvs config schema`.
     pub fn add_estimator<P>(
         &mut self,
         kind: &str,
@@ -121,21 +130,25 @@ impl Registry {
         + Sync
         + 'static,
     ) where
-        P: Serialize + DeserializeOwned + 'static,
+        P: Serialize + DeserializeOwned + JsonSchema + 'static,
     {
         self.estimators.insert(kind.to_string(), factory(build));
+        self.estimator_schemas
+            .insert(kind.to_string(), P::json_schema);
     }
 
     /// Register a servo law: its kind, parameter type and constructor (which
-    /// validates the parameters).
+    /// validates the parameters). The parameter type's JSON Schema (its doc
+    /// comments) describes the kind in `uvs config schema`.
     pub fn add_law<P>(
         &mut self,
         kind: &str,
         build: impl Fn(P, Context) -> Result<Box<dyn ServoLaw>, ParamError> + Send + Sync + 'static,
     ) where
-        P: Serialize + DeserializeOwned + 'static,
+        P: Serialize + DeserializeOwned + JsonSchema + 'static,
     {
         self.laws.insert(kind.to_string(), factory(build));
+        self.law_schemas.insert(kind.to_string(), P::json_schema);
     }
 
     /// The registered estimator kinds.
@@ -146,6 +159,18 @@ impl Registry {
     /// The registered law kinds.
     pub fn law_kinds(&self) -> Vec<&str> {
         self.laws.keys().map(String::as_str).collect()
+    }
+
+    /// JSON Schema of an `estimator = { kind = ..., ... }` table: one of the
+    /// registered kinds, each with its parameters.
+    pub fn estimator_schema(&self, generator: &mut SchemaGenerator) -> Schema {
+        component_schema("estimator", &self.estimator_schemas, generator)
+    }
+
+    /// JSON Schema of a `law = { kind = ..., ... }` table: one of the
+    /// registered kinds, each with its parameters.
+    pub fn law_schema(&self, generator: &mut SchemaGenerator) -> Schema {
+        component_schema("law", &self.law_schemas, generator)
     }
 
     fn lookup<'a, T: ?Sized>(
@@ -181,6 +206,54 @@ impl Registry {
     }
 }
 
+/// `oneOf` the kinds: each kind's parameter object with its `kind` tag added.
+fn component_schema(
+    what: &str,
+    kinds: &BTreeMap<String, SchemaFn>,
+    generator: &mut SchemaGenerator,
+) -> Schema {
+    let variants: Vec<serde_json::Value> = kinds
+        .iter()
+        .map(|(kind, params)| {
+            let mut schema = params(generator);
+            let object = schema.ensure_object();
+            let about = object
+                .get("description")
+                .and_then(|d| d.as_str())
+                .map(|d| format!("The `{kind}` {what}. {d}"))
+                .unwrap_or_else(|| format!("The `{kind}` {what}."));
+            object.insert("title".into(), kind.as_str().into());
+            object.insert("description".into(), about.into());
+            object.insert("type".into(), "object".into());
+            let properties = object
+                .entry("properties")
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            if let Some(p) = properties.as_object_mut() {
+                p.insert(
+                    "kind".into(),
+                    serde_json::json!({
+                        "type": "string",
+                        "const": kind,
+                        "description": format!("Selects the `{kind}` {what}."),
+                    }),
+                );
+            }
+            let required = object
+                .entry("required")
+                .or_insert_with(|| serde_json::Value::Array(Vec::new()));
+            if let Some(r) = required.as_array_mut() {
+                r.insert(0, "kind".into());
+            }
+            schema.to_value()
+        })
+        .collect();
+    let kinds: Vec<&str> = kinds.keys().map(String::as_str).collect();
+    schemars::json_schema!({
+        "description": format!("The {what}: `kind` is one of {kinds:?}; the other keys are its parameters."),
+        "oneOf": variants,
+    })
+}
+
 impl Default for Registry {
     fn default() -> Self {
         Self::builtin()
@@ -191,6 +264,7 @@ impl Default for Registry {
 pub fn extractor(config: &VisionConfig) -> Box<dyn FeatureExtractor> {
     match config {
         VisionConfig::TriangleTips(p) => Box::new(TriangleTipExtractor::new(p.clone())),
+        VisionConfig::Blocks(p) => Box::new(uvs_vision::BlockExtractor::new(p.clone())),
     }
 }
 
@@ -206,5 +280,6 @@ pub fn task(
     let (law, _) = registry.law(&group.law, context)?;
     Ok(match &config.task {
         TaskConfig::AlignTriangles(p) => Box::new(AlignTriangles::new(p.clone(), estimator, law)),
+        TaskConfig::StackBlocks(p) => Box::new(StackBlocks::new(p.clone(), estimator, law)),
     })
 }

@@ -1,8 +1,9 @@
-//! The results contract: summary.json (one group per compared pair) and the
-//! printed table. Computed from trial records sorted by (group, trial), so the
-//! summary is the same for any thread count or order of completion.
+//! The results contract: summary.json (one group per compared pair, per sweep
+//! cell) and the printed table. Computed from trial records sorted by (group,
+//! trial), so the summary is the same for any thread count or order of completion.
 
 use crate::config::ExperimentConfig;
+use crate::sweep;
 use crate::tasks::Outcome;
 use crate::trial::TrialRecord;
 use serde::Serialize;
@@ -17,7 +18,11 @@ pub struct Summary {
     pub seed: u64,
     /// Trials per group.
     pub trials: usize,
-    /// One entry per compared estimator/law pair, in config order.
+    /// The swept keys and their values, as in the config's `[sweep]` (absent without a sweep).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub sweep: BTreeMap<String, Vec<serde_json::Value>>,
+    /// One entry per compared estimator/law pair (per sweep cell: cell by
+    /// cell, each cell's groups in config order).
     pub groups: Vec<GroupSummary>,
 }
 
@@ -58,8 +63,14 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// One group's results.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GroupSummary {
-    /// The group's name.
+    /// The group's name (with a sweep: the `[[groups]]` name and the cell's conditions).
     pub name: String,
+    /// With a sweep: the `[[groups]]` entry's own name (absent without a sweep).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub group: Option<String>,
+    /// With a sweep: the cell's value of every swept key (absent without a sweep).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub conditions: BTreeMap<String, serde_json::Value>,
     /// The estimator's kind.
     pub estimator: String,
     /// The law's kind.
@@ -86,7 +97,12 @@ pub struct GroupSummary {
     pub jacobian_error_first: f64,
     /// Relative Jacobian error at the last image-guided move (median over trials).
     pub jacobian_error_last: f64,
-    /// This group against the first group on the same trials (absent for the first group).
+    /// Stacking: image-guided moves spent on each block, over every block of
+    /// every trial (absent for other tasks).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub moves_per_block: Option<Spread>,
+    /// This group against the first group (of the same sweep cell) on the same
+    /// trials (absent for the first group).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paired: Option<Paired>,
 }
@@ -186,19 +202,19 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
         rs.sort_by_key(|r| r.trial);
         rs
     };
-    let baseline_name = config
-        .groups
-        .first()
-        .map(|g| g.display_name())
-        .unwrap_or_default();
-    let baseline = of_group(&baseline_name);
-    let groups = config
-        .groups
+    let arms = sweep::arms(config);
+    let json = |v: &toml::Value| serde_json::to_value(v).unwrap_or(serde_json::Value::Null);
+    let groups = arms
         .iter()
-        .enumerate()
-        .map(|(i, g)| {
-            let name = g.display_name();
+        .map(|arm| {
+            let g = arm.group_config();
+            let name = arm.name.clone();
             let rs = of_group(&name);
+            // Paired within the cell: same conditions, same trials.
+            let baseline = arms
+                .iter()
+                .find(|b| b.cell == arm.cell && b.group == 0)
+                .filter(|_| arm.group > 0);
             let succeeded = rs.iter().filter(|r| r.success).count();
             let mut outcomes = BTreeMap::new();
             for r in &rs {
@@ -209,6 +225,12 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 *outcomes.entry(key).or_insert(0) += 1;
             }
             GroupSummary {
+                group: (!arm.conditions.is_empty()).then(|| g.display_name()),
+                conditions: arm
+                    .conditions
+                    .iter()
+                    .map(|(k, v)| (k.clone(), json(v)))
+                    .collect(),
                 estimator: g.estimator.kind.clone(),
                 law: g.law.kind.clone(),
                 trials: rs.len(),
@@ -232,7 +254,13 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                     rs.iter().filter_map(|r| r.jacobian_error.last().copied()),
                 )
                 .median,
-                paired: (i > 0).then(|| paired(&baseline_name, &baseline, &rs)),
+                moves_per_block: rs.iter().any(|r| !r.moves_per_block.is_empty()).then(|| {
+                    Spread::of(
+                        rs.iter()
+                            .flat_map(|r| r.moves_per_block.iter().map(|&m| m as f64)),
+                    )
+                }),
+                paired: baseline.map(|b| paired(&b.name, &of_group(&b.name), &rs)),
                 name,
             }
         })
@@ -241,14 +269,28 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
         experiment: config.experiment.clone(),
         seed: config.seed,
         trials: config.trials,
+        sweep: config
+            .sweep
+            .0
+            .iter()
+            .map(|(k, values)| (k.clone(), values.iter().map(json).collect()))
+            .collect(),
         groups,
     }
 }
 
 /// The summary as a plain-text table.
 pub fn table(summary: &Summary) -> String {
+    // Sweep arms carry their conditions in the name: widen the column to fit.
+    let w = summary
+        .groups
+        .iter()
+        .map(|g| g.name.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(28);
     let mut out = format!(
-        "{} (seed {}, {} trials per group)\n{:<28} {:>8} {:>9} {:>8} {:>8} {:>7} {:>5} {:>5} {:>7} {:>7}\n",
+        "{} (seed {}, {} trials per group)\n{:<w$} {:>8} {:>9} {:>8} {:>8} {:>7} {:>5} {:>5} {:>7} {:>7}\n",
         summary.experiment,
         summary.seed,
         summary.trials,
@@ -265,7 +307,7 @@ pub fn table(summary: &Summary) -> String {
     );
     for g in &summary.groups {
         out.push_str(&format!(
-            "{:<28} {:>7.1}% {:>9.2} {:>8.2} {:>8.2} {:>7.1} {:>5.1} {:>5.0} {:>7.3} {:>7.3}\n",
+            "{:<w$} {:>7.1}% {:>9.2} {:>8.2} {:>8.2} {:>7.1} {:>5.1} {:>5.0} {:>7.3} {:>7.3}\n",
             g.name,
             100.0 * g.success_rate,
             g.final_error_mm.median,
@@ -279,6 +321,12 @@ pub fn table(summary: &Summary) -> String {
         ));
         let ends: Vec<String> = g.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         out.push_str(&format!("{:<28} outcomes: {}\n", "", ends.join(", ")));
+        if let Some(m) = &g.moves_per_block {
+            out.push_str(&format!(
+                "{:<28} moves per block: median {:.1}, p95 {:.1}, max {:.0}\n",
+                "", m.median, m.p95, m.max
+            ));
+        }
         if let Some(p) = &g.paired {
             out.push_str(&format!(
                 "{:<28} vs {}: moves {:+.1} (median), final error {:+.2} mm (median), only this / only baseline succeeded {} / {}\n",

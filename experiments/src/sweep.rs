@@ -3,24 +3,100 @@
 //! the sweep is split: each trial's randomness comes from (seed, trial index)
 //! alone, and records are sorted before summarising.
 //!
+//! A config's `[sweep]` table multiplies the groups by conditions: every cell
+//! of the cross product of its value lists runs every group on the same
+//! trials (same seeds: cells are paired). A (cell, group) pair is an [`Arm`];
+//! jobs are (arm, trial) pairs and each record carries its arm's name.
+//!
 //! Each record is handed to a sink the moment its trial ends (the run folder
 //! appends it to trials.jsonl and flushes), so a killed run loses nothing that
 //! finished. A trial that panics is recorded as `panicked` with its seed, and
 //! the sweep goes on.
 
-use crate::config::ExperimentConfig;
+use crate::config::{Conditions, ExperimentConfig, SweepConfig};
 use crate::registry::Registry;
 use crate::tasks::Outcome;
 use crate::trial::{self, TrialRecord};
 use indicatif::{ParallelProgressIterator, ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
 
-/// One (group index, trial index) pair to run.
+/// One (arm index into [`arms`], trial index) pair to run.
 pub type Job = (usize, usize);
 
+/// One compared thing: a `[[groups]]` entry in one sweep cell. Its name is
+/// what records (`TrialRecord::group`) and summary groups are called.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arm {
+    /// The group's name, with the cell's conditions when there is a sweep:
+    /// `"broyden+decoupled [rig.cameras.jitter_position_mm=20, rig.render.noise_sigma=0.5]"`.
+    pub name: String,
+    /// Index of the group in `config.groups`.
+    pub group: usize,
+    /// Index of the cell in `config.sweep.cells()` (0 without a sweep).
+    pub cell: usize,
+    /// The cell's swept keys and values (empty without a sweep).
+    pub conditions: Conditions,
+    /// The experiment this arm runs: the config with the cell's values set.
+    pub config: Arc<ExperimentConfig>,
+}
+
+impl Arm {
+    /// The arm's `[[groups]]` entry.
+    pub fn group_config(&self) -> &crate::config::GroupConfig {
+        &self.config.groups[self.group]
+    }
+}
+
+/// Every arm of a config, in order: cell by cell (first swept key varying
+/// slowest), each cell's groups in config order. Without a sweep: one arm per
+/// group, named as the group, running the config itself.
+///
+/// Look a record's trial up by its `group` (the arm name) among these to
+/// re-run it: `arms(config).into_iter().find(|a| a.name == record.group)`.
+///
+/// The config must have been loaded through [`crate::config::load`] and its
+/// kin, which check every cell; a cell that cannot be built (only possible
+/// for a config that was never validated) panics, naming the swept key.
+pub fn arms(config: &ExperimentConfig) -> Vec<Arm> {
+    let cells = config.sweep.cells();
+    let mut arms = Vec::with_capacity(cells.len() * config.groups.len());
+    for (c, conditions) in cells.into_iter().enumerate() {
+        let cell = if conditions.is_empty() {
+            Arc::new(config.clone())
+        } else {
+            match config.cell_config(&conditions) {
+                Ok(cell) => Arc::new(cell),
+                Err((key, message)) => {
+                    panic!("sweep cell {c} of an unvalidated config: {key}: {message}")
+                }
+            }
+        };
+        for (g, group) in config.groups.iter().enumerate() {
+            let name = if conditions.is_empty() {
+                group.display_name()
+            } else {
+                format!(
+                    "{} [{}]",
+                    group.display_name(),
+                    SweepConfig::label(&conditions)
+                )
+            };
+            arms.push(Arm {
+                name,
+                group: g,
+                cell: c,
+                conditions: conditions.clone(),
+                config: Arc::clone(&cell),
+            });
+        }
+    }
+    arms
+}
+
 /// This process's share of a sweep split over `count` machines: trials whose
-/// index is `index` modulo `count` (every group of a trial stays together).
+/// index is `index` modulo `count` (every arm of a trial stays together).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
     /// Which share, 0-based.
@@ -60,17 +136,17 @@ impl std::fmt::Display for Shard {
 
 /// Every job of the sweep (or of one shard), minus those already `done`.
 pub fn jobs(config: &ExperimentConfig, shard: Option<Shard>, done: &[TrialRecord]) -> Vec<Job> {
-    let finished: BTreeSet<(String, usize)> =
-        done.iter().map(|r| (r.group.clone(), r.trial)).collect();
-    let names: Vec<String> = config.groups.iter().map(|g| g.display_name()).collect();
+    let finished: BTreeSet<(&str, usize)> =
+        done.iter().map(|r| (r.group.as_str(), r.trial)).collect();
+    let names: Vec<String> = arms(config).into_iter().map(|a| a.name).collect();
     (0..config.trials)
         .filter(|t| shard.is_none_or(|s| t % s.count == s.index))
-        .flat_map(|t| (0..config.groups.len()).map(move |g| (g, t)))
-        .filter(|&(g, t)| !finished.contains(&(names[g].clone(), t)))
+        .flat_map(|t| (0..names.len()).map(move |a| (a, t)))
+        .filter(|&(a, t)| !finished.contains(&(names[a].as_str(), t)))
         .collect()
 }
 
-/// Run every (group, trial) pair; records come back sorted by group order, then trial.
+/// Run every (arm, trial) pair; records come back sorted by arm order, then trial.
 pub fn run(registry: &Registry, config: &ExperimentConfig, progress: bool) -> Vec<TrialRecord> {
     let records = run_jobs(registry, config, &jobs(config, None, &[]), progress, |_| {});
     sorted(config, records)
@@ -96,11 +172,12 @@ pub fn run_jobs(
     } else {
         ProgressBar::hidden()
     };
+    let arms = arms(config);
     let records = jobs
         .par_iter()
         .progress_with(bar.clone())
-        .map(|&(g, t)| {
-            let record = run_guarded(registry, config, g, t);
+        .map(|&(a, t)| {
+            let record = run_guarded(registry, &arms[a], t);
             sink(&record);
             record
         })
@@ -109,11 +186,14 @@ pub fn run_jobs(
     records
 }
 
-/// One trial; a panic becomes a `panicked` record instead of ending the sweep.
-fn run_guarded(registry: &Registry, config: &ExperimentConfig, g: usize, t: usize) -> TrialRecord {
-    let group = &config.groups[g];
+/// One trial of one arm, recorded under the arm's name; a panic becomes a
+/// `panicked` record instead of ending the sweep.
+fn run_guarded(registry: &Registry, arm: &Arm, t: usize) -> TrialRecord {
+    let config = arm.config.as_ref();
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        trial::run(registry, config, group, t)
+        let mut record = trial::run(registry, config, arm.group_config(), t);
+        record.group.clone_from(&arm.name);
+        record
     }))
     .unwrap_or_else(|payload| {
         let message = payload
@@ -121,23 +201,20 @@ fn run_guarded(registry: &Registry, config: &ExperimentConfig, g: usize, t: usiz
             .map(|s| s.to_string())
             .or_else(|| payload.downcast_ref::<String>().cloned())
             .unwrap_or_else(|| "a panic with no message".into());
-        let mut record =
-            TrialRecord::empty(&group.display_name(), t, trial::trial_seed(config.seed, t));
+        let mut record = TrialRecord::empty(&arm.name, t, trial::trial_seed(config.seed, t));
         record.outcome = Outcome::Panicked;
         record.detail = format!("panicked: {message}");
         record
     })
 }
 
-/// Records sorted by group order, then trial index.
+/// Records sorted by arm order, then trial index (records of no arm last).
 pub fn sorted(config: &ExperimentConfig, mut records: Vec<TrialRecord>) -> Vec<TrialRecord> {
-    let order = |name: &str| {
-        config
-            .groups
-            .iter()
-            .position(|g| g.display_name() == name)
-            .unwrap_or(usize::MAX)
-    };
-    records.sort_by_key(|r| (order(&r.group), r.trial));
+    let order: BTreeMap<String, usize> = arms(config)
+        .into_iter()
+        .enumerate()
+        .map(|(i, a)| (a.name, i))
+        .collect();
+    records.sort_by_key(|r| (order.get(&r.group).copied().unwrap_or(usize::MAX), r.trial));
     records
 }

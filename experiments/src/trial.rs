@@ -12,6 +12,7 @@
 
 use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig};
 use crate::registry::{self, Registry};
+use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
 use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
 use nalgebra::DMatrix;
 use rand::SeedableRng;
@@ -22,6 +23,7 @@ use uvs_rigs::rtx::{
     CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
 };
 use uvs_rigs::sim::SimConfig;
+use uvs_rigs::sim::camera::Camera;
 use uvs_rigs::{
     BlockEvent, BlocksTruth, EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, SimRig,
 };
@@ -148,6 +150,10 @@ fn sim_rig_from(
 pub trait TrialRig: Rig {
     /// The truth about the scene the cameras see, if the rig knows it.
     fn ground_truth(&self) -> Option<&dyn GroundTruth>;
+    /// The cameras' true poses (left, right), for recordings, if the rig knows them.
+    fn cameras(&self) -> Option<&[Camera; 2]> {
+        None
+    }
     /// Called after image-guided move number `moves` (1-based): scenario events.
     fn after_servo_move(&mut self, _moves: usize) {}
     /// Stop the robot now (the operator asked); Ok if it is stopped.
@@ -159,6 +165,10 @@ pub trait TrialRig: Rig {
 impl TrialRig for SimRig {
     fn ground_truth(&self) -> Option<&dyn GroundTruth> {
         Some(self)
+    }
+
+    fn cameras(&self) -> Option<&[Camera; 2]> {
+        Some(SimRig::cameras(self))
     }
 
     fn after_servo_move(&mut self, moves: usize) {
@@ -173,6 +183,10 @@ impl TrialRig for EmulatedRtx {
     fn ground_truth(&self) -> Option<&dyn GroundTruth> {
         // The simulator's truth is about the rendered scene only.
         if self.renders() { Some(self) } else { None }
+    }
+
+    fn cameras(&self) -> Option<&[Camera; 2]> {
+        self.renders().then(|| self.sim().cameras())
     }
 
     fn after_servo_move(&mut self, moves: usize) {
@@ -221,16 +235,28 @@ pub fn run_with(
     trial: usize,
     task: Box<dyn Task>,
 ) -> TrialRecord {
+    run_with_observer(config, group, trial, task, None)
+}
+
+/// [`run_with`], with `observer` (if any) shown every step of the loop; with
+/// none, the loop does no extra work. The record does not depend on it.
+pub fn run_with_observer(
+    config: &ExperimentConfig,
+    group: &str,
+    trial: usize,
+    task: Box<dyn Task>,
+    observer: Option<&mut dyn TrialObserver>,
+) -> TrialRecord {
     let mut record = TrialRecord::empty(group, trial, trial_seed(config.seed, trial));
     match &config.rig {
         RigConfig::Sim(_) => match sim_rig(config, trial) {
             Ok(mut rig) => {
                 record.setup_redraws = rig.setup_redraws;
-                run_on(config, &mut rig, None, task, &mut record);
+                run_on(config, &mut rig, None, task, &mut record, observer);
             }
             Err(e) => record.detail = e.to_string(),
         },
-        RigConfig::Rtx(rtx) => run_rtx(config, rtx, trial, task, &mut record),
+        RigConfig::Rtx(rtx) => run_rtx(config, rtx, trial, task, &mut record, observer),
     }
     record
 }
@@ -242,6 +268,7 @@ fn run_rtx(
     trial: usize,
     task: Box<dyn Task>,
     record: &mut TrialRecord,
+    observer: Option<&mut dyn TrialObserver>,
 ) {
     if rtx.interrupt.is_set() {
         record.outcome = Outcome::RigFailed;
@@ -275,7 +302,7 @@ fn run_rtx(
         match EmulatedRtx::new(sim, &rig_config, &emulator, camera) {
             Ok(mut rig) => {
                 rig.set_interrupt(rtx.interrupt.flag());
-                run_on(config, &mut rig, interrupt, task, record);
+                run_on(config, &mut rig, interrupt, task, record, observer);
             }
             Err(e) => record.detail = setup(e),
         }
@@ -288,7 +315,7 @@ fn run_rtx(
         match RtxRig::open(&rtx.device, &rig_config, camera) {
             Ok(mut rig) => {
                 rig.set_interrupt(rtx.interrupt.flag());
-                run_on(config, &mut rig, interrupt, task, record);
+                run_on(config, &mut rig, interrupt, task, record, observer);
             }
             Err(e) => record.detail = setup(e),
         }
@@ -346,12 +373,20 @@ fn run_on<R: TrialRig>(
     interrupt: Option<&crate::config::Interrupt>,
     mut task: Box<dyn Task>,
     record: &mut TrialRecord,
+    observer: Option<&mut dyn TrialObserver>,
 ) {
     let mut extractors = [
         registry::extractor(&config.vision),
         registry::extractor(&config.vision),
     ];
-    run_loop(rig, interrupt, task.as_mut(), &mut extractors, record);
+    run_loop(
+        rig,
+        interrupt,
+        task.as_mut(),
+        &mut extractors,
+        record,
+        observer,
+    );
     let probe = task.snapshot();
     record.limit_violations = probe.limit_violations;
     record.moves_per_block = probe.moves_per_block;
@@ -419,10 +454,17 @@ fn run_loop<R: TrialRig>(
     task: &mut dyn Task,
     extractors: &mut [Box<dyn FeatureExtractor>; 2],
     record: &mut TrialRecord,
+    mut observer: Option<&mut dyn TrialObserver>,
 ) {
     if let Some(truth) = rig.ground_truth() {
         record.error_mm.push(distance(truth));
     }
+    // Only an observer costs anything: the truth is read for it alone.
+    let snapshot = |rig: &R| {
+        rig.ground_truth()
+            .map(|t| TruthSnapshot::of(t, rig.cameras()))
+    };
+    let mut step = 0;
     loop {
         if interrupt.is_some_and(crate::config::Interrupt::is_set) {
             record.outcome = Outcome::RigFailed;
@@ -455,6 +497,19 @@ fn run_loop<R: TrialRig>(
                 gripper: rig.gripper_counts(),
             },
         );
+        if let Some(o) = observer.as_mut() {
+            o.on_capture(&CaptureEvent {
+                step,
+                moves: record.moves,
+                probe_moves: record.probe_moves,
+                frame: &frame,
+                observation: &observation,
+                positions: &positions,
+                probe: &task.snapshot(),
+                decision: &decision,
+                truth: snapshot(rig).as_ref(),
+            });
+        }
         match decision {
             Decision::Finish { outcome, detail } => {
                 record.outcome = outcome;
@@ -466,6 +521,16 @@ fn run_loop<R: TrialRig>(
                     record.outcome = Outcome::RigFailed;
                     record.detail = e.to_string();
                     return;
+                }
+                if let Some(o) = observer.as_mut() {
+                    o.on_move(&MoveEvent {
+                        step,
+                        action: Action::Grip(command),
+                        moves: record.moves,
+                        probe_moves: record.probe_moves,
+                        positions: &rig.positions(),
+                        truth: snapshot(rig).as_ref(),
+                    });
                 }
                 if let Some(hit) = rig.ground_truth().and_then(GroundTruth::collision) {
                     record.outcome = Outcome::Collided;
@@ -495,6 +560,19 @@ fn run_loop<R: TrialRig>(
                         rig.after_servo_move(record.moves);
                     }
                 }
+                if let Some(o) = observer.as_mut() {
+                    o.on_move(&MoveEvent {
+                        step,
+                        action: Action::Move {
+                            delta: &delta,
+                            kind,
+                        },
+                        moves: record.moves,
+                        probe_moves: record.probe_moves,
+                        positions: &rig.positions(),
+                        truth: snapshot(rig).as_ref(),
+                    });
+                }
                 if let Some(truth) = rig.ground_truth() {
                     record.error_mm.push(distance(truth));
                     if let Some(hit) = truth.collision() {
@@ -506,6 +584,7 @@ fn run_loop<R: TrialRig>(
                 }
             }
         }
+        step += 1;
     }
 }
 

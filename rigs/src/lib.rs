@@ -169,7 +169,8 @@ pub fn check_move(motors: &[MotorSpec], current: &[i32], target: &[i32]) -> Resu
 /// A collision the simulator detected.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Collision {
-    /// What the hand hit (`"table"`, `"target"`).
+    /// What the hand hit: `"table"`, `"target"` (triangle scenes) or
+    /// `"block {i}"` (stacking scenes, `i` the block's index as in [`BlockEvent`]).
     pub with: String,
     /// How deep the deepest point went, mm.
     pub depth_mm: f64,
@@ -178,9 +179,12 @@ pub struct Collision {
 /// The simulator's truth, for the trial recorder only. Never handed to a task,
 /// estimator or law.
 pub trait GroundTruth {
-    /// The true 3-D position of the hand's control point (the hand triangle's tip), mm.
+    /// The true 3-D position of the hand's control point, mm: the hand
+    /// triangle's tip; in a stacking scene the midpoint between the fingertip
+    /// pads with the hand empty, the held block's centre when it holds one.
     fn hand_point_mm(&self) -> Point3<f64>;
-    /// The true 3-D position of the target point (the target triangle's tip), mm.
+    /// The true 3-D position of the target point, mm: the target triangle's
+    /// tip; in a stacking scene the top-face centre of the tallest stack.
     fn target_point_mm(&self) -> Point3<f64>;
     /// The first collision since the trial started, if any.
     fn collision(&self) -> Option<Collision>;
@@ -198,7 +202,8 @@ pub trait GroundTruth {
 /// The truth about a stacking scene, for the recorder.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct BlocksTruth {
-    /// Blocks in the tallest stack (1 = nothing stacked).
+    /// Blocks in the tallest chain resting on each other from the table up,
+    /// held blocks excluded (1 = nothing stacked; 0 only if every block is held).
     pub tallest_stack: usize,
     /// Blocks in the scene.
     pub blocks: usize,
@@ -230,7 +235,9 @@ pub enum BlockEvent {
         /// The block's index.
         block: usize,
     },
-    /// A held block came out of the fingers other than by opening them over a support.
+    /// A held block came out of the fingers other than by setting it down:
+    /// released over the table (no block under it) from higher than the
+    /// simulator's `max_drop_mm`. It lands straight below.
     Dropped {
         /// The block's index.
         block: usize,
@@ -251,7 +258,8 @@ pub enum BlockEvent {
         /// The block released.
         block: usize,
     },
-    /// A released block fell off its support (off centre, or dropped from too high).
+    /// A block fell off the block under it (released off centre or from too
+    /// high, or pushed off by the fingers) and lies on the table beside the tower.
     Toppled {
         /// The block released.
         block: usize,

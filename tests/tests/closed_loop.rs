@@ -97,7 +97,9 @@ impl JacobianEstimator for FlippedColumn {
 #[test]
 fn a_wrong_sign_in_the_jacobian_makes_the_trial_fail() {
     let config = small_config(4);
-    let TaskConfig::AlignTriangles(params) = &config.task;
+    let TaskConfig::AlignTriangles(params) = &config.task else {
+        panic!("paper-triangles is an align-triangles experiment");
+    };
     for column in 0..3 {
         for t in 0..4 {
             let task = AlignTriangles::new(

@@ -237,10 +237,91 @@ pub fn fit_line_robust(points: &[Point2<f64>], outlier_sigma: f64) -> Option<Lin
     })
 }
 
+/// Most points tried as line ends by [`fit_line_consensus`] (evenly spread).
+const CONSENSUS_CANDIDATES: usize = 40;
+
+/// The straight line through the largest subset of `points` (within
+/// `inlier_px` of it), refitted by [`fit_line_robust`] on that subset.
+///
+/// Unlike a plain least-squares fit this finds the longer of two straight
+/// parts meeting at a shallow bend (a box side that carries on into a
+/// neighbouring side at a few degrees) and ignores a minority of stray
+/// points (a fingertip pad touching the side). Every pair among up to 40
+/// evenly spread points is tried as a line, so the result is deterministic;
+/// ties go to the smaller sum of squared distances.
+pub fn fit_line_consensus(
+    points: &[Point2<f64>],
+    inlier_px: f64,
+    outlier_sigma: f64,
+) -> Option<LineFit> {
+    let n = points.len();
+    if n < 2 {
+        return None;
+    }
+    let step = n.div_ceil(CONSENSUS_CANDIDATES).max(1);
+    let cand: Vec<Point2<f64>> = points.iter().step_by(step).copied().collect();
+    let mut best: Option<(usize, f64, Line2)> = None;
+    for i in 0..cand.len() {
+        for j in i + 1..cand.len() {
+            let d = cand[j] - cand[i];
+            let len = d.norm();
+            if len < 1e-9 {
+                continue;
+            }
+            let line = Line2 {
+                point: cand[i],
+                dir: d / len,
+            };
+            let (mut count, mut ss) = (0usize, 0.0);
+            for p in points {
+                let r = line.signed_distance(*p);
+                if r.abs() <= inlier_px {
+                    count += 1;
+                    ss += r * r;
+                }
+            }
+            let better = match &best {
+                None => true,
+                Some((c, s, _)) => count > *c || (count == *c && ss < *s),
+            };
+            if better {
+                best = Some((count, ss, line));
+            }
+        }
+    }
+    let (_, _, line) = best?;
+    let inliers: Vec<Point2<f64>> = points
+        .iter()
+        .copied()
+        .filter(|p| line.signed_distance(*p).abs() <= inlier_px)
+        .collect();
+    fit_line_robust(&inliers, outlier_sigma)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use image::Luma;
+
+    #[test]
+    fn consensus_finds_the_longer_part_of_a_bent_side() {
+        // 40 points straight up, then 20 points bent by 6 degrees.
+        let mut pts: Vec<Point2<f64>> = (0..40)
+            .map(|i| Point2::new(10.0 + 0.01 * f64::from(i % 3), 100.0 - f64::from(i)))
+            .collect();
+        let bend = 6f64.to_radians();
+        for i in 1..=20 {
+            let t = f64::from(i);
+            pts.push(Point2::new(10.0 + t * bend.sin(), 61.0 - t * bend.cos()));
+        }
+        let plain = fit_line(&pts).expect("line");
+        let f = fit_line_consensus(&pts, 0.5, 3.0).expect("fit");
+        let tilt = |l: &Line2| l.dir.x.atan2(l.dir.y.abs()).to_degrees().abs();
+        assert!(tilt(&plain) > 1.0, "plain fit tilt {}", tilt(&plain));
+        assert!(tilt(&f.line) < 0.2, "consensus fit tilt {}", tilt(&f.line));
+        assert!(f.inliers.len() >= 40 && f.inliers.len() < 50);
+        assert!(fit_line_consensus(&pts[..1], 0.5, 3.0).is_none());
+    }
 
     #[test]
     fn bilinear_uses_pixel_centres() {

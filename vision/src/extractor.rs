@@ -286,7 +286,10 @@ impl TriangleTipExtractor {
         }
         match first_err {
             Some(e) => Err(e),
-            None => Ok(Observation { points }),
+            None => Ok(Observation {
+                points,
+                lines: Vec::new(),
+            }),
         }
     }
 }

@@ -27,6 +27,11 @@
 //! 7. [`extractor`]: [`TriangleTipExtractor`], which chains the steps and
 //!    implements [`FeatureExtractor`].
 //!
+//! The second experiment (pick up and stack three blocks) has its own
+//! extractor, [`BlockExtractor`] in [`blocks`]: fingertip pads, shaded boxes
+//! (blocks and towers) with their centroids, verticals and top edges, and the
+//! block held in the hand. It reuses steps 1-4 and 6.
+//!
 //! ## Coordinates
 //!
 //! Continuous image coordinates `(u, v) = (column, row)`, `v` pointing down.
@@ -35,6 +40,7 @@
 //! `x = u`, `y = v`.
 
 pub mod blobs;
+pub mod blocks;
 pub mod contour;
 pub mod edges;
 pub mod extractor;
@@ -55,6 +61,11 @@ mod synth;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
+pub use blocks::{
+    BLOCKS, BlockExtractor, BlockParams, BlockReport, FINGERS, FINGERTIP_0, FINGERTIP_1, HAND,
+    HELD_BOTTOM, HELD_CENTROID, HELD_EDGE_0, HELD_EDGE_1, HELD_TOP, HELD_VERTICAL, block_count,
+    block_line, block_point,
+};
 pub use extractor::{ExtractionReport, SideReport, TriangleReport, TriangleTipExtractor};
 pub use params::{ParamError, TriangleTipParams};
 
@@ -74,17 +85,39 @@ pub struct PointFeature {
     pub residual_px: f64,
 }
 
+/// A named image line segment found by an extractor (an edge, or the line
+/// between two features), oriented from `start` to `end`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LineFeature {
+    /// Feature name, e.g. `"fingers"`.
+    pub name: String,
+    /// Start point in continuous image coordinates, px.
+    pub start: Point2<f64>,
+    /// End point in continuous image coordinates, px.
+    pub end: Point2<f64>,
+    /// Quality: RMS distance of the edge points used from the line, px.
+    pub residual_px: f64,
+}
+
 /// What an extractor found in one image.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Observation {
     /// The points found, in no particular order.
     pub points: Vec<PointFeature>,
+    /// The lines found, in no particular order.
+    #[serde(default)]
+    pub lines: Vec<LineFeature>,
 }
 
 impl Observation {
     /// The point called `name`, if it was found.
     pub fn point(&self, name: &str) -> Option<&PointFeature> {
         self.points.iter().find(|p| p.name == name)
+    }
+
+    /// The line called `name`, if it was found.
+    pub fn line(&self, name: &str) -> Option<&LineFeature> {
+        self.lines.iter().find(|l| l.name == name)
     }
 }
 

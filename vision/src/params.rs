@@ -15,6 +15,7 @@ pub struct ParamError {
 /// Parameters of the triangle-tip extractor. Every field has a default, so a
 /// configuration file only needs to name the fields it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct TriangleTipParams {
     /// Blobs with fewer foreground pixels than this are ignored as noise specks (px²).

@@ -16,6 +16,7 @@ use uvs_controllers::{LawError, ServoInput, ServoLaw, check_shapes};
 
 /// Parameters of the trust-region law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct TrustRegionParams {
     /// Largest predicted image motion of the first move, pixels.

@@ -4,16 +4,17 @@
 //! p = (x_L, x_R, y_L) is below a tolerance, while the estimator updates J from
 //! each observed move.
 
+use super::servo;
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
-use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds};
+use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::stereo_point;
-use uvs_vision::{HAND_TIP, Observation, TARGET_TIP, VisionError};
+use uvs_vision::{HAND_TIP, TARGET_TIP};
 
 /// Parameters of the triangle-alignment task.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct AlignTrianglesParams {
     /// Size of each probe move, counts, one per commanded motor (each motor is
@@ -129,13 +130,7 @@ impl AlignTriangles {
     }
 
     fn measure(observation: &StereoObservation) -> Result<Measured, String> {
-        let point = |side: &Result<Observation, VisionError>, camera: &str, name: &str| match side {
-            Ok(o) => o
-                .point(name)
-                .map(|p| p.position)
-                .ok_or_else(|| format!("{camera} camera: no {name}")),
-            Err(e) => Err(format!("{camera} camera: {e}")),
-        };
+        let point = servo::point;
         let h = observation.image_height;
         Ok(Measured {
             hand: stereo_point(
@@ -155,39 +150,6 @@ impl AlignTriangles {
         Decision::Finish {
             outcome,
             detail: detail.into(),
-        }
-    }
-
-    /// The image, less `image_margin_px`, in p = (x_L, x_R, y_L).
-    fn feature_limits(&self, observation: &StereoObservation) -> FeatureLimits {
-        let margin = self.params.image_margin_px;
-        let (w, h) = (
-            f64::from(observation.image_width),
-            f64::from(observation.image_height),
-        );
-        FeatureLimits {
-            lower: DVector::from_element(3, margin),
-            upper: DVector::from_vec(vec![w - margin, w - margin, h - margin]),
-        }
-    }
-
-    /// Bounds for the next step from the per-move bound and the joint ranges.
-    fn bounds(rig: RigState<'_>) -> StepBounds {
-        let (lower, upper): (Vec<f64>, Vec<f64>) = rig
-            .motors
-            .iter()
-            .zip(rig.positions)
-            .map(|(m, &p)| {
-                // Never past the range ends or the per-move bound; zero always allowed.
-                (
-                    f64::from((m.min - p).max(-m.max_step).min(0)),
-                    f64::from((m.max - p).min(m.max_step).max(0)),
-                )
-            })
-            .unzip();
-        StepBounds {
-            lower: DVector::from_vec(lower),
-            upper: DVector::from_vec(upper),
         }
     }
 }
@@ -257,28 +219,24 @@ impl Task for AlignTriangles {
         let Some(jacobian) = self.estimator.jacobian() else {
             return Self::finish(Outcome::ProbeFailed, "no Jacobian after probing");
         };
-        let bounds = Self::bounds(rig);
+        let all: Vec<usize> = (0..k).collect();
+        let bounds = servo::bounds(rig, &all);
         let features = DVector::from_column_slice(m.hand.as_slice());
-        let limits = self.feature_limits(observation);
-        let step = match self.law.step(&ServoInput {
-            error: &error,
-            features: &features,
-            jacobian,
-            bounds: &bounds,
-            limits: Some(&limits),
-        }) {
+        let limits = servo::feature_limits(observation, self.params.image_margin_px);
+        let jacobian = jacobian.clone();
+        let step = match servo::law_step(
+            self.law.as_mut(),
+            &error,
+            &features,
+            &jacobian,
+            &bounds,
+            &limits,
+        ) {
             Ok(step) => step,
             Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),
         };
-        if !bounds.contains(&step) {
-            self.limit_violations += 1;
-        }
-        // Whole counts, never past the bounds.
-        let delta: Vec<i32> = step
-            .iter()
-            .zip(bounds.lower.iter().zip(bounds.upper.iter()))
-            .map(|(s, (lo, hi))| s.round().clamp(*lo, *hi) as i32)
-            .collect();
+        self.limit_violations += usize::from(step.violated);
+        let delta = step.counts;
         if delta.iter().all(|&d| d == 0) {
             self.stalled += 1;
             if self.stalled >= self.params.max_stalled_moves {

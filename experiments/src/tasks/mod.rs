@@ -3,8 +3,11 @@
 //! holds the estimator and the law; it never sees the rig or ground truth.
 
 mod align_triangles;
+pub mod servo;
+mod stack_blocks;
 
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
+pub use stack_blocks::{StackBlocks, StackBlocksParams};
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};

@@ -21,6 +21,7 @@ pub const JOINT_NAMES: [&str; 4] = ["zed", "shoulder", "elbow", "yaw"];
 
 /// The nominal arm: link lengths, column height, counts per unit and ranges.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
     /// Upper arm (shoulder to elbow), mm.
@@ -84,6 +85,7 @@ pub struct ArmErrors {
 
 /// Bounds of the per-trial kinematic errors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmErrorConfig {
     /// Link lengths are off by up to this much, mm.

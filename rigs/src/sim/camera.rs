@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// Where the two cameras nominally stand, and how roughly they are placed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct CamerasConfig {
     /// Image width, pixels.

@@ -2,14 +2,18 @@
 //! the scene, two roughly placed cameras, a renderer with noise.
 
 pub mod arm;
+pub mod blocks;
 pub mod camera;
 pub mod render;
 pub mod scene;
+mod stacking;
 
 use crate::{
-    Collision, GroundTruth, MotorSpec, Rig, RigError, StereoFrame, check_move, stereo_point,
+    Collision, GripperCommand, GroundTruth, MotorSpec, Rig, RigError, StereoFrame, check_move,
+    stereo_point,
 };
 use arm::{Arm, ArmConfig, ArmErrorConfig, ArmErrors, JOINT_NAMES};
+use blocks::{BlockState, BlockWorld, BlocksConfig, HandFrame};
 use camera::{Camera, CamerasConfig, jittered_pair};
 use nalgebra::{DMatrix, Point2, Point3};
 use rand::{Rng, RngExt, SeedableRng};
@@ -20,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 /// Everything the simulated rig needs; every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// The commanded motors, in order (names from "zed", "shoulder", "elbow", "yaw").
@@ -39,14 +44,21 @@ pub struct SimConfig {
     pub visibility_margin_px: f64,
     /// Setup only: camera placements to draw before giving up on a trial.
     pub max_setup_attempts: u32,
-    /// A plate penetrating another (or the table) deeper than this is a collision, mm.
+    /// A plate penetrating another (or the table) deeper than this is a collision, mm
+    /// (stacking scenes: a pad, finger, the palm or a held block penetrating the
+    /// table or a free block).
     pub collision_tolerance_mm: f64,
     /// A camera knocked out of place in the middle of a trial, unannounced.
     pub bump: BumpConfig,
+    /// The stacking scene (TOML `[rig.blocks]`): when present, the trial's
+    /// scene is blocks and a gripper instead of the two triangles.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<BlocksConfig>,
 }
 
 /// Which camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum CameraSide {
     /// The left camera (16 mm lens).
@@ -57,6 +69,7 @@ pub enum CameraSide {
 
 /// A camera bumped during a trial: it moves and turns, and nobody tells the controller.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct BumpConfig {
     /// The bump happens right after this image-guided move (0 = never).
@@ -94,6 +107,7 @@ impl Default for SimConfig {
             max_setup_attempts: 200,
             collision_tolerance_mm: 0.2,
             bump: BumpConfig::default(),
+            blocks: None,
         }
     }
 }
@@ -175,6 +189,9 @@ impl SimConfig {
         if self.max_setup_attempts == 0 {
             return bad("rig.max_setup_attempts", "must be at least 1".into());
         }
+        if let Some(b) = &self.blocks {
+            b.validate()?;
+        }
         Ok(())
     }
 }
@@ -188,6 +205,59 @@ pub enum SetupError {
     /// No camera placement showed the whole scene.
     #[error("no camera placement in {0} attempts showed the hand and the target in both images")]
     NotVisible(u32),
+    /// No draw of a stacking scene was reachable, visible and separated.
+    #[error(
+        "no blocks layout in {0} attempts had every block reachable, inside both images \
+         and apart from the others"
+    )]
+    NoBlocksLayout(u32),
+}
+
+/// What stands on the table.
+enum Objects {
+    /// The paper's first experiment: the target triangle (the hand's is on the arm).
+    Triangles {
+        /// The target triangle.
+        target: Plate,
+    },
+    /// The second experiment: blocks and a gripper.
+    Blocks(Box<BlockWorld>),
+}
+
+/// A stacking scene's state, for tests, recordings and the vision's accuracy checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlocksState {
+    /// Every block (pose and support), by index.
+    pub blocks: Vec<BlockState>,
+    /// The block between the fingers, if any.
+    pub held: Option<usize>,
+    /// The gap between the pads' inner faces, mm.
+    pub opening_mm: f64,
+    /// The gripper's pose: the pads' midpoint and the finger line.
+    pub hand: HandFrame,
+}
+
+/// Where one block's points appear, noise free, in the left (0) and right (1) image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlockPixels {
+    /// The cube's centre.
+    pub centre: [Option<Point2<f64>>; 2],
+    /// The top face's centre.
+    pub top: [Option<Point2<f64>>; 2],
+    /// The bottom face's centre.
+    pub bottom: [Option<Point2<f64>>; 2],
+}
+
+/// True image positions of a stacking scene's features, noise free, with
+/// distortion; each array is (left, right).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlocksPixels {
+    /// Each block's points, by index.
+    pub blocks: Vec<BlockPixels>,
+    /// Each pad's centre: `pads[camera][pad]` (pad 0 lies toward -finger line).
+    pub pads: [[Option<Point2<f64>>; 2]; 2],
+    /// The midpoint between the pads (the empty hand's hand point).
+    pub pad_midpoint: [Option<Point2<f64>>; 2],
 }
 
 /// The simulated RTX with its scene and cameras, for one trial.
@@ -200,8 +270,9 @@ pub struct SimRig {
     commanded: Vec<usize>,
     specs: Vec<MotorSpec>,
     cameras: [Camera; 2],
-    target: Plate,
-    /// Hand plate facing at the start, and the hand heading it was measured at.
+    objects: Objects,
+    /// Hand plate facing (blocks: finger line heading) at the start, and the
+    /// hand heading it was measured at.
     hand_facing: (f64, f64),
     collision: Option<Collision>,
     noise: ChaCha8Rng,
@@ -212,11 +283,22 @@ pub struct SimRig {
 impl SimRig {
     /// Set up one trial: draw the target, the arm's errors, the start pose and the
     /// camera placement from `scene_rng`; sensor noise comes from `noise_seed`.
+    /// With `config.blocks` the scene is the stacking scene: the blocks' layout
+    /// (a rough line across the robot's front, arbitrary yaws, not touching),
+    /// the arm's errors, the start pose (gripper open, hand over the region)
+    /// and the cameras are redrawn together until every block is reachable
+    /// (at grasp height, square to it, and above a tower of all blocks), every
+    /// block and both pads are inside both images (at the start and with the
+    /// hand over each block) and the blocks' silhouettes are apart in both
+    /// images; each redraw is counted in `setup_redraws`.
     pub fn new<R: Rng>(
         config: SimConfig,
         scene_rng: &mut R,
         noise_seed: u64,
     ) -> Result<Self, SetupError> {
+        if config.blocks.is_some() {
+            return Self::new_blocks(config, scene_rng, noise_seed);
+        }
         let s = &config.scene;
         let mut sym = |a: f64| {
             if a > 0.0 {
@@ -268,23 +350,7 @@ impl SimRig {
                 return Err(unreachable());
             }
         }
-        let commanded: Vec<usize> = config
-            .motors
-            .iter()
-            .filter_map(|m| JOINT_NAMES.iter().position(|n| n == m))
-            .collect();
-        let specs = commanded
-            .iter()
-            .map(|&j| {
-                let [min, max] = arm.range(j);
-                MotorSpec {
-                    name: JOINT_NAMES[j].to_string(),
-                    min,
-                    max,
-                    max_step: config.arm.max_step_counts,
-                }
-            })
-            .collect();
+        let (commanded, specs) = stacking::motor_specs(&config, &arm);
         let heading = arm.hand_pose(&q.map(f64::from)).heading;
         let aim = Point3::new(
             s.region_centre_mm[0],
@@ -298,7 +364,7 @@ impl SimRig {
             q,
             commanded,
             specs,
-            target,
+            objects: Objects::Triangles { target },
             hand_facing: (hand_facing, heading),
             collision: None,
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
@@ -335,15 +401,18 @@ impl SimRig {
 
     /// Whether the hand (at the start and at the goal) and the target lie inside both images.
     fn scene_visible(&self) -> bool {
+        let Objects::Triangles { target } = &self.objects else {
+            return true;
+        };
         let start = self.hand_plate(&self.q_real());
-        let offset = self.target.tip() - start.tip();
+        let offset = target.tip() - start.tip();
         let mut goal = start;
         for c in &mut goal.corners {
             *c += offset;
         }
         let margin = self.config.visibility_margin_px;
         self.cameras.iter().all(|cam| {
-            [&start, &goal, &self.target]
+            [&start, &goal, target]
                 .iter()
                 .flat_map(|p| p.corners.iter())
                 .all(|c| cam.project(c).is_some_and(|q| cam.sees(&q, margin)))
@@ -380,16 +449,36 @@ impl SimRig {
         Some(stereo_point(&l, &r, self.cameras[0].height))
     }
 
-    /// The true tips in each image, (left, right) of (hand, target), noise free.
+    /// The true tips in each image, (left, right) of (hand, target), noise
+    /// free: the points of [`GroundTruth::hand_point_mm`] and
+    /// [`GroundTruth::target_point_mm`].
     pub fn true_tips_px(&self) -> [[Option<Point2<f64>>; 2]; 2] {
-        let hand = self.hand_plate(&self.q_real()).tip();
-        let target = self.target.tip();
+        let hand = self.hand_point_mm();
+        let target = self.target_point_mm();
         self.cameras
             .each_ref()
             .map(|c| [c.project(&hand), c.project(&target)])
     }
 
-    fn contact(&self, hand: &Plate) -> Option<Collision> {
+    /// What the hand at real-valued counts `q` hits, beyond the tolerance.
+    fn contact_at(&self, q: &[f64; 4]) -> Option<Collision> {
+        match &self.objects {
+            Objects::Triangles { target } => self.contact(&self.hand_plate(q), target),
+            Objects::Blocks(world) => {
+                world.contact(&self.hand_frame(q), self.config.collision_tolerance_mm)
+            }
+        }
+    }
+
+    /// The hand's control point at real-valued counts `q`.
+    fn hand_point_at(&self, q: &[f64; 4]) -> Point3<f64> {
+        match &self.objects {
+            Objects::Triangles { .. } => self.hand_plate(q).tip(),
+            Objects::Blocks(world) => world.hand_point(&self.hand_frame(q)),
+        }
+    }
+
+    fn contact(&self, hand: &Plate, target: &Plate) -> Option<Collision> {
         let tol = self.config.collision_tolerance_mm;
         let lowest = hand
             .corners
@@ -402,7 +491,7 @@ impl SimRig {
                 depth_mm: -lowest,
             });
         }
-        plate_contact(hand, &self.target)
+        plate_contact(hand, target)
             .filter(|d| *d > tol)
             .map(|depth_mm| Collision {
                 with: "target".into(),
@@ -421,7 +510,15 @@ impl Rig for SimRig {
     }
 
     fn capture(&mut self) -> Result<StereoFrame, RigError> {
-        let plates = [self.target, self.hand_plate(&self.q_real())];
+        let target = match &self.objects {
+            Objects::Triangles { target } => *target,
+            Objects::Blocks(world) => {
+                let hand = self.hand_frame(&self.q_real());
+                let solids = stacking::blocks_solids(world, &hand, self.config.scene.white);
+                return Ok(self.capture_solids(&solids));
+            }
+        };
+        let plates = [target, self.hand_plate(&self.q_real())];
         let bg = self.config.scene.background;
         let [left, right] = [0, 1].map(|i| {
             render(
@@ -443,6 +540,38 @@ impl Rig for SimRig {
         }
         self.follow_path(to);
         Ok(())
+    }
+
+    /// A stacking scene's gripper: see [`BlockWorld::close`] and
+    /// [`BlockWorld::open`] for what happens to the blocks. A collision of the
+    /// opening fingers is recorded like one of a move. Triangle scenes have no
+    /// gripper ([`RigError::Unsupported`]).
+    fn grip(&mut self, command: GripperCommand) -> Result<(), RigError> {
+        let frame = self.hand_frame(&self.q_real());
+        let tol = self.config.collision_tolerance_mm;
+        let Objects::Blocks(world) = &mut self.objects else {
+            return Err(RigError::Unsupported("gripper"));
+        };
+        let hit = match command {
+            GripperCommand::Close => {
+                world.close(&frame);
+                None
+            }
+            GripperCommand::Open => world.open(&frame, tol),
+        };
+        if self.collision.is_none() {
+            self.collision = hit;
+        }
+        Ok(())
+    }
+
+    /// The opening times `counts_per_mm` (0 closed on nothing, about
+    /// `size_mm * counts_per_mm` holding a block); `None` for triangle scenes.
+    fn gripper_counts(&self) -> Option<i32> {
+        match &self.objects {
+            Objects::Blocks(world) => Some(world.gripper_counts()),
+            Objects::Triangles { .. } => None,
+        }
     }
 }
 
@@ -488,24 +617,41 @@ impl SimRig {
             let t = k as f64 / steps as f64;
             let q: [f64; 4] = std::array::from_fn(|j| from[j] + (f64::from(to[j]) - from[j]) * t);
             if self.collision.is_none()
-                && let Some(hit) = self.contact(&self.hand_plate(&q))
+                && let Some(hit) = self.contact_at(&q)
             {
                 self.collision = Some(hit);
                 self.q = q.map(|v| v.round() as i32);
+                self.carry_blocks();
                 return;
             }
         }
         self.q = to;
+        self.carry_blocks();
+    }
+
+    /// Move the held blocks to where the hand now is.
+    fn carry_blocks(&mut self) {
+        let frame = self.hand_frame(&self.q_real());
+        if let Objects::Blocks(world) = &mut self.objects {
+            world.carry(&frame);
+        }
     }
 }
 
 impl GroundTruth for SimRig {
+    /// Triangles: the hand triangle's tip. Blocks: the pads' midpoint with the
+    /// hand empty, the held block's centre when it holds one.
     fn hand_point_mm(&self) -> Point3<f64> {
-        self.hand_plate(&self.q_real()).tip()
+        self.hand_point_at(&self.q_real())
     }
 
+    /// Triangles: the target triangle's tip. Blocks: the top-face centre of the
+    /// tallest stack (see [`BlockWorld::target_point`]).
     fn target_point_mm(&self) -> Point3<f64> {
-        self.target.tip()
+        match &self.objects {
+            Objects::Triangles { target } => target.tip(),
+            Objects::Blocks(world) => world.target_point(),
+        }
     }
 
     fn collision(&self) -> Option<Collision> {
@@ -519,7 +665,7 @@ impl GroundTruth for SimRig {
             let at = |delta: f64| {
                 let mut qq = q;
                 qq[j] += delta;
-                let tip = self.hand_plate(&qq).tip();
+                let tip = self.hand_point_at(&qq);
                 self.true_picture_point(&tip)
             };
             if let (Some(plus), Some(minus)) = (at(1.0), at(-1.0)) {
@@ -527,6 +673,13 @@ impl GroundTruth for SimRig {
             }
         }
         jac
+    }
+
+    fn blocks(&self) -> Option<crate::BlocksTruth> {
+        match &self.objects {
+            Objects::Blocks(world) => Some(world.truth()),
+            Objects::Triangles { .. } => None,
+        }
     }
 }
 

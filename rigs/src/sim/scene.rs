@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 /// Shapes and placement of the scene's objects.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct SceneConfig {
     /// Centre of the work region (x forward, y left of the shoulder axis), mm.

@@ -1,0 +1,1052 @@
+//! The paper's second experiment: pick up and stack three blocks.
+//!
+//! As the paper does it. The hand point is the midpoint of the fingertips when
+//! the hand is empty and the held block when it holds one. For each block:
+//! servo the hand over it; turn the hand until the fingertips' line matches one
+//! of the block's top edges in the left image (the rotation is servoed on its
+//! own, from one camera); move down onto the block without visual feedback (the
+//! fingertips and the block cannot be told apart once they touch), using the
+//! estimated J; close; lift. Then servo the held block's bottom over the top of
+//! the tower, lower it to just above it, open, and lift the hand clear.
+//!
+//! Why the rotation is servoed separately rather than through a 4-DOF J: the
+//! wrist yaw turns the fingers about the hand point, so it does not move the
+//! point the 3x3 J maps, and the fingertips' image angle barely depends on the
+//! position motors over the short distance of the final approach. A 4x4 J would
+//! couple a unitless angle to pixel errors (a weighting to choose) and spend a
+//! fourth probe and estimator capacity on entries that are about zero. The
+//! angle loop is a secant (1-D Broyden) update of the measured degrees per
+//! count, started by one probe.
+//!
+//! Everything is in picture coordinates p = (x_L, x_R, y_L). Heights are in
+//! units of a block's own image height (its vertical edge vector in both
+//! images), so nothing needs the cameras' scale.
+
+use super::servo::{self, Step};
+use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use nalgebra::{DVector, Point2, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+use uvs_controllers::ServoLaw;
+use uvs_estimators::{JacobianEstimator, probe_jacobian};
+use uvs_rigs::{GripperCommand, stereo_point};
+use uvs_vision::Observation;
+
+/// Parameters of the stacking task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct StackBlocksParams {
+    /// Probe move sizes of the position motors (every commanded motor but
+    /// "yaw", in the rig's order), counts, one motor at a time (eq. 6).
+    pub probe_counts: Vec<i32>,
+    /// The wrist yaw probe, counts: measures the fingertip line's image turn per count.
+    pub yaw_probe_counts: i32,
+    /// Turn the hand to match the block's edge before grasping (false: never
+    /// turn, to show what misaligned grasps do).
+    pub align_yaw: bool,
+    /// The rotation is done when the fingertip line is this close to the
+    /// block's edge in the left image, degrees.
+    pub yaw_tolerance_deg: f64,
+    /// Most rotation moves per grasp.
+    pub max_yaw_moves: usize,
+    /// Servoing over a block or the tower is done within this error, pixels.
+    pub approach_tolerance_px: f64,
+    /// Lowering the held block onto the tower is done within this error, pixels.
+    pub tolerance_px: f64,
+    /// Before grasping, the fingertips stop this many block heights above the
+    /// block's top face (then go down blind to its centre).
+    pub pregrasp_height: f64,
+    /// The held block is first brought this many block heights above the
+    /// tower's top, then lowered.
+    pub carry_height: f64,
+    /// The gap left under the held block when it is released, block heights.
+    pub release_gap: f64,
+    /// After grasping and after releasing, the hand rises this many block heights.
+    pub lift_height: f64,
+    /// Before the blind descent onto a block, the "zed" motor alone moves by
+    /// this many counts (up: positive) and J's zed column is measured again
+    /// from the fingertips' image motion (0: descend on the J the servo left).
+    pub zed_check_counts: i32,
+    /// The placement goal is shifted sideways (along x in both images) by this
+    /// many block heights: 0 for stacking; large values make blocks topple.
+    pub place_offset: f64,
+    /// A closed gripper reading fewer counts than this holds nothing: the grasp missed.
+    pub empty_gripper_counts: i32,
+    /// Most image-guided moves spent on one block before giving up.
+    pub max_moves_per_block: usize,
+    /// Laws that can keep features inside the images keep them this far from the border, pixels.
+    pub image_margin_px: f64,
+    /// Stalled after this many steps in a row that round to zero counts.
+    pub max_stalled_moves: usize,
+    /// A block seen further than this from where it was last seen is a different block, pixels.
+    pub track_radius_px: f64,
+}
+
+impl Default for StackBlocksParams {
+    fn default() -> Self {
+        Self {
+            probe_counts: vec![60, 80, 40],
+            yaw_probe_counts: 80,
+            align_yaw: true,
+            yaw_tolerance_deg: 1.5,
+            max_yaw_moves: 8,
+            approach_tolerance_px: 2.0,
+            tolerance_px: 1.0,
+            pregrasp_height: 1.5,
+            carry_height: 1.0,
+            release_gap: 0.15,
+            lift_height: 2.0,
+            zed_check_counts: 80,
+            place_offset: 0.0,
+            empty_gripper_counts: 30,
+            max_moves_per_block: 60,
+            image_margin_px: 20.0,
+            max_stalled_moves: 3,
+            track_radius_px: 60.0,
+        }
+    }
+}
+
+impl StackBlocksParams {
+    /// Check values the task cannot run with, for `motors` position motors.
+    pub fn validate(&self, motors: usize) -> Result<(), (String, String)> {
+        let bad = |k: &str, m: String| Err((k.to_string(), m));
+        if self.probe_counts.len() != motors {
+            return bad(
+                "probe_counts",
+                format!(
+                    "needs one probe size per position motor (every motor but yaw): \
+                     {motors} motors, {} sizes",
+                    self.probe_counts.len()
+                ),
+            );
+        }
+        if self.probe_counts.contains(&0) {
+            return bad(
+                "probe_counts",
+                "a probe of 0 counts measures nothing".into(),
+            );
+        }
+        if self.yaw_probe_counts == 0 {
+            return bad(
+                "yaw_probe_counts",
+                "a probe of 0 counts measures nothing".into(),
+            );
+        }
+        for (k, v) in [
+            ("yaw_tolerance_deg", self.yaw_tolerance_deg),
+            ("approach_tolerance_px", self.approach_tolerance_px),
+            ("tolerance_px", self.tolerance_px),
+            ("pregrasp_height", self.pregrasp_height),
+            ("carry_height", self.carry_height),
+            ("release_gap", self.release_gap),
+            ("lift_height", self.lift_height),
+            ("track_radius_px", self.track_radius_px),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(k, format!("must be a positive number, got {v}"));
+            }
+        }
+        if self.zed_check_counts < 0 {
+            return bad(
+                "zed_check_counts",
+                format!(
+                    "must be zero or positive (up, away from the block), got {}",
+                    self.zed_check_counts
+                ),
+            );
+        }
+        if !self.place_offset.is_finite() {
+            return bad("place_offset", "must be a number".into());
+        }
+        if self.release_gap >= self.carry_height {
+            return bad(
+                "release_gap",
+                format!(
+                    "must be below carry_height ({}): the block is lowered to it",
+                    self.carry_height
+                ),
+            );
+        }
+        if self.max_moves_per_block == 0 || self.max_yaw_moves == 0 {
+            return bad(
+                "max_moves_per_block",
+                "move budgets must be at least 1".into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One block (or the tower) as one camera sees it.
+#[derive(Debug, Clone, Copy)]
+struct BlockView {
+    centroid: Point2<f64>,
+    /// Image of the block's vertical extent, bottom to top, pixels (v down).
+    vertical: Vector2<f64>,
+    /// Image angles of its top edges, degrees in [0, 180).
+    edges: [Option<f64>; 2],
+}
+
+impl BlockView {
+    fn top(&self) -> Point2<f64> {
+        self.centroid + self.vertical / 2.0
+    }
+
+    fn bottom(&self) -> Point2<f64> {
+        self.centroid - self.vertical / 2.0
+    }
+}
+
+/// The blocks one camera sees, sorted by image x.
+fn blocks_in(o: &Observation) -> Vec<BlockView> {
+    (0..)
+        .map_while(|i| {
+            let c = o.point(&format!("block_{i}_centroid"))?;
+            let v = o.line(&format!("block_{i}_vertical"))?;
+            let edge = |k: usize| {
+                o.line(&format!("block_{i}_edge_{k}"))
+                    .map(|l| line_angle(l.start, l.end))
+            };
+            Some(BlockView {
+                centroid: c.position,
+                vertical: v.end - v.start,
+                edges: [edge(0), edge(1)],
+            })
+        })
+        .collect()
+}
+
+/// Angle of the line through a and b, degrees in [0, 180).
+fn line_angle(a: Point2<f64>, b: Point2<f64>) -> f64 {
+    let d = b - a;
+    d.y.atan2(d.x).to_degrees().rem_euclid(180.0)
+}
+
+/// `a - b` for line angles (mod 180), in [-90, 90).
+fn angle_diff(a: f64, b: f64) -> f64 {
+    (a - b + 90.0).rem_euclid(180.0) - 90.0
+}
+
+/// A block the task keeps track of: where it was last seen in each image.
+#[derive(Debug, Clone, Copy)]
+struct Track {
+    left: Point2<f64>,
+    right: Point2<f64>,
+}
+
+/// Which hand feature a move's image change was measured on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum HandFeature {
+    /// The fingertips' midpoint (empty hand).
+    Fingertips,
+    /// The held block's bottom-face centre.
+    HeldBottom,
+}
+
+/// Where the task is.
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    /// Probing the position motors (eq. 6); then the yaw probe.
+    Probe,
+    /// The yaw probe was sent; measure its turn.
+    YawProbe,
+    /// Servo the fingertips over block `plan[step]`.
+    Approach,
+    /// Turn the hand to the block's edge.
+    Align,
+    /// Blind moves still to send (nothing is servoed), then `next`.
+    Blind(Vec<Vec<i32>>, Box<Phase>),
+    /// Plan the blind descent onto the block from here.
+    Descend,
+    /// Close the gripper.
+    Close,
+    /// The gripper was closed: check it holds something, then lift.
+    Closed,
+    /// Servo the held block over the tower.
+    Carry,
+    /// Lower the held block onto the tower.
+    Lower,
+    /// The gripper was opened: lift the empty hand.
+    Released,
+}
+
+/// The stacking task, holding its estimator (the 3x3 position J) and law.
+pub struct StackBlocks {
+    params: StackBlocksParams,
+    estimator: Box<dyn JacobianEstimator>,
+    law: Box<dyn ServoLaw>,
+    phase: Phase,
+    /// Indices (into the rig's motors) of the position motors and of the yaw.
+    position_motors: Vec<usize>,
+    yaw_motor: Option<usize>,
+    probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
+    /// Blocks by their index at the start (sorted by image x); `None` once held or stacked.
+    tracks: Vec<Option<Track>>,
+    /// The block at the bottom of the tower.
+    base: usize,
+    /// The blocks to pick up, in order, and how far along the plan is.
+    plan: Vec<usize>,
+    step: usize,
+    /// The hand feature and its value before the last position move, and that move.
+    last: Option<(HandFeature, Vector3<f64>, DVector<f64>)>,
+    /// The hand holds a block.
+    holding: bool,
+    /// The hand point before the zed check move, the zed column and the counts.
+    zed_check: Option<(Vector3<f64>, usize, i32)>,
+    /// The grasped block's vertical extent in p, seen before the descent
+    /// (the lift does not need to see it in the fingers).
+    block_height: Vector3<f64>,
+    /// Where the held block was last seen (left, right image), to tell it
+    /// from the blocks standing still.
+    held: Option<Track>,
+    /// Yaw: degrees of fingertip-line turn per count, the angle before the
+    /// last yaw move and that move.
+    yaw_gain: f64,
+    last_yaw: Option<(f64, f64)>,
+    yaw_moves: usize,
+    moves_per_block: Vec<usize>,
+    stalled: usize,
+    error: Option<DVector<f64>>,
+    limit_violations: usize,
+}
+
+impl StackBlocks {
+    /// A task with its estimator and law (both for the position motors).
+    pub fn new(
+        params: StackBlocksParams,
+        estimator: Box<dyn JacobianEstimator>,
+        law: Box<dyn ServoLaw>,
+    ) -> Self {
+        Self {
+            params,
+            estimator,
+            law,
+            phase: Phase::Probe,
+            position_motors: Vec::new(),
+            yaw_motor: None,
+            probes: (Vec::new(), Vec::new()),
+            tracks: Vec::new(),
+            base: 0,
+            plan: Vec::new(),
+            step: 0,
+            last: None,
+            holding: false,
+            zed_check: None,
+            block_height: Vector3::zeros(),
+            held: None,
+            yaw_gain: 0.0,
+            last_yaw: None,
+            yaw_moves: 0,
+            moves_per_block: Vec::new(),
+            stalled: 0,
+            error: None,
+            limit_violations: 0,
+        }
+    }
+
+    fn finish(outcome: Outcome, detail: impl Into<String>) -> Decision {
+        Decision::Finish {
+            outcome,
+            detail: detail.into(),
+        }
+    }
+
+    fn side(observation: &StereoObservation, right: bool) -> Result<&Observation, String> {
+        let (side, name) = if right {
+            (&observation.right, "right")
+        } else {
+            (&observation.left, "left")
+        };
+        side.as_ref().map_err(|e| format!("{name} camera: {e}"))
+    }
+
+    /// p of a named point seen in both images.
+    fn stereo(observation: &StereoObservation, name: &str) -> Result<Vector3<f64>, String> {
+        Ok(stereo_point(
+            &servo::point(&observation.left, "left", name)?,
+            &servo::point(&observation.right, "right", name)?,
+            observation.image_height,
+        ))
+    }
+
+    /// The hand feature the current phase servos, in p.
+    fn hand(&self, observation: &StereoObservation) -> Result<(HandFeature, Vector3<f64>), String> {
+        if self.holding {
+            let (l, r) = self.held_views(observation)?;
+            Ok((
+                HandFeature::HeldBottom,
+                stereo_point(&l.bottom(), &r.bottom(), observation.image_height),
+            ))
+        } else {
+            Self::stereo(observation, "hand").map(|p| (HandFeature::Fingertips, p))
+        }
+    }
+
+    /// A p-space vector from an image vector in each camera (v down -> y_L up).
+    fn p_vector(left: Vector2<f64>, right: Vector2<f64>) -> Vector3<f64> {
+        Vector3::new(left.x, right.x, -left.y)
+    }
+
+    /// The held block in both images: the extractor's `held_*` features when
+    /// it saw the fingertips on a block, else the one block that is not
+    /// standing where a block on the table was seen (the fingertips pressed
+    /// flat against the faces can hide in the block's outline).
+    fn held_views(
+        &self,
+        observation: &StereoObservation,
+    ) -> Result<(BlockView, BlockView), String> {
+        let one = |right: bool| -> Result<BlockView, String> {
+            let o = Self::side(observation, right)?;
+            let camera = if right { "right" } else { "left" };
+            if let (Some(c), Some(v)) = (o.point("held_centroid"), o.line("held_vertical")) {
+                return Ok(BlockView {
+                    centroid: c.position,
+                    vertical: v.end - v.start,
+                    edges: [None, None],
+                });
+            }
+            let radius = self.params.track_radius_px;
+            let standing: Vec<Point2<f64>> = self
+                .tracks
+                .iter()
+                .flatten()
+                .map(|t| if right { t.right } else { t.left })
+                .collect();
+            let moving: Vec<BlockView> = blocks_in(o)
+                .into_iter()
+                .filter(|b| standing.iter().all(|s| (b.centroid - s).norm() > radius))
+                .collect();
+            match moving.as_slice() {
+                [b] => Ok(*b),
+                [] => Err(format!("{camera} camera: no held block")),
+                _ => {
+                    // Several candidates: the one nearest where the held block was.
+                    let last = self
+                        .held
+                        .map(|t| if right { t.right } else { t.left })
+                        .ok_or_else(|| {
+                            format!(
+                                "{camera} camera: {} candidates for the held block",
+                                moving.len()
+                            )
+                        })?;
+                    moving
+                        .into_iter()
+                        .min_by(|a, b| {
+                            (a.centroid - last)
+                                .norm()
+                                .total_cmp(&(b.centroid - last).norm())
+                        })
+                        .ok_or_else(|| format!("{camera} camera: no held block"))
+                }
+            }
+        };
+        Ok((one(false)?, one(true)?))
+    }
+
+    /// The held block's vertical extent in p.
+    fn held_vertical(&self, observation: &StereoObservation) -> Result<Vector3<f64>, String> {
+        let (l, r) = self.held_views(observation)?;
+        Ok(Self::p_vector(l.vertical, r.vertical))
+    }
+
+    /// Find tracked block `index` in both images (nearest to where it was last
+    /// seen), update the track, and return the two views.
+    fn find(
+        &mut self,
+        observation: &StereoObservation,
+        index: usize,
+    ) -> Result<(BlockView, BlockView), String> {
+        let track =
+            self.tracks[index].ok_or_else(|| format!("block {index} is not on the table"))?;
+        let radius = self.params.track_radius_px;
+        let nearest = |views: Vec<BlockView>, at: Point2<f64>, camera: &str| {
+            views
+                .into_iter()
+                .map(|v| ((v.centroid - at).norm(), v))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .filter(|(d, _)| *d <= radius)
+                .map(|(_, v)| v)
+                .ok_or_else(|| format!("{camera} camera: block {index} is no longer where it was"))
+        };
+        let left = nearest(
+            blocks_in(Self::side(observation, false)?),
+            track.left,
+            "left",
+        )?;
+        let right = nearest(
+            blocks_in(Self::side(observation, true)?),
+            track.right,
+            "right",
+        )?;
+        self.tracks[index] = Some(Track {
+            left: left.centroid,
+            right: right.centroid,
+        });
+        Ok((left, right))
+    }
+
+    /// The first capture: the blocks, the tower's base (the middle one) and the order.
+    fn plan_blocks(&mut self, observation: &StereoObservation) -> Result<(), String> {
+        let left = blocks_in(Self::side(observation, false)?);
+        let right = blocks_in(Self::side(observation, true)?);
+        if left.len() != right.len() || left.len() < 2 {
+            return Err(format!(
+                "need the same number (at least 2) of blocks in both images, saw {} left and {} right",
+                left.len(),
+                right.len()
+            ));
+        }
+        // The blocks lie in a line across both views: the same left-to-right order.
+        self.tracks = left
+            .iter()
+            .zip(&right)
+            .map(|(l, r)| {
+                Some(Track {
+                    left: l.centroid,
+                    right: r.centroid,
+                })
+            })
+            .collect();
+        let n = self.tracks.len();
+        self.base = n / 2;
+        let mut plan: Vec<usize> = (0..n).filter(|&i| i != self.base).collect();
+        plan.sort_by_key(|&i| i.abs_diff(self.base));
+        self.plan = plan;
+        self.moves_per_block = vec![0; self.plan.len()];
+        Ok(())
+    }
+
+    fn k(&self) -> usize {
+        self.position_motors.len() + usize::from(self.yaw_motor.is_some())
+    }
+
+    /// A full command from counts of the position motors.
+    fn position_delta(&self, counts: &[i32]) -> Vec<i32> {
+        let mut delta = vec![0; self.k()];
+        for (&i, &c) in self.position_motors.iter().zip(counts) {
+            delta[i] = c;
+        }
+        delta
+    }
+
+    /// Count an image-guided move against the current block.
+    fn servo_move(&mut self, delta: Vec<i32>) -> Decision {
+        if let Some(m) = self.moves_per_block.get_mut(self.step) {
+            *m += 1;
+        }
+        Decision::Move {
+            delta,
+            kind: MoveKind::Servo,
+        }
+    }
+
+    /// Counts that move the hand point by `dp` by the estimated J, split into
+    /// moves the per-move bound allows. Blind: nothing looks while they run.
+    fn blind_moves(&self, dp: &Vector3<f64>, rig: RigState<'_>) -> Result<Vec<Vec<i32>>, String> {
+        let j = self
+            .estimator
+            .jacobian()
+            .ok_or("no Jacobian for a blind move")?;
+        let dm = j
+            .clone()
+            .svd(true, true)
+            .solve(&DVector::from_column_slice(dp.as_slice()), 1e-9)
+            .map_err(|e| format!("blind move: {e}"))?;
+        let largest_step = self
+            .position_motors
+            .iter()
+            .map(|&i| rig.motors[i].max_step)
+            .min()
+            .unwrap_or(1)
+            .max(1);
+        let pieces = (dm.amax() / f64::from(largest_step)).ceil().max(1.0) as usize;
+        let mut sent = vec![0i32; dm.len()];
+        let mut moves = Vec::with_capacity(pieces);
+        for piece in 1..=pieces {
+            let counts: Vec<i32> = dm
+                .iter()
+                .zip(&mut sent)
+                .map(|(d, s)| {
+                    let upto = (d * piece as f64 / pieces as f64).round() as i32;
+                    let c = upto - *s;
+                    *s = upto;
+                    c
+                })
+                .collect();
+            moves.push(self.position_delta(&counts));
+        }
+        // Check the whole path against the joint ranges before anything moves.
+        for (n, &i) in self.position_motors.iter().enumerate() {
+            let (m, p) = (&rig.motors[i], rig.positions[i]);
+            let end = p + sent[n];
+            if end < m.min || end > m.max {
+                return Err(format!(
+                    "a blind move would take {} to {end} counts, outside {}..={}",
+                    m.name, m.min, m.max
+                ));
+            }
+        }
+        Ok(moves)
+    }
+
+    /// Send the next of a queue of blind moves, or move on to `then` when the
+    /// queue is empty. `hand` is the hand feature now, if it can be seen: the
+    /// move's image change is then learnt from at the next capture.
+    fn next_blind(
+        &mut self,
+        mut queue: Vec<Vec<i32>>,
+        then: Phase,
+        hand: Option<(HandFeature, Vector3<f64>)>,
+    ) -> Option<Decision> {
+        if queue.is_empty() {
+            self.phase = then;
+            return None;
+        }
+        let delta = queue.remove(0);
+        let dm = DVector::from_iterator(
+            self.position_motors.len(),
+            self.position_motors.iter().map(|&i| f64::from(delta[i])),
+        );
+        self.last = hand.map(|(f, p)| (f, p, dm));
+        self.phase = Phase::Blind(queue, Box::new(then));
+        Some(self.servo_move(delta))
+    }
+
+    /// Plan the blind descent from the hand's place over `block` to its centre
+    /// (the fingertips' midpoint at the block's mid height), and start it.
+    fn start_descent(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Decision, (Outcome, String)> {
+        let block = self.plan[self.step];
+        let hand = self
+            .hand(observation)
+            .map_err(|e| (Outcome::LostFeatures, e))?;
+        let (l, r) = self
+            .find(observation, block)
+            .map_err(|e| (Outcome::LostFeatures, e))?;
+        let centre = stereo_point(&l.centroid, &r.centroid, observation.image_height);
+        let moves = self
+            .blind_moves(&(centre - hand.1), rig)
+            .map_err(|e| (Outcome::LawFailed, e))?;
+        // Once touched, the block and the fingertips are one blob: it is no
+        // longer tracked on the table.
+        self.tracks[block] = None;
+        self.block_height = Self::p_vector(l.vertical, r.vertical);
+        self.held = Some(Track {
+            left: l.centroid,
+            right: r.centroid,
+        });
+        Ok(self
+            .next_blind(moves, Phase::Close, None)
+            .unwrap_or(Decision::Grip(GripperCommand::Close)))
+    }
+
+    /// Before the blind descent: move the column ("zed") up alone by
+    /// `zed_check_counts` and look, then put the measured image motion per count
+    /// into J's zed column (a one-column probe, as eq. 6 does for all). The
+    /// descent is nearly a pure zed move, so it is the column that must be
+    /// right; the servo's long sideways moves do not tell an estimator much
+    /// about it. The fingertips are well clear of the block while it is measured.
+    fn check_then_descend(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Decision, (Outcome, String)> {
+        let zed = self
+            .position_motors
+            .iter()
+            .position(|&i| rig.motors[i].name == "zed");
+        let counts = self.params.zed_check_counts;
+        let (Some(column), true) = (zed, counts != 0) else {
+            return self.start_descent(observation, rig);
+        };
+        let hand = self
+            .hand(observation)
+            .map_err(|e| (Outcome::LostFeatures, e))?;
+        let mut step = vec![0; self.position_motors.len()];
+        step[column] = counts;
+        self.zed_check = Some((hand.1, column, counts));
+        let delta = self.position_delta(&step);
+        self.phase = Phase::Descend;
+        self.last = None;
+        Ok(self.servo_move(delta))
+    }
+
+    /// One law step toward `goal` for `hand`, or `None` when within `tolerance`.
+    fn servo_to(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+        feature: HandFeature,
+        hand: Vector3<f64>,
+        goal: Vector3<f64>,
+        tolerance: f64,
+    ) -> Option<Decision> {
+        let error = DVector::from_column_slice((goal - hand).as_slice());
+        let size = error.amax();
+        self.error = Some(error.clone());
+        if size < tolerance {
+            return None;
+        }
+        let budget = self.params.max_moves_per_block;
+        if self
+            .moves_per_block
+            .get(self.step)
+            .is_some_and(|&m| m >= budget)
+        {
+            return Some(Self::finish(
+                Outcome::OutOfMoves,
+                format!(
+                    "{budget} moves on block {}, error {size:.2} px",
+                    self.plan[self.step]
+                ),
+            ));
+        }
+        let Some(jacobian) = self.estimator.jacobian() else {
+            return Some(Self::finish(
+                Outcome::ProbeFailed,
+                "no Jacobian after probing",
+            ));
+        };
+        let bounds = servo::bounds(rig, &self.position_motors);
+        let limits = servo::feature_limits(observation, self.params.image_margin_px);
+        let features = DVector::from_column_slice(hand.as_slice());
+        let jacobian = jacobian.clone();
+        let Step { counts, violated } = match servo::law_step(
+            self.law.as_mut(),
+            &error,
+            &features,
+            &jacobian,
+            &bounds,
+            &limits,
+        ) {
+            Ok(s) => s,
+            Err(e) => return Some(Self::finish(Outcome::LawFailed, e.to_string())),
+        };
+        self.limit_violations += usize::from(violated);
+        if counts.iter().all(|&c| c == 0) {
+            self.stalled += 1;
+            if self.stalled >= self.params.max_stalled_moves {
+                return Some(Self::finish(
+                    Outcome::Stalled,
+                    format!("steps below one count; error {size:.2} px"),
+                ));
+            }
+        } else {
+            self.stalled = 0;
+        }
+        let dm = DVector::from_iterator(counts.len(), counts.iter().map(|&c| f64::from(c)));
+        self.last = Some((feature, hand, dm));
+        let delta = self.position_delta(&counts);
+        Some(self.servo_move(delta))
+    }
+
+    /// Learn J from the last position move, if its effect was measured on the
+    /// same hand feature.
+    fn learn(&mut self, now: Option<(HandFeature, Vector3<f64>)>) {
+        if let (Some((feature, before, dm)), Some((f, after))) = (self.last.take(), now)
+            && feature == f
+        {
+            let dp = DVector::from_column_slice((after - before).as_slice());
+            if self.phase == Phase::Probe {
+                self.probes.0.push(dm);
+                self.probes.1.push(dp);
+            } else {
+                self.estimator.observe(&dm, &dp);
+            }
+        }
+    }
+
+    /// The fingertip line's angle in the left image, degrees in [0, 180).
+    fn finger_angle(observation: &StereoObservation) -> Result<f64, String> {
+        let left = Self::side(observation, false)?;
+        left.line("fingers")
+            .map(|l| line_angle(l.start, l.end))
+            .ok_or_else(|| "left camera: no fingertip line".to_string())
+    }
+
+    fn yaw_move(&mut self, counts: i32) -> Decision {
+        let mut delta = vec![0; self.k()];
+        if let Some(y) = self.yaw_motor {
+            delta[y] = counts;
+        }
+        self.servo_move(delta)
+    }
+
+    fn decide_inner(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Decision, (Outcome, String)> {
+        let lost = |why: String| (Outcome::LostFeatures, why);
+        if self.tracks.is_empty() {
+            self.yaw_motor = rig.motors.iter().position(|m| m.name == "yaw");
+            self.position_motors = (0..rig.motors.len())
+                .filter(|&i| Some(i) != self.yaw_motor)
+                .collect();
+            self.plan_blocks(observation).map_err(lost)?;
+        }
+        let phase = self.phase.clone();
+        match phase {
+            Phase::Probe => {
+                let hand = self.hand(observation).map_err(lost)?;
+                self.learn(Some(hand));
+                let i = self.probes.0.len();
+                if i < self.position_motors.len() {
+                    let mut counts = vec![0; self.position_motors.len()];
+                    counts[i] = self.params.probe_counts[i];
+                    let dm =
+                        DVector::from_iterator(counts.len(), counts.iter().map(|&c| f64::from(c)));
+                    self.last = Some((hand.0, hand.1, dm));
+                    return Ok(Decision::Move {
+                        delta: self.position_delta(&counts),
+                        kind: MoveKind::Probe,
+                    });
+                }
+                let j = probe_jacobian(&self.probes.0, &self.probes.1)
+                    .map_err(|e| (Outcome::ProbeFailed, e.to_string()))?;
+                self.estimator.initialize(j);
+                if self.yaw_motor.is_none() || !self.params.align_yaw {
+                    self.phase = Phase::Approach;
+                    return self.decide_inner(observation, rig);
+                }
+                let angle = Self::finger_angle(observation).map_err(lost)?;
+                self.last_yaw = Some((angle, f64::from(self.params.yaw_probe_counts)));
+                self.phase = Phase::YawProbe;
+                let mut delta = vec![0; self.k()];
+                if let Some(y) = self.yaw_motor {
+                    delta[y] = self.params.yaw_probe_counts;
+                }
+                Ok(Decision::Move {
+                    delta,
+                    kind: MoveKind::Probe,
+                })
+            }
+            Phase::YawProbe => {
+                let angle = Self::finger_angle(observation).map_err(lost)?;
+                let (before, counts) = self.last_yaw.take().unwrap_or((angle, 1.0));
+                self.yaw_gain = angle_diff(angle, before) / counts;
+                if self.yaw_gain.abs() < 1e-4 {
+                    return Err((
+                        Outcome::ProbeFailed,
+                        format!(
+                            "the yaw probe of {counts} counts turned the fingertip line by {:.3} degrees",
+                            angle_diff(angle, before)
+                        ),
+                    ));
+                }
+                self.phase = Phase::Approach;
+                self.decide_inner(observation, rig)
+            }
+            Phase::Approach => {
+                let Some(&block) = self.plan.get(self.step) else {
+                    return Err((
+                        Outcome::Converged,
+                        format!("stacked {} blocks", self.tracks.len()),
+                    ));
+                };
+                let hand = self.hand(observation).map_err(lost)?;
+                self.learn(Some(hand));
+                let (l, r) = self.find(observation, block).map_err(lost)?;
+                let up = Self::p_vector(l.vertical, r.vertical);
+                let goal = stereo_point(&l.centroid, &r.centroid, observation.image_height)
+                    + up * (0.5 + self.params.pregrasp_height);
+                if let Some(d) = self.servo_to(
+                    observation,
+                    rig,
+                    hand.0,
+                    hand.1,
+                    goal,
+                    self.params.approach_tolerance_px,
+                ) {
+                    return Ok(d);
+                }
+                self.yaw_moves = 0;
+                if self.params.align_yaw && self.yaw_motor.is_some() {
+                    self.phase = Phase::Align;
+                    self.decide_inner(observation, rig)
+                } else {
+                    self.check_then_descend(observation, rig)
+                }
+            }
+            Phase::Align => {
+                let block = self.plan[self.step];
+                let angle = Self::finger_angle(observation).map_err(lost)?;
+                if let Some((before, counts)) = self.last_yaw.take() {
+                    let turned = angle_diff(angle, before);
+                    // Secant update of the gain, only from a move big enough to measure.
+                    if counts.abs() >= 5.0 && (turned / counts).signum() == self.yaw_gain.signum() {
+                        self.yaw_gain = turned / counts;
+                    }
+                }
+                let (l, _) = self.find(observation, block).map_err(lost)?;
+                let error = l
+                    .edges
+                    .iter()
+                    .flatten()
+                    .map(|&e| angle_diff(e, angle))
+                    .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+                    .ok_or_else(|| lost(format!("left camera: no edge of block {block}")))?;
+                if error.abs() < self.params.yaw_tolerance_deg
+                    || self.yaw_moves >= self.params.max_yaw_moves
+                {
+                    return self.check_then_descend(observation, rig);
+                }
+                let y = self.yaw_motor.unwrap_or(0);
+                let (m, p) = (&rig.motors[y], rig.positions[y]);
+                let counts = (error / self.yaw_gain).round().clamp(
+                    f64::from((m.min - p).max(-m.max_step)),
+                    f64::from((m.max - p).min(m.max_step)),
+                ) as i32;
+                if counts == 0 {
+                    return self.check_then_descend(observation, rig);
+                }
+                self.yaw_moves += 1;
+                self.last_yaw = Some((angle, f64::from(counts)));
+                Ok(self.yaw_move(counts))
+            }
+            Phase::Blind(queue, next) => {
+                let hand = self.hand(observation).ok();
+                self.learn(hand);
+                match self.next_blind(queue, *next, hand) {
+                    Some(d) => Ok(d),
+                    None => self.decide_inner(observation, rig),
+                }
+            }
+            Phase::Descend => {
+                if let (Some((before, column, counts)), Ok((_, now))) =
+                    (self.zed_check.take(), self.hand(observation))
+                    && let Some(j) = self.estimator.jacobian()
+                {
+                    let mut j = j.clone();
+                    let measured = (now - before) / f64::from(counts);
+                    j.set_column(column, &DVector::from_column_slice(measured.as_slice()));
+                    self.estimator.initialize(j);
+                }
+                self.start_descent(observation, rig)
+            }
+            Phase::Close => {
+                self.phase = Phase::Closed;
+                Ok(Decision::Grip(GripperCommand::Close))
+            }
+            Phase::Closed => {
+                let block = self.plan[self.step];
+                let held = rig.gripper.unwrap_or(0);
+                if held < self.params.empty_gripper_counts {
+                    return Err((
+                        Outcome::MissedGrasp,
+                        format!("the gripper closed on nothing over block {block} ({held} counts)"),
+                    ));
+                }
+                self.holding = true;
+                let moves = self
+                    .blind_moves(&(self.block_height * self.params.lift_height), rig)
+                    .map_err(|e| (Outcome::LawFailed, e))?;
+                let hand = self.hand(observation).ok();
+                self.next_blind(moves, Phase::Carry, hand)
+                    .map_or_else(|| self.decide_inner(observation, rig), Ok)
+            }
+            Phase::Carry | Phase::Lower => {
+                let hand = self.hand(observation).map_err(lost)?;
+                if let Ok((l, r)) = self.held_views(observation) {
+                    self.held = Some(Track {
+                        left: l.centroid,
+                        right: r.centroid,
+                    });
+                }
+                self.learn(Some(hand));
+                let (l, r) = self.find(observation, self.base).map_err(lost)?;
+                let up = self.held_vertical(observation).map_err(lost)?;
+                let top = stereo_point(&l.top(), &r.top(), observation.image_height);
+                let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
+                let (height, tolerance, next) = if phase == Phase::Carry {
+                    (
+                        self.params.carry_height,
+                        self.params.approach_tolerance_px,
+                        Phase::Lower,
+                    )
+                } else {
+                    (
+                        self.params.release_gap,
+                        self.params.tolerance_px,
+                        Phase::Released,
+                    )
+                };
+                let goal = top + up * height + sideways;
+                if let Some(d) = self.servo_to(observation, rig, hand.0, hand.1, goal, tolerance) {
+                    return Ok(d);
+                }
+                self.phase = next;
+                if self.phase == Phase::Released {
+                    self.holding = false;
+                    self.held = None;
+                    Ok(Decision::Grip(GripperCommand::Open))
+                } else {
+                    self.decide_inner(observation, rig)
+                }
+            }
+            Phase::Released => {
+                // Lift the empty hand clear of the tower by the base's height, blind.
+                let (l, r) = self.find(observation, self.base).map_err(lost)?;
+                let up = Self::p_vector(l.vertical, r.vertical);
+                let per_block = up / (self.step + 2) as f64;
+                let moves = self
+                    .blind_moves(&(per_block * self.params.lift_height), rig)
+                    .map_err(|e| (Outcome::LawFailed, e))?;
+                let hand = self.hand(observation).ok();
+                self.step += 1;
+                self.next_blind(moves, Phase::Approach, hand)
+                    .map_or_else(|| self.decide_inner(observation, rig), Ok)
+            }
+        }
+    }
+}
+
+impl Task for StackBlocks {
+    fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
+        match self.decide_inner(observation, rig) {
+            Ok(d) => d,
+            Err((outcome, detail)) => Self::finish(outcome, detail),
+        }
+    }
+
+    fn snapshot(&self) -> TaskProbe {
+        TaskProbe {
+            image_error_px: self.error.clone(),
+            jacobian: self.estimator.jacobian().cloned(),
+            limit_violations: self.limit_violations,
+            moves_per_block: self.moves_per_block.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_angles_wrap_at_180_degrees() {
+        assert!((angle_diff(179.0, 1.0) + 2.0).abs() < 1e-9);
+        assert!((angle_diff(1.0, 179.0) - 2.0).abs() < 1e-9);
+        assert!((angle_diff(100.0, 10.0) + 90.0).abs() < 1e-9);
+        let a = line_angle(Point2::new(0.0, 0.0), Point2::new(-1.0, -1.0));
+        assert!((a - 45.0).abs() < 1e-9, "{a}");
+    }
+
+    #[test]
+    fn bad_params_name_the_key() {
+        let p = StackBlocksParams {
+            release_gap: 2.0,
+            ..StackBlocksParams::default()
+        };
+        assert_eq!(p.validate(3).map_err(|e| e.0), Err("release_gap".into()));
+        assert_eq!(
+            StackBlocksParams::default().validate(4).map_err(|e| e.0),
+            Err("probe_counts".into())
+        );
+        assert!(StackBlocksParams::default().validate(3).is_ok());
+    }
+}

@@ -1,0 +1,220 @@
+//! Telling a held block from its fingertip pads and fingers.
+//!
+//! * Pads pressed on a block's sides merge with its silhouette. A
+//!   morphological opening (`imageproc::morphology::open`, Euclidean disc of
+//!   radius `opening_radius_px`: larger than half a pad, smaller than half a
+//!   block) removes them; the removed parts that are thick enough to hold a
+//!   disc of radius 3 are the pads (the corners of the block that the disc
+//!   cannot reach are thin slivers and do not count). An opening keeps a
+//!   centrally symmetric shape centrally symmetric, so it does not move the
+//!   block's centroid.
+//! * A dark finger in front of a block cuts a notch into its silhouette: the
+//!   largest connected part of the convex hull that the silhouette misses.
+
+use crate::blobs::{Rect, Run, find_blobs, runs_mask};
+use crate::contour::outer_boundary;
+use image::{GrayImage, Luma};
+use imageproc::distance_transform::Norm;
+use imageproc::geometry::convex_hull;
+use imageproc::morphology::{dilate, open};
+use imageproc::point::Point;
+use nalgebra::Point2;
+
+/// Radius of the opening that tells pads (thick) from corner slivers (thin), px.
+const PAD_CORE_RADIUS: u8 = 3;
+
+/// A silhouette with the pads taken off.
+#[derive(Debug, Clone)]
+pub struct PadSplit {
+    /// The block's silhouette after the opening (its largest part).
+    pub block: Vec<Run>,
+    /// The removed parts that are fingertip pads, largest first.
+    pub pads: Vec<Vec<Run>>,
+    /// Pixels near the pads (within `keep_off` px), cropped: see [`PadSplit::near_pad`].
+    near: Option<(GrayImage, (i64, i64))>,
+}
+
+impl PadSplit {
+    /// Whether the image point `p` is near a removed pad.
+    pub fn near_pad(&self, p: Point2<f64>) -> bool {
+        let Some((mask, (ox, oy))) = &self.near else {
+            return false;
+        };
+        let (x, y) = (p.x.floor() as i64 - ox, p.y.floor() as i64 - oy);
+        x >= 0
+            && y >= 0
+            && x < i64::from(mask.width())
+            && y < i64::from(mask.height())
+            && mask.get_pixel(x as u32, y as u32).0[0] > 0
+    }
+}
+
+/// Runs of the mask pixels `> 127`, shifted by `(dx, dy)`, as blobs largest first.
+fn mask_blobs(mask: &GrayImage, dx: i64, dy: i64, min_area: usize) -> Vec<Vec<Run>> {
+    let (w, h) = mask.dimensions();
+    find_blobs(mask, 127, Rect::full(w, h), min_area, usize::MAX)
+        .into_iter()
+        .map(|b| {
+            b.runs
+                .into_iter()
+                .map(|r| Run {
+                    y: (i64::from(r.y) + dy) as u32,
+                    x0: (i64::from(r.x0) + dx) as u32,
+                    x1: (i64::from(r.x1) + dx) as u32,
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Opens the silhouette `runs` with a disc of `radius` px and sorts out the
+/// removed parts; `keep_off` is the distance (px) within which image points
+/// count as near a pad. `None` when the opening leaves nothing.
+pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> Option<PadSplit> {
+    // Pad the mask by the radius so the opening is not clipped.
+    let (mask0, (ox, oy)) = runs_mask(runs)?;
+    let m = u32::from(radius) + u32::from(keep_off) + 1;
+    let (w, h) = (mask0.width() + 2 * m, mask0.height() + 2 * m);
+    let mut mask = GrayImage::new(w, h);
+    image::imageops::replace(&mut mask, &mask0, i64::from(m), i64::from(m));
+    // Mask pixel (i, j) is image pixel (i + dx, j + dy).
+    let (dx, dy) = (
+        i64::from(ox) - 1 - i64::from(m),
+        i64::from(oy) - 1 - i64::from(m),
+    );
+    let opened = open(&mask, Norm::L2, radius);
+    let block = mask_blobs(&opened, dx, dy, 1).into_iter().next()?;
+    let residue = GrayImage::from_fn(w, h, |x, y| {
+        let inside = mask.get_pixel(x, y).0[0] > 127 && opened.get_pixel(x, y).0[0] <= 127;
+        Luma([if inside { 255 } else { 0 }])
+    });
+    let cores = open(&residue, Norm::L2, PAD_CORE_RADIUS);
+    let parts = find_blobs(&residue, 127, Rect::full(w, h), 1, usize::MAX);
+    let mut pad_mask = GrayImage::new(w, h);
+    let mut pads = Vec::new();
+    for part in parts {
+        let has_core = part
+            .runs
+            .iter()
+            .any(|r| (r.x0..r.x1).any(|x| cores.get_pixel(x, r.y).0[0] > 127));
+        if !has_core || (part.area as f64) < min_pad_area {
+            continue;
+        }
+        for r in &part.runs {
+            for x in r.x0..r.x1 {
+                pad_mask.put_pixel(x, r.y, Luma([255]));
+            }
+        }
+        pads.push(
+            part.runs
+                .iter()
+                .map(|r| Run {
+                    y: (i64::from(r.y) + dy) as u32,
+                    x0: (i64::from(r.x0) + dx) as u32,
+                    x1: (i64::from(r.x1) + dx) as u32,
+                })
+                .collect(),
+        );
+    }
+    let near = (!pads.is_empty()).then(|| (dilate(&pad_mask, Norm::LInf, keep_off), (dx, dy)));
+    Some(PadSplit { block, pads, near })
+}
+
+/// The silhouette's dark notches: (area of the largest connected part of
+/// its convex hull that it misses, total missed area), px².
+pub fn notch_area(runs: &[Run]) -> (usize, usize) {
+    let boundary = outer_boundary(runs);
+    let pts: Vec<Point<f64>> = boundary.iter().map(|q| Point::new(q.x, q.y)).collect();
+    let hull = convex_hull(pts);
+    let Some((mask, (ox, oy))) = runs_mask(runs) else {
+        return (0, 0);
+    };
+    let n = hull.len();
+    if n < 3 {
+        return (0, 0);
+    }
+    // Orientation-independent point-in-convex-polygon test.
+    let mut area2 = 0.0;
+    for k in 0..n {
+        let (p, q) = (hull[k], hull[(k + 1) % n]);
+        area2 += p.x * q.y - q.x * p.y;
+    }
+    let sign = area2.signum();
+    let inside = |x: f64, y: f64| {
+        (0..n).all(|k| {
+            let (p, q) = (hull[k], hull[(k + 1) % n]);
+            sign * ((q.x - p.x) * (y - p.y) - (q.y - p.y) * (x - p.x)) >= -1e-9
+        })
+    };
+    // Mask pixel (i, j) is image pixel (i + ox - 1, j + oy - 1), centre +0.5.
+    let (fx, fy) = (f64::from(ox) - 0.5, f64::from(oy) - 0.5);
+    let missed = GrayImage::from_fn(mask.width(), mask.height(), |i, j| {
+        let hole = mask.get_pixel(i, j).0[0] == 0 && inside(f64::from(i) + fx, f64::from(j) + fy);
+        Luma([if hole { 255 } else { 0 }])
+    });
+    let (w, h) = missed.dimensions();
+    let parts = find_blobs(&missed, 127, Rect::full(w, h), 1, usize::MAX);
+    let total = parts.iter().map(|b| b.area).sum();
+    (parts.first().map_or(0, |b| b.area), total)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect_runs(x0: u32, x1: u32, y0: u32, y1: u32) -> Vec<Run> {
+        (y0..y1).map(|y| Run { y, x0, x1 }).collect()
+    }
+
+    #[test]
+    fn pads_come_off_and_corners_do_not_count() {
+        // A 60 x 60 block with 14 x 14 pads on both sides at mid height.
+        let mut runs = Vec::new();
+        for y in 100..160u32 {
+            let (mut x0, mut x1) = (200, 260);
+            if (123..137).contains(&y) {
+                x0 = 186;
+                x1 = 274;
+            }
+            runs.push(Run { y, x0, x1 });
+        }
+        let split = split_pads(&runs, 10, 30.0, 6).expect("split");
+        assert_eq!(split.pads.len(), 2, "two pads");
+        let area: usize = split.block.iter().map(Run::len).sum();
+        assert!((3400..=3600).contains(&area), "block area {area}");
+        assert!(split.near_pad(Point2::new(190.0, 130.0)));
+        assert!(split.near_pad(Point2::new(203.0, 130.0)));
+        assert!(!split.near_pad(Point2::new(230.0, 105.0)));
+        let plain = split_pads(&rect_runs(200, 260, 100, 160), 10, 30.0, 6).expect("split");
+        assert!(plain.pads.is_empty(), "a square's corners are not pads");
+    }
+
+    #[test]
+    fn a_notch_is_measured() {
+        let mut runs = Vec::new();
+        for y in 100..160u32 {
+            if y < 130 {
+                runs.push(Run {
+                    y,
+                    x0: 200,
+                    x1: 225,
+                });
+                runs.push(Run {
+                    y,
+                    x0: 235,
+                    x1: 260,
+                });
+            } else {
+                runs.push(Run {
+                    y,
+                    x0: 200,
+                    x1: 260,
+                });
+            }
+        }
+        let (largest, total) = notch_area(&runs);
+        assert_eq!(largest, 300, "10 x 30 notch");
+        assert!(total >= 300);
+        assert_eq!(notch_area(&rect_runs(200, 260, 100, 160)), (0, 0));
+    }
+}

@@ -1,0 +1,712 @@
+//! [`BlockExtractor`]: the features of the paper's second experiment (pick
+//! up and stack three blocks): the fingertip pads, the blocks and towers on
+//! the table, and the block in the hand.
+//!
+//! ## Scene
+//!
+//! White cubes (and towers of stacked cubes) on a dark table, faces shaded:
+//! the top face brightest, the side faces darker. The gripper's two
+//! fingertip pads are small white cubes at the ends of dark fingers. With
+//! the hand empty the pads are two small blobs; holding a block they press
+//! on two of its sides and merge with its silhouette, and a finger in front
+//! of it cuts a dark notch into it.
+//!
+//! ## Features (names below; [`block_point`], [`block_line`], [`block_count`])
+//!
+//! * Fingertips: points [`FINGERTIP_0`], [`FINGERTIP_1`] (left to right in the
+//!   image), [`HAND`] (their midpoint) and line [`FINGERS`] (from tip 0 to
+//!   tip 1): grey-weighted centroids of the pads. With a block held, only
+//!   when both pads stick out of its silhouette.
+//! * Every block or tower on the table, sorted by image x, `i = 0, 1, ...`:
+//!   points `block_{i}_centroid`, `block_{i}_top`, `block_{i}_bottom` (the
+//!   images of the centres of the box, its top face and its bottom face),
+//!   lines `block_{i}_vertical` (bottom to top: the image of the box's
+//!   vertical extent through its centre), `block_{i}_edge_0` and, when it is
+//!   visible, `block_{i}_edge_1` (the top face's far edges as the
+//!   silhouette shows them, longest first, each from left to right; their
+//!   directions are those of the top face's two horizontal edge directions).
+//! * The held block (pads or a finger merged with its silhouette):
+//!   [`HELD_CENTROID`], [`HELD_TOP`], [`HELD_BOTTOM`], [`HELD_VERTICAL`],
+//!   [`HELD_EDGE_0`], [`HELD_EDGE_1`], measured with the pads taken off. It
+//!   is not among the `block_{i}`. The open hand lowered around a block
+//!   looks the same: whether the hand has closed is the task's knowledge.
+//!
+//! Centroid: for a centrally symmetric box under near-affine projection the
+//! silhouette's area centroid is the image of the box's centre; it is
+//! computed with grey-level (coverage) weights ([`moments`]). When fingers
+//! hide part of the silhouette, the centroid of the polygon of the fitted
+//! side lines is used instead. Top and bottom are the centroid plus and
+//! minus half the vertical vector, whose direction comes from the two
+//! vertical sides' line fits and whose length from the step up into the top
+//! face ([`silhouette`]).
+//!
+//! The `residual_px` of a line, and of top and bottom, is the RMS line-fit
+//! residual (combined with half the spread of the height profiles); that of
+//! a centroid is the distance between the area centroid and the side-line
+//! polygon's centroid (large when something hides part of the block); that
+//! of a fingertip is the distance between its weighted centroid and the
+//! centroid of its convex hull (large when a finger hides part of the pad).
+
+pub mod held;
+pub mod moments;
+pub mod params;
+pub mod silhouette;
+
+#[cfg(test)]
+mod tests;
+
+pub use params::BlockParams;
+pub use silhouette::{BoxShape, CentreSource, HeightSource, Side, SideKind};
+
+use crate::blobs::{Blob, Rect, Run, find_blobs};
+use crate::contour::outer_boundary;
+use crate::edges::Sampler;
+use crate::threshold::levels;
+use crate::{FeatureExtractor, LineFeature, Observation, PointFeature, VisionError};
+use image::GrayImage;
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+use silhouette::ShapeSearch;
+
+/// The left fingertip pad (smaller image x).
+pub const FINGERTIP_0: &str = "fingertip_0";
+/// The right fingertip pad.
+pub const FINGERTIP_1: &str = "fingertip_1";
+/// The midpoint of the two fingertip pads: the hand point of the empty hand.
+pub const HAND: &str = "hand";
+/// Line from [`FINGERTIP_0`] to [`FINGERTIP_1`].
+pub const FINGERS: &str = "fingers";
+/// Centre of the held block.
+pub const HELD_CENTROID: &str = "held_centroid";
+/// Centre of the held block's top face.
+pub const HELD_TOP: &str = "held_top";
+/// Centre of the held block's bottom face.
+pub const HELD_BOTTOM: &str = "held_bottom";
+/// The held block's vertical, from [`HELD_BOTTOM`] to [`HELD_TOP`].
+pub const HELD_VERTICAL: &str = "held_vertical";
+/// The held block's longest visible top-face edge, left to right.
+pub const HELD_EDGE_0: &str = "held_edge_0";
+/// The held block's other top-face edge, when visible.
+pub const HELD_EDGE_1: &str = "held_edge_1";
+/// Feature name used in errors about the blocks as a whole.
+pub const BLOCKS: &str = "blocks";
+
+/// Point parts of a block: `"centroid"`, `"top"`, `"bottom"`.
+pub const BLOCK_POINT_PARTS: [&str; 3] = ["centroid", "top", "bottom"];
+/// Line parts of a block: `"vertical"`, `"edge_0"`, `"edge_1"`.
+pub const BLOCK_LINE_PARTS: [&str; 3] = ["vertical", "edge_0", "edge_1"];
+
+/// Name of point `part` (`"centroid"`, `"top"` or `"bottom"`) of block `i`:
+/// `block_point(1, "top")` is `"block_1_top"`.
+pub fn block_point(i: usize, part: &str) -> String {
+    format!("block_{i}_{part}")
+}
+
+/// Name of line `part` (`"vertical"`, `"edge_0"` or `"edge_1"`) of block `i`.
+pub fn block_line(i: usize, part: &str) -> String {
+    format!("block_{i}_{part}")
+}
+
+/// Number of blocks (and towers) on the table in `observation`: the blocks
+/// `0..n` all have a centroid.
+pub fn block_count(observation: &Observation) -> usize {
+    (0..)
+        .take_while(|&i| observation.point(&block_point(i, "centroid")).is_some())
+        .count()
+}
+
+/// A blob that was not used, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlobRejection {
+    /// Number of foreground pixels.
+    pub area_px: usize,
+    /// Centroid of the blob's pixels.
+    pub centroid: Point2<f64>,
+    /// Why it was not used.
+    pub reason: String,
+}
+
+/// Everything measured about one block, tower or held block.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BoxReport {
+    /// The reported centroid: the image of the box's centre ([`BoxShape::centre`]).
+    pub centroid: Point2<f64>,
+    /// Grey-weighted area centroid (of the silhouette without the pads).
+    pub area_centroid: Point2<f64>,
+    /// Grey-weighted area (px²).
+    pub area_px: f64,
+    /// Largest dark notch in the silhouette (px²): a finger in front of it.
+    pub notch_px: usize,
+    /// Fingertip pads taken off the silhouette.
+    pub pads_removed: usize,
+    /// The silhouette's geometry.
+    pub shape: BoxShape,
+}
+
+impl PadReport {
+    /// The fingertip point: the diagonals' centre, else the weighted centroid.
+    pub fn point(&self) -> Point2<f64> {
+        self.centre.unwrap_or(self.centroid)
+    }
+
+    /// Quality of [`point`](Self::point) (px): the line-fit residual, else
+    /// the hull offset; plus, for a pad partly hidden (more than
+    /// [`HIDDEN_PAD_FRACTION`] smaller than the other), half its size
+    /// times the hidden fraction.
+    pub fn residual_px(&self) -> f64 {
+        let fit = if self.centre.is_some() {
+            self.centre_residual_px
+        } else {
+            self.hull_offset_px
+        };
+        if self.hidden_fraction > HIDDEN_PAD_FRACTION {
+            let full_area = self.area_px / (1.0 - self.hidden_fraction).max(0.05);
+            fit + self.hidden_fraction * full_area.sqrt() / 2.0
+        } else {
+            fit
+        }
+    }
+}
+
+impl BoxReport {
+    /// Vector from the bottom face's centre to the top face's centre (px).
+    pub fn vertical(&self) -> nalgebra::Vector2<f64> {
+        self.shape.up * self.shape.height_px
+    }
+
+    /// Image of the top face's centre.
+    pub fn top(&self) -> Point2<f64> {
+        self.centroid + self.shape.up * self.shape.half_up_px
+    }
+
+    /// Image of the bottom face's centre.
+    pub fn bottom(&self) -> Point2<f64> {
+        self.centroid - self.shape.up * self.shape.half_down_px
+    }
+}
+
+/// A fingertip pad found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PadReport {
+    /// Where the images of the pad's space diagonals meet (the image of its
+    /// centre, not moved by the finger hiding part of its top), when its
+    /// sides could be fitted.
+    pub centre: Option<Point2<f64>>,
+    /// RMS line-fit residual of the sides behind `centre` (px).
+    pub centre_residual_px: f64,
+    /// Grey-weighted centroid.
+    pub centroid: Point2<f64>,
+    /// Grey-weighted area (px²).
+    pub area_px: f64,
+    /// Distance from the centroid of its convex hull (px).
+    pub hull_offset_px: f64,
+    /// Whether it was taken off a block's silhouette (else a blob of its own).
+    pub merged: bool,
+    /// How much smaller it is than the other pad (0 = as large): a pad
+    /// partly hidden behind the other finger.
+    pub hidden_fraction: f64,
+}
+
+/// Details of the last call to [`BlockExtractor::extract`], for logging and debugging.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlockReport {
+    /// Binarisation level used (foreground = grey > threshold).
+    pub threshold: u8,
+    /// Mean background grey level.
+    pub background: f64,
+    /// Mean foreground grey level.
+    pub foreground: f64,
+    /// Blobs within the area limits.
+    pub blobs: usize,
+    /// Blobs not used, and why.
+    pub rejected: Vec<BlobRejection>,
+    /// The blocks and towers on the table, sorted by image x (`block_{i}`).
+    pub blocks: Vec<BoxReport>,
+    /// The held block, if any.
+    pub held: Option<BoxReport>,
+    /// The fingertip pads found (free blobs and pads taken off a block).
+    pub pads: Vec<PadReport>,
+    /// The two pads reported as the fingertips, left to right.
+    pub fingertips: Vec<PadReport>,
+    /// Why the fingertips were not reported, if they were not.
+    pub fingertips_missing: Option<String>,
+}
+
+/// Finds the blocks, towers, held block and fingertips; see the
+/// [module documentation](self) for the features.
+///
+/// ```no_run
+/// use uvs_vision::{BlockExtractor, BlockParams, FeatureExtractor, block_count, block_point};
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// let image = image::open("frame.png")?.to_luma8();
+/// let mut extractor = BlockExtractor::try_new(BlockParams::default())?;
+/// let observation = extractor.extract(&image)?;
+/// for i in 0..block_count(&observation) {
+///     if let Some(top) = observation.point(&block_point(i, "top")) {
+///         println!("block {i}: top face centre at {}", top.position);
+///     }
+/// }
+/// # Ok(())
+/// # }
+/// ```
+#[derive(Debug, Clone)]
+pub struct BlockExtractor {
+    params: BlockParams,
+    last: Option<BlockReport>,
+}
+
+/// A fingertip pad this much smaller than the other counts as partly hidden.
+pub const HIDDEN_PAD_FRACTION: f64 = 0.25;
+
+/// Smallest image side accepted (px).
+const MIN_IMAGE_SIDE: u32 = 16;
+
+impl BlockExtractor {
+    /// An extractor with `params` (checked on every [`extract`](FeatureExtractor::extract)).
+    pub fn new(params: BlockParams) -> Self {
+        Self { params, last: None }
+    }
+
+    /// Like [`new`](Self::new), but rejects invalid parameters at once.
+    pub fn try_new(params: BlockParams) -> Result<Self, VisionError> {
+        params.validate()?;
+        Ok(Self::new(params))
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &BlockParams {
+        &self.params
+    }
+
+    /// Details of the last extraction (also after a failure), if any.
+    pub fn last_report(&self) -> Option<&BlockReport> {
+        self.last.as_ref()
+    }
+
+    fn search(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        let p = self.params.clone();
+        let (w, h) = image.dimensions();
+        let full = Rect::full(w, h);
+        let lv = levels(image, full, p.fixed_threshold).ok_or_else(|| VisionError::NotFound {
+            feature: BLOCKS,
+            reason: "no bright objects: the image has a single grey level class".into(),
+        })?;
+        let mut report = BlockReport {
+            threshold: lv.threshold,
+            background: lv.background,
+            foreground: lv.foreground,
+            blobs: 0,
+            rejected: Vec::new(),
+            blocks: Vec::new(),
+            held: None,
+            pads: Vec::new(),
+            fingertips: Vec::new(),
+            fingertips_missing: None,
+        };
+        if lv.contrast() < p.min_contrast {
+            let reason = format!(
+                "no bright objects: contrast {:.0} grey levels (foreground {:.0}, background {:.0}) below min_contrast {}",
+                lv.contrast(),
+                lv.foreground,
+                lv.background,
+                p.min_contrast
+            );
+            self.last = Some(report);
+            return Err(VisionError::NotFound {
+                feature: BLOCKS,
+                reason,
+            });
+        }
+        let blobs = find_blobs(
+            image,
+            lv.threshold,
+            full,
+            p.min_area_px.ceil() as usize,
+            p.max_area_px.floor() as usize,
+        );
+        report.blobs = blobs.len();
+        let reject = |report: &mut BlockReport, b: &Blob, reason: String| {
+            let (u, v) = b.centroid();
+            report.rejected.push(BlobRejection {
+                area_px: b.area,
+                centroid: Point2::new(u, v),
+                reason,
+            });
+        };
+        let mut pad_blobs = Vec::new();
+        let mut box_blobs = Vec::new();
+        for b in &blobs {
+            if b.touches(full) {
+                reject(&mut report, b, "touches the image border".into());
+            } else if b.area as f64 <= p.pad_max_area_px {
+                pad_blobs.push(b);
+            } else if b.area as f64 >= p.block_min_area_px {
+                box_blobs.push(b);
+            } else {
+                reject(
+                    &mut report,
+                    b,
+                    format!(
+                        "{} px: between pad_max_area_px {} and block_min_area_px {}",
+                        b.area, p.pad_max_area_px, p.block_min_area_px
+                    ),
+                );
+            }
+        }
+        let sampler = Sampler::new(image);
+        let search = |avoid: &dyn Fn(Point2<f64>) -> bool,
+                      occluded: bool,
+                      runs: &[Run]|
+         -> Result<BoxShape, String> {
+            let s = ShapeSearch {
+                params: &p,
+                threshold: lv.threshold,
+                contrast: lv.contrast(),
+                avoid,
+                occluded,
+            };
+            silhouette::analyse(&sampler, runs, &s)
+        };
+
+        // Free pads, largest first.
+        let pad_params = BlockParams {
+            edge_search_half_width_px: p.pad_edge_search_half_width_px,
+            edge_sample_spacing_px: p.edge_sample_spacing_px / 2.0,
+            min_edge_points: p.pad_min_edge_points,
+            polygon_epsilon_px: p.polygon_epsilon_px.min(0.8),
+            min_corner_depth_px: p.min_corner_depth_px.min(1.0),
+            ..p.clone()
+        };
+        let pad_centre = |runs: &[Run]| {
+            let s = ShapeSearch {
+                params: &pad_params,
+                threshold: lv.threshold,
+                contrast: lv.contrast(),
+                avoid: &|_| false,
+                occluded: false,
+            };
+            let r = silhouette::cube_centre(&sampler, runs, &s);
+            if std::env::var("BLOCKS_DEBUG").is_ok() {
+                eprintln!("pad centre: {r:?}");
+            }
+            r
+        };
+        let mut free_pads: Vec<PadReport> = pad_blobs
+            .iter()
+            .filter_map(|b| {
+                let mut r = pad_report(image, &b.runs, lv.threshold, lv.background, false)?;
+                if let Ok((c, rms)) = pad_centre(&b.runs) {
+                    r.centre = Some(c);
+                    r.centre_residual_px = rms;
+                }
+                Some(r)
+            })
+            .collect();
+        free_pads.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+
+        // Notches, and (with fewer than two free pads) the pads merged with a box.
+        let notches: Vec<(usize, usize)> = box_blobs
+            .iter()
+            .map(|b| held::notch_area(&b.runs))
+            .collect();
+        let keep_off = (p.edge_search_half_width_px.ceil() as u8).saturating_add(2);
+        let mut held_pick: Option<(usize, held::PadSplit)> = None;
+        if free_pads.len() < 2 {
+            let mut best: Option<((usize, usize), usize, held::PadSplit)> = None;
+            for (k, b) in box_blobs.iter().enumerate() {
+                let Some(split) = held::split_pads(
+                    &b.runs,
+                    p.opening_radius_px,
+                    p.min_protrusion_area_px,
+                    keep_off,
+                ) else {
+                    continue;
+                };
+                let notch = notches[k].0;
+                if split.pads.is_empty() && (notch as f64) < p.min_notch_area_px {
+                    continue;
+                }
+                let score = (split.pads.len(), notch);
+                if best.as_ref().is_none_or(|(s, _, _)| score > *s) {
+                    best = Some((score, k, split));
+                }
+            }
+            held_pick = best.map(|(_, k, split)| (k, split));
+        }
+
+        // The boxes on the table.
+        let mut blocks = Vec::new();
+        for (k, b) in box_blobs.iter().enumerate() {
+            if held_pick.as_ref().is_some_and(|(hk, _)| *hk == k) {
+                continue;
+            }
+            let (notch, missed) = notches[k];
+            let fraction = missed as f64 / (b.area + missed) as f64;
+            if fraction > p.max_notch_fraction {
+                reject(
+                    &mut report,
+                    b,
+                    format!(
+                        "{:.0} % of its convex hull is missing (occluded or not one box), more than max_notch_fraction {}",
+                        100.0 * fraction,
+                        p.max_notch_fraction
+                    ),
+                );
+                continue;
+            }
+            let occluded = notch as f64 >= p.min_notch_area_px;
+            match search(&|_| false, occluded, &b.runs).and_then(|shape| {
+                box_report(image, &b.runs, lv.threshold, lv.background, shape, notch, 0)
+            }) {
+                Ok(r) => blocks.push(r),
+                Err(e) => reject(&mut report, b, format!("not a box silhouette: {e}")),
+            }
+        }
+        blocks.sort_by(|a, b| a.centroid.x.total_cmp(&b.centroid.x));
+
+        // The held block, measured without its pads.
+        let mut merged_pads = Vec::new();
+        if let Some((k, split)) = &held_pick {
+            let b = box_blobs[*k];
+            let avoid = |q: Point2<f64>| split.near_pad(q);
+            let result = search(&avoid, true, &split.block).and_then(|shape| {
+                box_report(
+                    image,
+                    &split.block,
+                    lv.threshold,
+                    lv.background,
+                    shape,
+                    notches[*k].0,
+                    split.pads.len(),
+                )
+            });
+            match result {
+                Ok(r) => report.held = Some(r),
+                Err(e) => reject(&mut report, b, format!("held block: {e}")),
+            }
+            merged_pads = split
+                .pads
+                .iter()
+                .filter_map(|runs| pad_report(image, runs, lv.threshold, lv.background, true))
+                .collect();
+        }
+
+        // Fingertips: two free pads, else the free and merged ones together.
+        let mut pads: Vec<PadReport> = if free_pads.len() >= 2 {
+            free_pads.iter().take(2).cloned().collect()
+        } else {
+            let mut v: Vec<PadReport> = free_pads
+                .iter()
+                .chain(merged_pads.iter())
+                .cloned()
+                .collect();
+            v.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+            v.truncate(2);
+            v
+        };
+        pads.sort_by(|a, b| a.point().x.total_cmp(&b.point().x));
+        // A pad much smaller than the other is partly hidden (behind the
+        // other finger when the finger line points at the camera).
+        let biggest = pads.iter().map(|q| q.area_px).fold(0.0, f64::max);
+        for q in &mut pads {
+            q.hidden_fraction = (1.0 - q.area_px / biggest).max(0.0);
+        }
+        if pads.len() < 2 {
+            report.fingertips_missing = Some(format!(
+                "{} free pad blob(s), {} pad(s) taken off a held block",
+                free_pads.len(),
+                merged_pads.len()
+            ));
+        }
+        for extra in free_pads.iter().skip(2) {
+            report.rejected.push(BlobRejection {
+                area_px: extra.area_px.round() as usize,
+                centroid: extra.centroid,
+                reason: "a third pad-sized blob (the two largest are the fingertips)".into(),
+            });
+        }
+
+        let mut obs = Observation::default();
+        if let [a, b] = pads.as_slice() {
+            let point = |name: &str, position: Point2<f64>, residual_px: f64| PointFeature {
+                name: name.to_string(),
+                position,
+                residual_px,
+            };
+            let (pa, pb) = (a.point(), b.point());
+            let residual = a.residual_px().max(b.residual_px());
+            let mid = Point2::from((pa.coords + pb.coords) / 2.0);
+            obs.points.push(point(FINGERTIP_0, pa, a.residual_px()));
+            obs.points.push(point(FINGERTIP_1, pb, b.residual_px()));
+            obs.points.push(point(HAND, mid, residual));
+            obs.lines.push(LineFeature {
+                name: FINGERS.to_string(),
+                start: pa,
+                end: pb,
+                residual_px: residual,
+            });
+        }
+        for (i, r) in blocks.iter().enumerate() {
+            let names = [
+                block_point(i, "centroid"),
+                block_point(i, "top"),
+                block_point(i, "bottom"),
+                block_line(i, "vertical"),
+                block_line(i, "edge_0"),
+                block_line(i, "edge_1"),
+            ];
+            push_box(&mut obs, r, &names);
+        }
+        if let Some(r) = &report.held {
+            let names = [
+                HELD_CENTROID,
+                HELD_TOP,
+                HELD_BOTTOM,
+                HELD_VERTICAL,
+                HELD_EDGE_0,
+                HELD_EDGE_1,
+            ]
+            .map(String::from);
+            push_box(&mut obs, r, &names);
+        }
+        report.blocks = blocks;
+        report.pads = free_pads.into_iter().chain(merged_pads).collect();
+        if pads.len() == 2 {
+            report.fingertips = pads;
+        }
+        let empty = obs.points.is_empty();
+        let summary = if empty {
+            let mut reason = format!("no blocks and no fingertips among {} blob(s)", report.blobs);
+            for r in report.rejected.iter().take(3) {
+                reason.push_str(&format!(
+                    "; blob of {} px at ({:.0}, {:.0}): {}",
+                    r.area_px, r.centroid.x, r.centroid.y, r.reason
+                ));
+            }
+            Some(reason)
+        } else {
+            None
+        };
+        self.last = Some(report);
+        match summary {
+            Some(reason) => Err(VisionError::NotFound {
+                feature: BLOCKS,
+                reason,
+            }),
+            None => Ok(obs),
+        }
+    }
+}
+
+/// The weighted centroid of a pad and its offset from its hull's centroid.
+fn pad_report(
+    image: &GrayImage,
+    runs: &[Run],
+    threshold: u8,
+    background: f64,
+    merged: bool,
+) -> Option<PadReport> {
+    let w = moments::weighted_area(image, runs, threshold, background)?;
+    let boundary = outer_boundary(runs);
+    let pts: Vec<imageproc::point::Point<f64>> = boundary
+        .iter()
+        .map(|q| imageproc::point::Point::new(q.x, q.y))
+        .collect();
+    let hull: Vec<Point2<f64>> = imageproc::geometry::convex_hull(pts)
+        .into_iter()
+        .map(|q| Point2::new(q.x, q.y))
+        .collect();
+    let offset = hull_centroid(&hull).map_or(0.0, |c| (c - w.centroid).norm());
+    Some(PadReport {
+        centre: None,
+        centre_residual_px: 0.0,
+        centroid: w.centroid,
+        area_px: w.area,
+        hull_offset_px: offset,
+        merged,
+        hidden_fraction: 0.0,
+    })
+}
+
+fn hull_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
+    let n = poly.len();
+    if n < 3 {
+        return None;
+    }
+    let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for k in 0..n {
+        let (p, q) = (poly[k], poly[(k + 1) % n]);
+        let c = p.x * q.y - q.x * p.y;
+        a += c;
+        cx += (p.x + q.x) * c;
+        cy += (p.y + q.y) * c;
+    }
+    (a.abs() > 1e-9).then(|| Point2::new(cx / (3.0 * a), cy / (3.0 * a)))
+}
+
+fn box_report(
+    image: &GrayImage,
+    runs: &[Run],
+    threshold: u8,
+    background: f64,
+    shape: BoxShape,
+    notch_px: usize,
+    pads_removed: usize,
+) -> Result<BoxReport, String> {
+    let w = moments::weighted_area(image, runs, threshold, background)
+        .ok_or_else(|| "empty silhouette".to_string())?;
+    Ok(BoxReport {
+        centroid: shape.centre,
+        area_centroid: w.centroid,
+        area_px: w.area,
+        notch_px,
+        pads_removed,
+        shape,
+    })
+}
+
+fn push_box(obs: &mut Observation, r: &BoxReport, names: &[String; 6]) {
+    let s = &r.shape;
+    let vertical_residual = (s.residual_px.powi(2) + (s.height_spread_px / 2.0).powi(2)).sqrt();
+    let centroid_residual = (r.area_centroid - s.polygon_centroid).norm();
+    let (top, bottom) = (r.top(), r.bottom());
+    for (name, position, residual_px) in [
+        (&names[0], r.centroid, centroid_residual),
+        (&names[1], top, vertical_residual),
+        (&names[2], bottom, vertical_residual),
+    ] {
+        obs.points.push(PointFeature {
+            name: name.clone(),
+            position,
+            residual_px,
+        });
+    }
+    obs.lines.push(LineFeature {
+        name: names[3].clone(),
+        start: bottom,
+        end: top,
+        residual_px: vertical_residual,
+    });
+    for (k, side) in s.top_edges().into_iter().take(2).enumerate() {
+        obs.lines.push(LineFeature {
+            name: names[4 + k].clone(),
+            start: side.start,
+            end: side.end,
+            residual_px: side.rms_px,
+        });
+    }
+}
+
+impl FeatureExtractor for BlockExtractor {
+    fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        self.params.validate()?;
+        let (w, h) = image.dimensions();
+        if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
+            self.last = None;
+            return Err(VisionError::InvalidImage {
+                reason: format!("{w} x {h} px is smaller than {MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE}"),
+            });
+        }
+        self.search(image)
+    }
+}

@@ -1,0 +1,1203 @@
+//! The geometry of one box silhouette: its sides as sub-pixel lines, the
+//! polygon they bound, the image of the box's vertical and its height.
+//!
+//! Under (near-)affine projection an upright box's silhouette is a centrally
+//! symmetric hexagon: two vertical sides (the box's outermost vertical
+//! edges), two upper sides (the top face's far edges) and two lower sides
+//! (the bottom face's near edges). In a face-on view an upper and a lower
+//! side shrink to nothing and the hexagon becomes a rectangle. Steps:
+//!
+//! 1. the convex hull of the outer boundary, simplified by Douglas-Peucker
+//!    (the hull bridges a finger's dark notch);
+//! 2. the longest near-vertical side going up is the left vertical, the
+//!    longest going down the right one; the chains between them over the
+//!    top and under the bottom are each one side, or two when they bend by
+//!    more than `min_corner_depth_px`;
+//! 3. sub-pixel edge points across every side ([`edge_crossing`]) and a
+//!    consensus line through each ([`fit_line_consensus`]), which keeps the
+//!    longer straight part when a side carries on into a shallow neighbour;
+//! 4. the polygon of the fitted lines (adjacent lines within 6 degrees of
+//!    parallel are one side);
+//! 5. the height: the top face is the brightest face, and every line along
+//!    the box's vertical through a side face runs exactly the box's height
+//!    from the silhouette's lower boundary to the top face's lower edge
+//!    (the side faces are parallelograms with vertical sides). So profiles
+//!    along the vertical across the width find the step up into the top
+//!    face (sub-pixel, at the mid level between the two faces' greys); the
+//!    robust mean of their lengths is the height. This works in a face-on
+//!    view too, where the silhouette alone cannot tell the top face's depth
+//!    from the height. Without that step (top and side faces equally
+//!    bright) the height comes from the vertical sides' corners.
+
+use super::BlockParams;
+use crate::blobs::Run;
+use crate::contour::outer_boundary;
+use crate::edges::{EdgeSearch, Line2, Sampler, edge_crossing, fit_line_consensus};
+use crate::polygon::{approximate_closed, distance_to_segment, polygon_area};
+use imageproc::geometry::convex_hull;
+use imageproc::point::Point;
+use nalgebra::{Point2, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// Which part of the silhouette a side is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SideKind {
+    /// The left vertical side (a vertical edge of the box).
+    LeftVertical,
+    /// An upper side: a far edge of the top face.
+    Upper,
+    /// The right vertical side.
+    RightVertical,
+    /// A lower side: a near edge of the bottom face.
+    Lower,
+}
+
+/// One fitted side of a silhouette.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Side {
+    /// What the side is.
+    pub kind: SideKind,
+    /// The fitted line (through the centroid of its edge points).
+    pub line: SideLine,
+    /// Start of the side: the corner with the previous side (px).
+    pub start: Point2<f64>,
+    /// End of the side: the corner with the next side (px).
+    pub end: Point2<f64>,
+    /// Number of edge points on the line.
+    pub edge_points: usize,
+    /// RMS distance of the edge points from the line (px).
+    pub rms_px: f64,
+}
+
+/// A line as a point and a unit direction (serialisable [`Line2`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SideLine {
+    /// A point on the line.
+    pub point: Point2<f64>,
+    /// Unit direction.
+    pub direction: Vector2<f64>,
+}
+
+impl From<Line2> for SideLine {
+    fn from(l: Line2) -> Self {
+        SideLine {
+            point: l.point,
+            direction: l.dir,
+        }
+    }
+}
+
+impl From<SideLine> for Line2 {
+    fn from(l: SideLine) -> Self {
+        Line2 {
+            point: l.point,
+            dir: l.direction,
+        }
+    }
+}
+
+/// How the image of a box's centre was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentreSource {
+    /// Where the lines joining opposite corners of the side-line polygon
+    /// meet (the images of the box's space diagonals; exact under perspective).
+    Diagonals,
+    /// The midpoint of the two lateral vertical edges (near a face-on view,
+    /// where some corners are too shallow for the diagonals).
+    VerticalEdges,
+}
+
+/// Where a box's height was measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeightSource {
+    /// Profiles from the lower boundary up to the top face's edge.
+    TopFace,
+    /// The corners of the vertical sides (no visible top-face edge).
+    Corners,
+}
+
+/// The measured geometry of one box silhouette.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BoxShape {
+    /// The sides in order around the silhouette (up the left vertical, over
+    /// the top, down the right vertical, under the bottom).
+    pub sides: Vec<Side>,
+    /// The image of the box's centre.
+    pub centre: Point2<f64>,
+    /// How [`centre`](Self::centre) was found.
+    pub centre_source: CentreSource,
+    /// Centroid of the polygon bounded by the side lines.
+    pub polygon_centroid: Point2<f64>,
+    /// Where the lines joining opposite corners meet (the images of the
+    /// box's space diagonals: the image of its centre, also under
+    /// perspective), when the polygon is a hexagon or a quadrilateral with
+    /// clear corners.
+    pub diagonal_centre: Option<Point2<f64>>,
+    /// Area of that polygon (px²).
+    pub polygon_area_px: f64,
+    /// Unit image direction of the box's vertical, pointing up.
+    pub up: Vector2<f64>,
+    /// Length of the image of the box's vertical through its centre, from
+    /// the bottom face's centre to the top face's (px).
+    pub height_px: f64,
+    /// Distance from the centre's image up to the top face centre's (px):
+    /// more than half the height under perspective from above.
+    pub half_up_px: f64,
+    /// Distance from the centre's image down to the bottom face centre's (px).
+    pub half_down_px: f64,
+    /// Spread (standard deviation) of the height profiles (px; 0 from corners).
+    pub height_spread_px: f64,
+    /// How the height was measured.
+    pub height_source: HeightSource,
+    /// Number of height profiles used.
+    pub scans: usize,
+    /// RMS line-fit residual over all sides (px).
+    pub residual_px: f64,
+}
+
+impl BoxShape {
+    /// The upper sides (one or two), longest first, each oriented left to right.
+    pub fn top_edges(&self) -> Vec<&Side> {
+        let mut v: Vec<&Side> = self
+            .sides
+            .iter()
+            .filter(|s| s.kind == SideKind::Upper)
+            .collect();
+        v.sort_by(|a, b| {
+            (b.end - b.start)
+                .norm()
+                .total_cmp(&(a.end - a.start).norm())
+        });
+        v
+    }
+}
+
+/// What the analysis needs besides the silhouette.
+pub struct ShapeSearch<'a> {
+    /// The extractor's parameters.
+    pub params: &'a BlockParams,
+    /// Binarisation level.
+    pub threshold: u8,
+    /// Foreground minus background grey level.
+    pub contrast: f64,
+    /// Image points to keep the edge and height profiles away from (fingertip pads).
+    pub avoid: &'a dyn Fn(Point2<f64>) -> bool,
+    /// Whether something (a finger) hides part of the silhouette: its
+    /// corners may then lie off the visible outline.
+    pub occluded: bool,
+}
+
+/// Adjacent side lines closer to parallel than this (sine, 2 degrees) are one side.
+const MIN_SIN_CORNER: f64 = 0.035;
+/// Outline corners turning by less than this are not corners (the side
+/// fits find shallow bends themselves), degrees.
+const MERGE_TURN_DEG: f64 = 8.0;
+/// Corners from lines meeting at less than this (sine, 20 degrees) do not give a height.
+const MIN_SIN_HEIGHT: f64 = 0.34;
+/// Largest distance of a line-polygon corner from the pixel outline (px).
+const MAX_CORNER_SHIFT_PX: f64 = 4.0;
+/// The same when a finger hides part of the silhouette (it may hide a corner).
+const OCCLUDED_CORNER_SHIFT_PX: f64 = 15.0;
+/// Step of the height profiles (px).
+const SCAN_STEP: f64 = 0.5;
+/// Samples averaged on either side of a face step.
+const STEP_WINDOW: usize = 4;
+/// Bisection steps refining a face step: 0.5 px / 2^12.
+const BISECTIONS: usize = 12;
+/// A step up into the top face lies at least this fraction of the way up the profile.
+const MIN_HEIGHT_FRACTION: f64 = 0.4;
+/// Profiles this close to the edge between the two side faces are not used (px).
+const KINK_CLEARANCE_PX: f64 = 2.0;
+/// Profiles keep this much more than `edge_clearance_px` from the vertical sides (px).
+const SIDE_CLEARANCE_PX: f64 = 1.5;
+/// Smallest sine between a vertical side and its neighbours for its
+/// corners to give the height of a side face too narrow for profiles.
+const MIN_SIN_NARROW: f64 = 0.1;
+/// Fewest profiles over one side face for a line along the top face's edge there.
+const MIN_FACE_SCANS: usize = 3;
+
+/// A side of the outline polygon before fitting.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    kind: SideKind,
+    a: Point2<f64>,
+    b: Point2<f64>,
+}
+
+fn unit(v: Vector2<f64>) -> Vector2<f64> {
+    let n = v.norm();
+    if n > 0.0 { v / n } else { v }
+}
+
+/// Twice the signed area; positive when the outline goes up its left side
+/// (image `v` pointing down).
+fn signed_area2(poly: &[Point2<f64>]) -> f64 {
+    let n = poly.len();
+    (0..n)
+        .map(|k| {
+            let (p, q) = (poly[k], poly[(k + 1) % n]);
+            p.x * q.y - q.x * p.y
+        })
+        .sum()
+}
+
+/// One side, or two split at the chain's farthest vertex from its chord.
+fn split_chain(chain: &[Point2<f64>], kind: SideKind, min_depth: f64) -> Vec<Segment> {
+    let (first, last) = (chain[0], chain[chain.len() - 1]);
+    let mut far = (0usize, 0.0f64);
+    for (k, p) in chain.iter().enumerate().take(chain.len() - 1).skip(1) {
+        let d = distance_to_segment(*p, first, last);
+        if d > far.1 {
+            far = (k, d);
+        }
+    }
+    if far.1 >= min_depth {
+        vec![
+            Segment {
+                kind,
+                a: first,
+                b: chain[far.0],
+            },
+            Segment {
+                kind,
+                a: chain[far.0],
+                b: last,
+            },
+        ]
+    } else {
+        vec![Segment {
+            kind,
+            a: first,
+            b: last,
+        }]
+    }
+}
+
+/// Removes the outline's corners that turn by less than [`MERGE_TURN_DEG`].
+fn merge_collinear(poly: &mut Vec<Point2<f64>>) {
+    let min_turn = MERGE_TURN_DEG.to_radians();
+    loop {
+        let n = poly.len();
+        if n <= 4 {
+            return;
+        }
+        let turn = |k: usize| {
+            let (a, b, c) = (poly[(k + n - 1) % n], poly[k], poly[(k + 1) % n]);
+            let (d0, d1) = (b - a, c - b);
+            d0.perp(&d1).atan2(d0.dot(&d1)).abs()
+        };
+        let Some(k) = (0..n)
+            .filter(|&k| turn(k) < min_turn)
+            .min_by(|&a, &b| turn(a).total_cmp(&turn(b)))
+        else {
+            return;
+        };
+        poly.remove(k);
+    }
+}
+
+/// The sides of the simplified hull, classified.
+fn outline_segments(
+    runs: &[Run],
+    p: &BlockParams,
+) -> Result<(Vec<Segment>, Vec<Point2<f64>>), String> {
+    let boundary = outer_boundary(runs);
+    if boundary.len() < 8 {
+        return Err("outline too small".into());
+    }
+    let pts: Vec<Point<f64>> = boundary.iter().map(|q| Point::new(q.x, q.y)).collect();
+    let mut hull: Vec<Point2<f64>> = convex_hull(pts)
+        .into_iter()
+        .map(|q| Point2::new(q.x, q.y))
+        .collect();
+    if signed_area2(&hull) < 0.0 {
+        hull.reverse();
+    }
+    let mut poly = approximate_closed(&hull, p.polygon_epsilon_px);
+    if signed_area2(&poly) < 0.0 {
+        poly.reverse();
+    }
+    merge_collinear(&mut poly);
+    let n = poly.len();
+    if n < 4 {
+        return Err(format!("outline has only {n} corners"));
+    }
+    let max_tan = p.max_vertical_tilt_deg.to_radians().tan();
+    let mut best_l: Option<(usize, f64)> = None;
+    let mut best_r: Option<(usize, f64)> = None;
+    for k in 0..n {
+        let d = poly[(k + 1) % n] - poly[k];
+        if d.x.abs() > max_tan * d.y.abs() {
+            continue;
+        }
+        let len = d.norm();
+        let slot = if d.y < 0.0 { &mut best_l } else { &mut best_r };
+        if slot.is_none_or(|(_, l)| len > l) {
+            *slot = Some((k, len));
+        }
+    }
+    let (Some((il, _)), Some((ir, _))) = (best_l, best_r) else {
+        return Err(format!(
+            "no vertical sides (within {} degrees of the image vertical) on both sides of the outline",
+            p.max_vertical_tilt_deg
+        ));
+    };
+    let chain = |from: usize, to: usize| -> Vec<Point2<f64>> {
+        let mut v = vec![poly[from % n]];
+        let mut k = from % n;
+        while k != to % n {
+            k = (k + 1) % n;
+            v.push(poly[k]);
+        }
+        v
+    };
+    let upper = chain(il + 1, ir);
+    let lower = chain(ir + 1, il);
+    if upper.len() < 2 || lower.len() < 2 {
+        return Err("the vertical sides meet without a top or a bottom between them".into());
+    }
+    let mut segs = vec![Segment {
+        kind: SideKind::LeftVertical,
+        a: poly[il],
+        b: poly[(il + 1) % n],
+    }];
+    segs.extend(split_chain(&upper, SideKind::Upper, p.min_corner_depth_px));
+    segs.push(Segment {
+        kind: SideKind::RightVertical,
+        a: poly[ir],
+        b: poly[(ir + 1) % n],
+    });
+    segs.extend(split_chain(&lower, SideKind::Lower, p.min_corner_depth_px));
+    Ok((segs, poly))
+}
+
+/// Interior angle (radians) at the corner where `into` ends and `out` starts.
+fn interior_angle(into: &Segment, out: &Segment) -> f64 {
+    let (d0, d1) = (unit(into.b - into.a), unit(out.b - out.a));
+    let turn = d0.perp(&d1).atan2(d0.dot(&d1)).abs();
+    std::f64::consts::PI - turn
+}
+
+/// Clearance (px) a profile needs from a corner with interior angle `theta`.
+fn corner_clearance(theta: f64, half_width: f64, clearance: f64) -> f64 {
+    if theta >= std::f64::consts::FRAC_PI_2 {
+        clearance
+    } else {
+        clearance + half_width / theta.tan().max(0.2)
+    }
+}
+
+/// A side line fitted to sub-pixel edge points.
+struct Fit {
+    kind: SideKind,
+    line: Line2,
+    points: usize,
+    rms: f64,
+}
+
+fn fit_segment(
+    s: &Sampler<'_>,
+    segs: &[Segment],
+    k: usize,
+    search: &ShapeSearch<'_>,
+) -> Result<Vec<Fit>, String> {
+    let p = search.params;
+    let n = segs.len();
+    let seg = &segs[k];
+    let len = (seg.b - seg.a).norm();
+    if len < 1.0 {
+        return Err("degenerate side".into());
+    }
+    let d = (seg.b - seg.a) / len;
+    // Outward normal: the outline goes up its left side.
+    let normal = Vector2::new(d.y, -d.x);
+    let hw = p.edge_search_half_width_px;
+    let c0 = corner_clearance(
+        interior_angle(&segs[(k + n - 1) % n], seg),
+        hw,
+        p.edge_clearance_px,
+    );
+    let c1 = corner_clearance(
+        interior_angle(seg, &segs[(k + 1) % n]),
+        hw,
+        p.edge_clearance_px,
+    );
+    let edge = EdgeSearch {
+        half_width: hw,
+        min_contrast: 0.5 * search.contrast,
+    };
+    let mut points = Vec::new();
+    let mut t = c0;
+    while t <= len - c1 {
+        let q = seg.a + d * t;
+        t += p.edge_sample_spacing_px;
+        if (search.avoid)(q) {
+            continue;
+        }
+        if let Some(e) = edge_crossing(s, q, normal, &edge) {
+            points.push(e);
+        }
+    }
+    if points.len() < p.min_edge_points {
+        return Err(format!(
+            "{} clean edge points on a {len:.0} px side (need {})",
+            points.len(),
+            p.min_edge_points
+        ));
+    }
+    let main = fit_line_consensus(&points, p.line_inlier_px, p.outlier_sigma)
+        .ok_or_else(|| "edge points do not define a line".to_string())?;
+    if main.inliers.len() < p.min_edge_points {
+        return Err(format!(
+            "only {} of {} edge points on a line",
+            main.inliers.len(),
+            points.len()
+        ));
+    }
+    if main.rms > p.max_residual_px {
+        return Err(format!(
+            "RMS residual {:.2} px > max_residual_px {}",
+            main.rms, p.max_residual_px
+        ));
+    }
+    // A second straight part: the side carries on into a shallow neighbour.
+    let rest: Vec<Point2<f64>> = points
+        .iter()
+        .copied()
+        .filter(|q| main.line.signed_distance(*q).abs() > p.line_inlier_px)
+        .collect();
+    let second = (rest.len() >= p.min_edge_points)
+        .then(|| fit_line_consensus(&rest, p.line_inlier_px, p.outlier_sigma))
+        .flatten()
+        .filter(|f| {
+            f.inliers.len() >= p.min_edge_points
+                && f.rms <= p.max_residual_px
+                && sin_between(&f.line, &main.line) >= MIN_SIN_CORNER
+        });
+    let along = |f: &crate::edges::LineFit| {
+        f.inliers.iter().map(|q| (q - seg.a).dot(&d)).sum::<f64>() / f.inliers.len() as f64
+    };
+    let main_pos = along(&main);
+    let make = |f: crate::edges::LineFit, kind: SideKind| {
+        // Orient as the outline runs.
+        let dir = if f.line.dir.dot(&d) < 0.0 {
+            -f.line.dir
+        } else {
+            f.line.dir
+        };
+        Fit {
+            kind,
+            line: Line2 {
+                point: f.line.point,
+                dir,
+            },
+            points: f.inliers.len(),
+            rms: f.rms,
+        }
+    };
+    let mut out = vec![make(main, seg.kind)];
+    if let Some(f) = second {
+        let after = along(&f) > main_pos;
+        // Past the end of a vertical side going up (the left one) is the top.
+        let kind = match (seg.kind, after) {
+            (SideKind::LeftVertical, true) | (SideKind::RightVertical, false) => SideKind::Upper,
+            (SideKind::LeftVertical, false) | (SideKind::RightVertical, true) => SideKind::Lower,
+            (k, _) => k,
+        };
+        let extra = make(f, kind);
+        if after {
+            out.push(extra);
+        } else {
+            out.insert(0, extra);
+        }
+    }
+    Ok(out)
+}
+
+fn sin_between(a: &Line2, b: &Line2) -> f64 {
+    a.dir.perp(&b.dir).abs()
+}
+
+/// Drops lines until adjacent ones meet at a clear angle; the corners.
+fn line_polygon(mut fits: Vec<Fit>) -> Result<(Vec<Fit>, Vec<Point2<f64>>), String> {
+    loop {
+        let n = fits.len();
+        if n < 4 {
+            return Err(format!("only {n} usable sides"));
+        }
+        let weak = (0..n).find(|&k| {
+            let next = (k + 1) % n;
+            sin_between(&fits[k].line, &fits[next].line) < MIN_SIN_CORNER
+        });
+        let Some(k) = weak else {
+            break;
+        };
+        let next = (k + 1) % n;
+        let vertical = |f: &Fit| matches!(f.kind, SideKind::LeftVertical | SideKind::RightVertical);
+        let drop = match (vertical(&fits[k]), vertical(&fits[next])) {
+            (true, true) => return Err("the vertical sides are adjacent".into()),
+            (true, false) => next,
+            (false, true) => k,
+            (false, false) => {
+                if fits[k].points < fits[next].points {
+                    k
+                } else {
+                    next
+                }
+            }
+        };
+        fits.remove(drop);
+    }
+    let n = fits.len();
+    let mut corners = Vec::with_capacity(n);
+    for k in 0..n {
+        let prev = &fits[(k + n - 1) % n].line;
+        let c = prev
+            .intersect(&fits[k].line, MIN_SIN_CORNER)
+            .ok_or_else(|| "side lines are parallel".to_string())?;
+        corners.push(c);
+    }
+    Ok((fits, corners))
+}
+
+/// Centroid of a simple polygon.
+fn polygon_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
+    let n = poly.len();
+    let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for k in 0..n {
+        let (p, q) = (poly[k], poly[(k + 1) % n]);
+        let c = p.x * q.y - q.x * p.y;
+        a += c;
+        cx += (p.x + q.x) * c;
+        cy += (p.y + q.y) * c;
+    }
+    (a.abs() > 1e-9).then(|| Point2::new(cx / (3.0 * a), cy / (3.0 * a)))
+}
+
+/// Distance from `q` to the closed polygon outline `poly`.
+fn distance_to_outline(q: Point2<f64>, poly: &[Point2<f64>]) -> f64 {
+    let n = poly.len();
+    (0..n)
+        .map(|k| distance_to_segment(q, poly[k], poly[(k + 1) % n]))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Where the line `b + s u` enters and leaves the convex polygon `corners`
+/// (sides `k` from `corners[k]` to `corners[k + 1]`), with the sides that
+/// bound it there.
+fn clip(
+    b: Point2<f64>,
+    u: Vector2<f64>,
+    corners: &[Point2<f64>],
+) -> Option<(f64, usize, f64, usize)> {
+    let n = corners.len();
+    let (mut lo, mut lo_k, mut hi, mut hi_k) = (f64::NEG_INFINITY, 0, f64::INFINITY, 0);
+    for k in 0..n {
+        let (a, c) = (corners[k], corners[(k + 1) % n]);
+        let d = c - a;
+        let out = Vector2::new(d.y, -d.x);
+        // Inside: out . (b + s u - a) <= 0.
+        let f = out.dot(&(b - a));
+        let g = out.dot(&u);
+        if g.abs() < 1e-12 {
+            if f > 0.0 {
+                return None;
+            }
+            continue;
+        }
+        let s = -f / g;
+        if g > 0.0 {
+            if s < hi {
+                hi = s;
+                hi_k = k;
+            }
+        } else if s > lo {
+            lo = s;
+            lo_k = k;
+        }
+    }
+    (lo < hi).then_some((lo, lo_k, hi, hi_k))
+}
+
+/// Where the profile `b + s u` steps up into the top face: `s`.
+fn scan_height(
+    s: &Sampler<'_>,
+    b: Point2<f64>,
+    u: Vector2<f64>,
+    s_bot: f64,
+    s_top: f64,
+    search: &ShapeSearch<'_>,
+) -> Option<f64> {
+    let p = search.params;
+    let thr = f64::from(search.threshold);
+    let start = s_bot + 2.0;
+    let end = s_top - 2.0;
+    if end - start < 4.0 * STEP_WINDOW as f64 * SCAN_STEP {
+        return None;
+    }
+    let m = ((end - start) / SCAN_STEP) as usize + 1;
+    let mut v = Vec::with_capacity(m);
+    for k in 0..m {
+        let q = b + u * (start + k as f64 * SCAN_STEP);
+        if (search.avoid)(q) {
+            return None;
+        }
+        let g = s.at(q)?;
+        if g <= thr {
+            return None; // a dark occluder (a finger) crosses the profile
+        }
+        v.push(g);
+    }
+    let w = STEP_WINDOW;
+    let mean = |r: std::ops::Range<usize>| {
+        let n = r.len() as f64;
+        v[r].iter().sum::<f64>() / n
+    };
+    // The topmost local maximum of the rising step between windows.
+    let mut found = None;
+    let mut k = m - w;
+    while k >= w {
+        let d = mean(k..k + w) - mean(k - w..k);
+        if d >= p.min_face_contrast {
+            // Climb to the local maximum of the step (going down the profile).
+            let mut best = (k, d);
+            let mut j = k;
+            while j > w {
+                j -= 1;
+                let dj = mean(j..j + w) - mean(j - w..j);
+                if dj > best.1 {
+                    best = (j, dj);
+                } else {
+                    break;
+                }
+            }
+            found = Some(best.0);
+            break;
+        }
+        k -= 1;
+    }
+    let k = found?;
+    // Face levels clear of the step's blur (which an oblique profile
+    // stretches): 2.5-5 px away where the profile allows, at least 1 px.
+    let (near, far) = (5usize, 10usize);
+    let lo_end = k.saturating_sub(near).max(1);
+    let lo = mean(k.saturating_sub(far).min(lo_end - 1)..lo_end);
+    let hi_start = (k + near).min(m - 1).max(k + 2).min(m - 1);
+    let hi = mean(hi_start..(k + far).min(m).max(hi_start + 1));
+    if hi - lo < p.min_face_contrast {
+        return None;
+    }
+    let mid = 0.5 * (lo + hi);
+    // The mid-level crossing nearest the step.
+    let mut bracket = None;
+    for off in 0..w {
+        for j in [k + off, k.wrapping_sub(off + 1)] {
+            if j >= 1 && j < m && v[j - 1] <= mid && v[j] > mid {
+                bracket = Some(j);
+                break;
+            }
+        }
+        if bracket.is_some() {
+            break;
+        }
+    }
+    let j = bracket?;
+    let (mut a, mut c) = (
+        start + (j - 1) as f64 * SCAN_STEP,
+        start + j as f64 * SCAN_STEP,
+    );
+    for _ in 0..BISECTIONS {
+        let mm = 0.5 * (a + c);
+        if s.at(b + u * mm)? > mid {
+            c = mm;
+        } else {
+            a = mm;
+        }
+    }
+    let crossing = 0.5 * (a + c);
+    // The side faces run the box's full height, more than the top face's
+    // depth: a step low down is something else (the blur of the bottom edge
+    // where a side face is as bright as the top).
+    (crossing - s_bot >= MIN_HEIGHT_FRACTION * (s_top - s_bot)).then_some(crossing)
+}
+
+/// The fitted side lines of a box silhouette and their corners.
+struct Outline {
+    /// The side lines in order (up the left vertical, over the top, ...).
+    fits: Vec<Fit>,
+    /// `corners[k]` starts side `k` (where side `k - 1` meets it).
+    corners: Vec<Point2<f64>>,
+}
+
+/// Steps 1-4: the sides of the silhouette `runs` as sub-pixel lines.
+fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Result<Outline, String> {
+    let p = search.params;
+    let (segs, outline) = outline_segments(runs, p)?;
+    let mut fits = Vec::with_capacity(segs.len());
+    for k in 0..segs.len() {
+        match fit_segment(s, &segs, k, search) {
+            Ok(f) => fits.extend(f),
+            Err(e)
+                if matches!(
+                    segs[k].kind,
+                    SideKind::LeftVertical | SideKind::RightVertical
+                ) =>
+            {
+                return Err(format!("vertical side: {e}"));
+            }
+            Err(_) => {}
+        }
+    }
+    if std::env::var("BLOCKS_DEBUG").is_ok() {
+        for sg in &segs {
+            eprintln!("seg {sg:?}");
+        }
+        for f in &fits {
+            eprintln!(
+                "fit {:?} pt {:?} dir {:?} n {} rms {:.3}",
+                f.kind, f.line.point, f.line.dir, f.points, f.rms
+            );
+        }
+    }
+    let (fits, corners) = line_polygon(fits)?;
+    let max_shift = if search.occluded {
+        OCCLUDED_CORNER_SHIFT_PX
+    } else {
+        MAX_CORNER_SHIFT_PX
+    };
+    for c in &corners {
+        let d = distance_to_outline(*c, &outline);
+        if d > max_shift {
+            return Err(format!(
+                "a corner of the side lines is {d:.1} px off the outline: not a box"
+            ));
+        }
+    }
+    Ok(Outline { fits, corners })
+}
+
+/// The image of the centre of a small cube (a fingertip pad) whose
+/// silhouette is `runs`, with the RMS line-fit residual, from the lower half
+/// of the silhouette only (a finger standing on the pad hides part of its
+/// top): the vertical sides and the two lower sides give the bottom face's
+/// two visible edges `e1`, `e2` and its lateral corners. For a cube under
+/// near-affine projection the bottom face's centre is the lateral corners'
+/// midpoint, and half the vertical edge's image is `sqrt(|e⊥|² - |e∥|²) / 2`
+/// summed over both edges (components across and along the image of the
+/// vertical): the two equal, perpendicular horizontal edges fix how far the
+/// camera looks down. Needs both lower sides (not a face-on view).
+pub fn cube_centre(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<(Point2<f64>, f64), String> {
+    let p = search.params;
+    let (segs, _) = outline_segments(runs, p)?;
+    let mut fits: Vec<Fit> = Vec::new();
+    for k in 0..segs.len() {
+        if segs[k].kind == SideKind::Upper {
+            continue;
+        }
+        match fit_segment(s, &segs, k, search) {
+            Ok(f) => fits.extend(f.into_iter().filter(|f| f.kind != SideKind::Upper)),
+            // A short lower side that cannot be fitted: read the view as face-on.
+            Err(_) if segs[k].kind == SideKind::Lower => {}
+            Err(e) => return Err(format!("{:?} side: {e}", segs[k].kind)),
+        }
+    }
+    let find = |kind: SideKind| fits.iter().position(|f| f.kind == kind);
+    let (Some(il), Some(ir)) = (find(SideKind::LeftVertical), find(SideKind::RightVertical)) else {
+        return Err("a vertical side was lost".into());
+    };
+    // In order: left vertical, right vertical, the lower sides from right to left.
+    let lower: Vec<&Fit> = fits[ir + 1..].iter().collect();
+    let meet = |a: &Line2, b: &Line2| a.intersect(b, MIN_SIN_DIAGONAL);
+    let corner =
+        |a: &Fit, b: &Fit| meet(&a.line, &b.line).ok_or_else(|| "shallow corner".to_string());
+    let up_of = |l: &Line2| if l.dir.y < 0.0 { l.dir } else { -l.dir };
+    let up = unit(up_of(&fits[il].line) + up_of(&fits[ir].line));
+    let across = Vector2::new(-up.y, up.x);
+    let (centre, used) = match lower.as_slice() {
+        [l_right, l_left] => {
+            let bl = corner(l_left, &fits[il])?;
+            let br = corner(&fits[ir], l_right)?;
+            let bottom = corner(l_right, l_left)?;
+            let (e1, e2) = (bottom - bl, br - bottom);
+            let sq = |e: Vector2<f64>| e.dot(&across).powi(2) - e.dot(&up).powi(2);
+            let c2 = sq(e1) + sq(e2);
+            if c2 <= 0.0 {
+                return Err("the bottom edges are too steep for a cube".into());
+            }
+            let centre = Point2::from((bl.coords + br.coords) / 2.0) + up * (c2.sqrt() / 2.0);
+            (centre, vec![&fits[il], &fits[ir], *l_left, *l_right])
+        }
+        [l_only] => {
+            // Face on: the silhouette is a rectangle from the bottom edge to
+            // the top face's far edge, which shows on both sides of the
+            // finger (the finger is narrower than the pad along this view).
+            let bl = corner(l_only, &fits[il])?;
+            let br = corner(&fits[ir], l_only)?;
+            let seg = |kind: SideKind| segs.iter().find(|g| g.kind == kind);
+            let (Some(left), Some(right)) =
+                (seg(SideKind::LeftVertical), seg(SideKind::RightVertical))
+            else {
+                return Err("vertical sides lost".into());
+            };
+            // The ears are only a few pixels wide: profiles along the
+            // vertical 1 px in from the vertical sides, about the outline's
+            // top corners (which blur rounds off by a few pixels).
+            let edge = EdgeSearch {
+                half_width: p.edge_search_half_width_px + 3.0,
+                min_contrast: 0.5 * search.contrast,
+            };
+            let ear = |top: Point2<f64>, inward: Vector2<f64>| {
+                edge_crossing(s, top + inward * 1.0, up, &edge)
+            };
+            let far_dir = unit(l_only.line.dir);
+            if std::env::var("BLOCKS_DEBUG").is_ok() {
+                eprintln!(
+                    "ears: left top {:?} right top {:?} up {up:?} -> {:?} {:?}",
+                    left.b,
+                    right.a,
+                    ear(left.b, across),
+                    ear(right.a, -across)
+                );
+            }
+            let ears: Vec<Point2<f64>> = [ear(left.b, across), ear(right.a, -across)]
+                .into_iter()
+                .flatten()
+                .collect();
+            let far = match ears.as_slice() {
+                [a, b] => Line2 {
+                    point: Point2::from((a.coords + b.coords) / 2.0),
+                    dir: if (b - a).norm() > 1.0 {
+                        unit(b - a)
+                    } else {
+                        far_dir
+                    },
+                },
+                [a] => Line2 {
+                    point: *a,
+                    dir: far_dir,
+                },
+                _ => return Err("the top face's far edge is hidden".into()),
+            };
+            let tl = meet(&fits[il].line, &far).ok_or_else(|| "shallow corner".to_string())?;
+            let tr = meet(&fits[ir].line, &far).ok_or_else(|| "shallow corner".to_string())?;
+            let centre = Point2::from((bl.coords + br.coords + tl.coords + tr.coords) / 4.0);
+            (centre, vec![&fits[il], &fits[ir], *l_only])
+        }
+        _ => return Err(format!("{} lower sides", lower.len())),
+    };
+    let total: usize = used.iter().map(|f| f.points).sum();
+    let ss: f64 = used.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
+    Ok((centre, (ss / total.max(1) as f64).sqrt()))
+}
+
+/// Measures the box silhouette made of `runs` in the image behind `s`.
+pub fn analyse(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    let p = search.params;
+    let Outline { fits, corners } = fit_outline(s, runs, search)?;
+    let centroid =
+        polygon_centroid(&corners).ok_or_else(|| "side lines enclose no area".to_string())?;
+    let area = polygon_area(&corners);
+    let n = fits.len();
+    let find = |kind: SideKind| fits.iter().position(|f| f.kind == kind);
+    let (Some(il), Some(ir)) = (find(SideKind::LeftVertical), find(SideKind::RightVertical)) else {
+        return Err("a vertical side was lost".into());
+    };
+    let up_of = |l: &Line2| if l.dir.y < 0.0 { l.dir } else { -l.dir };
+    let (ul, ur) = (up_of(&fits[il].line), up_of(&fits[ir].line));
+    let mean_up = unit(ul + ur);
+    let diagonal_centre = diagonal_centre(&corners);
+    let provisional = diagonal_centre.unwrap_or(centroid);
+
+    // Height from profiles up to the top face's edge, across the width
+    // between the vertical sides (at the centre's height).
+    let pl = fits[il].line.project(provisional);
+    let pr = fits[ir].line.project(provisional);
+    let across = pr - pl;
+    let width = across.norm();
+    // Profiles keep clear of the vertical sides' blur.
+    let margin = p.edge_clearance_px + SIDE_CLEARANCE_PX;
+    // Where the two side faces meet: above the corner between the lower sides.
+    let kink = (0..n)
+        .find(|&k| fits[k].kind == SideKind::Lower && fits[(k + n - 1) % n].kind == SideKind::Lower)
+        .map(|k| ((corners[k] - pl).dot(&across) / (width * width)).clamp(0.0, 1.0));
+    let tk = kink.unwrap_or(2.0);
+    // Crossings into the top face, per side face (left of the kink, right of it).
+    let mut crossings: [Vec<Point2<f64>>; 2] = [Vec::new(), Vec::new()];
+    if width > 2.0 * margin {
+        let mut t = margin / width;
+        while t <= 1.0 - margin / width {
+            let b = pl + across * t;
+            let u = unit(ul * (1.0 - t) + ur * t);
+            let here = t;
+            t += p.scan_spacing_px / width;
+            if ((here - tk) * width).abs() < KINK_CLEARANCE_PX {
+                continue;
+            }
+            let Some((s_bot, k_bot, s_top, k_top)) = clip(b, u, &corners) else {
+                continue;
+            };
+            if fits[k_bot].kind != SideKind::Lower || fits[k_top].kind != SideKind::Upper {
+                continue;
+            }
+            if let Some(sc) = scan_height(s, b, u, s_bot, s_top, search) {
+                crossings[usize::from(here >= tk)].push(b + u * sc);
+            }
+        }
+    }
+    // The top face's lower edge over each side face, and the lower side below it.
+    let lower_left = &fits[(il + n - 1) % n];
+    let lower_right = &fits[(ir + 1) % n];
+    let mut internal: [Option<crate::edges::LineFit>; 2] = [None, None];
+    for f in 0..2 {
+        if crossings[f].len() >= MIN_FACE_SCANS {
+            internal[f] = fit_line_consensus(&crossings[f], p.line_inlier_px, p.outlier_sigma)
+                .filter(|l| l.inliers.len() >= MIN_FACE_SCANS);
+        }
+    }
+    let lower_lines = [lower_left, lower_right];
+    // Height along the profile at `t` between face `f`'s lower side and top-face edge.
+    // One side face (no kink): its top-face edge serves both ends.
+    let faces = if kink.is_some() { 2 } else { 1 };
+    let height_at = |f: usize, t: f64| -> Option<f64> {
+        let f = f.min(faces - 1);
+        let line = internal[f].as_ref()?;
+        let lower = lower_lines[f];
+        if lower.kind != SideKind::Lower {
+            return None;
+        }
+        let scan = Line2 {
+            point: pl + across * t,
+            dir: unit(ul * (1.0 - t) + ur * t),
+        };
+        let top = scan.intersect(&line.line, MIN_SIN_HEIGHT)?;
+        let bottom = scan.intersect(&lower.line, MIN_SIN_HEIGHT)?;
+        Some((top - bottom).dot(&scan.dir))
+    };
+    let kink_t = kink.unwrap_or(0.5);
+    // The vertical side's own corners with its neighbours, when these are
+    // the top face's far edge and the bottom face's near edge.
+    let corner_height = |k: usize| -> Option<f64> {
+        let (prev, next) = (&fits[(k + n - 1) % n], &fits[(k + 1) % n]);
+        let want = if k == il {
+            (SideKind::Lower, SideKind::Upper)
+        } else {
+            (SideKind::Upper, SideKind::Lower)
+        };
+        let clear =
+            sin_between(&prev.line, &fits[k].line).min(sin_between(&fits[k].line, &next.line));
+        ((prev.kind, next.kind) == want && clear >= MIN_SIN_NARROW)
+            .then(|| (corners[(k + 1) % n] - corners[k]).norm())
+    };
+    let end_height = |f: usize| -> Option<f64> {
+        let t = if f == 0 { 0.0 } else { 1.0 };
+        // A side face too narrow for profiles is seen nearly edge on: its
+        // lateral edge is the vertical side between its corners (the top one
+        // is clear, the bottom one shallow but usable); failing that, the
+        // other face's height at the edge between the faces.
+        height_at(f, t)
+            .or_else(|| corner_height(if f == 0 { il } else { ir }))
+            .or_else(|| height_at(1 - f, kink_t))
+    };
+    if std::env::var("BLOCKS_DEBUG").is_ok() {
+        eprintln!(
+            "ends: profiles {:?} {:?} corners {:?} {:?}",
+            height_at(0, 0.0),
+            height_at(1, 1.0),
+            corner_height(il),
+            corner_height(ir)
+        );
+    }
+    let ends = [end_height(0), end_height(1)];
+    let fitted = match (ends[0], ends[1]) {
+        (Some(a), Some(b)) => {
+            let used: usize = internal.iter().flatten().map(|l| l.inliers.len()).sum();
+            let spread = internal.iter().flatten().map(|l| l.rms).fold(0.0, f64::max);
+            Some((0.5 * (a + b), spread, used))
+        }
+        _ => None,
+    };
+    if std::env::var("BLOCKS_DEBUG").is_ok() {
+        eprintln!(
+            "kink {kink:?} crossings {} {} fitted {fitted:?} ends {:?} {:?}",
+            crossings[0].len(),
+            crossings[1].len(),
+            end_height(0),
+            end_height(1)
+        );
+    }
+    let (height_px, height_spread_px, height_source, scans) = match fitted {
+        Some((h, sd, used)) if used >= p.min_scans => (h, sd, HeightSource::TopFace, used),
+        _ => {
+            // The vertical sides' corners, where their neighbours meet them clearly.
+            let mut best: Option<(f64, f64)> = None; // (conditioning, length)
+            for k in [il, ir] {
+                let (prev, next) = (&fits[(k + n - 1) % n].line, &fits[(k + 1) % n].line);
+                let cond = sin_between(prev, &fits[k].line).min(sin_between(&fits[k].line, next));
+                let len = (corners[(k + 1) % n] - corners[k]).norm();
+                if best.is_none_or(|(c, _)| cond > c) {
+                    best = Some((cond, len));
+                }
+            }
+            let Some((cond, len)) = best else {
+                return Err("height not measurable".into());
+            };
+            if cond < MIN_SIN_HEIGHT {
+                return Err(format!(
+                    "height not measurable: {} steps up into the top face, and the vertical sides' corners are too shallow",
+                    crossings[0].len() + crossings[1].len()
+                ));
+            }
+            (len, 0.0, HeightSource::Corners, 0)
+        }
+    };
+    // Without clear diagonals: the midpoint of the two lateral vertical
+    // edges (diagonally opposite edges of the box), each located from its
+    // clearer corner and its height.
+    let (centre, centre_source) = match diagonal_centre {
+        Some(c) => (c, CentreSource::Diagonals),
+        None => {
+            // A chain of one side may have lost a short side into a
+            // vertical one (near face-on), which moves that vertical side's
+            // corner on it; a chain of two has not.
+            let count = |kind: SideKind| fits.iter().filter(|f| f.kind == kind).count();
+            let (uppers, lowers) = (count(SideKind::Upper), count(SideKind::Lower));
+            let corner_sin = |k: usize| sin_between(&fits[(k + n - 1) % n].line, &fits[k].line);
+            let mid = |k: usize, h: f64| {
+                let up_k = up_of(&fits[k].line);
+                // Left side: corner k is its bottom; right side: its top.
+                let (bottom, top) = if k == il {
+                    (k, (k + 1) % n)
+                } else {
+                    ((k + 1) % n, k)
+                };
+                let use_top = match (uppers >= 2, lowers >= 2) {
+                    (true, false) => true,
+                    (false, _) => false,
+                    (true, true) => corner_sin(top) >= corner_sin(bottom),
+                };
+                if use_top {
+                    corners[top] - up_k * (h / 2.0)
+                } else {
+                    corners[bottom] + up_k * (h / 2.0)
+                }
+            };
+            let hl = ends[0].unwrap_or(height_px);
+            let hr = ends[1].unwrap_or(height_px);
+            let c = Point2::from((mid(il, hl).coords + mid(ir, hr).coords) / 2.0);
+            (c, CentreSource::VerticalEdges)
+        }
+    };
+    // The verticals' vanishing point: the image of the box's vertical
+    // through its centre runs to it, and the centre's image is the harmonic
+    // conjugate of it with respect to the top and bottom face centres.
+    let vanishing = fits[il].line.intersect(&fits[ir].line, 1e-9);
+    let (up, half_up_px, half_down_px) = match vanishing {
+        Some(v) if (v - centre).norm() > 2.0 * height_px => {
+            let toward = unit(centre - v);
+            let up = if toward.dot(&mean_up) < 0.0 {
+                -toward
+            } else {
+                toward
+            };
+            let s_v = (v - centre).dot(&up);
+            let delta =
+                (height_px * height_px / (4.0 * s_v)).clamp(-0.05 * height_px, 0.05 * height_px);
+            (up, height_px / 2.0 - delta, height_px / 2.0 + delta)
+        }
+        _ => (mean_up, height_px / 2.0, height_px / 2.0),
+    };
+    let total: usize = fits.iter().map(|f| f.points).sum();
+    let ss: f64 = fits.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
+    let residual_px = (ss / total.max(1) as f64).sqrt();
+    let sides = fits
+        .iter()
+        .enumerate()
+        .map(|(k, f)| Side {
+            kind: f.kind,
+            line: f.line.into(),
+            start: corners[k],
+            end: corners[(k + 1) % n],
+            edge_points: f.points,
+            rms_px: f.rms,
+        })
+        .collect();
+    Ok(BoxShape {
+        sides,
+        centre,
+        centre_source,
+        polygon_centroid: centroid,
+        diagonal_centre,
+        polygon_area_px: area,
+        up,
+        height_px,
+        half_up_px,
+        half_down_px,
+        height_spread_px,
+        height_source,
+        scans,
+        residual_px,
+    })
+}
+
+/// Smallest sine of a corner angle for the diagonals to locate the centre.
+const MIN_SIN_DIAGONAL: f64 = 0.2;
+
+/// The point nearest (least squares) to the lines joining opposite corners
+/// of a hexagon or quadrilateral (or a pentagon: a hexagon that lost a
+/// corner): the images of the box's space diagonals, which meet at the image
+/// of its centre under any perspective. Only diagonals between clear corners
+/// count (near a face-on view one pair of opposite corners is shallow);
+/// `None` for other polygons or when fewer than two diagonals are clear.
+fn diagonal_centre(corners: &[Point2<f64>]) -> Option<Point2<f64>> {
+    let n = corners.len();
+    let sine = |k: usize| {
+        let (a, b, c) = (corners[(k + n - 1) % n], corners[k], corners[(k + 1) % n]);
+        let (d0, d1) = (unit(b - a), unit(c - b));
+        d0.perp(&d1).abs()
+    };
+    let clear: Vec<bool> = (0..n).map(|k| sine(k) >= MIN_SIN_DIAGONAL).collect();
+    let pairs: Vec<(usize, usize)> = match n {
+        4 | 6 => (0..n / 2).map(|k| (k, k + n / 2)).collect(),
+        5 => {
+            // A hexagon that lost a corner near a face-on view: a short side
+            // merged into a vertical one. By central symmetry its opposite
+            // short side is still there, making the shallowest corner; the
+            // lost corner is opposite that. With the shallowest as p0 the
+            // hexagon is p0 p1 p2 (lost) p3 p4: diagonals p1-p3 and p2-p4.
+            let p0 = (0..n).min_by(|&a, &b| sine(a).total_cmp(&sine(b)))?;
+            let at = |i: usize| (p0 + i) % n;
+            vec![(at(1), at(3)), (at(2), at(4))]
+        }
+        _ => return None,
+    };
+    let (mut m, mut r) = (nalgebra::Matrix2::<f64>::zeros(), Vector2::zeros());
+    let mut used = 0;
+    for (i, j) in pairs {
+        if !(clear[i] && clear[j]) {
+            continue;
+        }
+        let (a, b) = (corners[i], corners[j]);
+        let d = unit(b - a);
+        let nn = Vector2::new(-d.y, d.x);
+        let w = nn * nn.transpose();
+        m += w;
+        r += w * a.coords;
+        used += 1;
+    }
+    if used < 2 {
+        return None;
+    }
+    let x = m.try_inverse()? * r;
+    Some(Point2::from(x))
+}

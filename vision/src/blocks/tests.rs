@@ -1,0 +1,705 @@
+//! Block extractor accuracy on synthetic scenes: shaded cubes, towers,
+//! fingertip pads on dark fingers and a held block, rendered through a
+//! pinhole camera like the simulator's (1.2 m away, 30 degrees down,
+//! f = 1930 px, 768 x 576, blur 0.7 px, noise 2), compared with the exact
+//! projections of the box centres, face centres and edges.
+
+use super::*;
+use crate::synth::{Cam, Cuboid, Rng, render_faces, scene_faces};
+use nalgebra::{Point3, Vector2, Vector3};
+
+const SIZE: (u32, u32) = (768, 576);
+const BLUR: f64 = 0.7;
+const BG: f64 = 25.0;
+/// Block edge (mm).
+const CUBE: f64 = 40.0;
+/// Fingertip pad edge (mm).
+const PAD: f64 = 10.0;
+
+fn camera(azimuth_deg: f64, roll_deg: f64) -> Cam {
+    camera_at(1.0, azimuth_deg, roll_deg)
+}
+
+/// The camera `scale` times farther away with a `scale` times longer lens
+/// (the same image scale; large `scale` is nearly affine).
+fn camera_at(scale: f64, azimuth_deg: f64, roll_deg: f64) -> Cam {
+    Cam::looking_at(
+        Point3::new(0.0, 0.0, 20.0),
+        1200.0 * scale,
+        30.0,
+        azimuth_deg,
+        roll_deg,
+        1930.0 * scale,
+        (384.0, 288.0),
+    )
+}
+
+/// The simulator's gripper: uniform white pads of `PAD` mm, dark (35)
+/// fingers 6 mm thick along the finger line and a pad deep across it,
+/// 60 mm long, standing on the pads' centres, and a dark palm joining them.
+/// The pads' centres are `opening + PAD` apart about `centre`, the finger
+/// line at `yaw_deg`. Returns the groups to draw and the pads' centres.
+fn hand(centre: Point3<f64>, yaw_deg: f64, opening: f64) -> (Vec<Vec<Cuboid>>, [Point3<f64>; 2]) {
+    let a = yaw_deg.to_radians();
+    let g = Vector3::new(a.cos(), a.sin(), 0.0);
+    let reach = (opening + PAD) / 2.0;
+    let pads = [centre - g * reach, centre + g * reach];
+    let up = Vector3::new(0.0, 0.0, PAD / 2.0);
+    let mut groups: Vec<Vec<Cuboid>> = pads
+        .iter()
+        .map(|c| {
+            vec![
+                Cuboid::plain(c - up, yaw_deg, (PAD, PAD, PAD), 230.0),
+                Cuboid::plain(c + up, yaw_deg, (6.0, PAD, 60.0), 35.0),
+            ]
+        })
+        .collect();
+    groups.push(vec![Cuboid::plain(
+        centre + up + Vector3::new(0.0, 0.0, 60.0),
+        yaw_deg,
+        (90.0 + 2.0 * PAD, PAD, 20.0),
+        35.0,
+    )]);
+    (groups, pads)
+}
+
+/// Truth for one box as seen by a camera.
+#[derive(Debug, Clone)]
+struct BoxTruth {
+    centre: Point2<f64>,
+    top: Point2<f64>,
+    bottom: Point2<f64>,
+    /// Image directions of the top face's two horizontal edges.
+    edge_dirs: [Vector2<f64>; 2],
+}
+
+fn box_truth(cam: &Cam, b: &Cuboid) -> BoxTruth {
+    let c = b.centre();
+    let up = Vector3::new(0.0, 0.0, b.height / 2.0);
+    let top = c + up;
+    let axes = b.axes();
+    // The top face's far edges (those on the silhouette): the edge along
+    // each axis on the side away from the camera.
+    let away = top - cam.eye();
+    let dir = |ax: Vector3<f64>, other: Vector3<f64>| {
+        let side = if other.dot(&away) > 0.0 {
+            other
+        } else {
+            -other
+        } * (b.size / 2.0);
+        let d = cam.project(&(top + side + ax * (b.size / 2.0)))
+            - cam.project(&(top + side - ax * (b.size / 2.0)));
+        d / d.norm()
+    };
+    BoxTruth {
+        centre: cam.project(&c),
+        top: cam.project(&top),
+        bottom: cam.project(&(c - up)),
+        edge_dirs: [dir(axes[0], axes[1]), dir(axes[1], axes[0])],
+    }
+}
+
+/// Angle between two undirected image directions, degrees in [0, 90].
+fn line_angle_deg(a: Vector2<f64>, b: Vector2<f64>) -> f64 {
+    let c = (a.dot(&b) / (a.norm() * b.norm())).abs().min(1.0);
+    c.acos().to_degrees()
+}
+
+#[derive(Default)]
+struct Errors {
+    centroid: Vec<f64>,
+    top: Vec<f64>,
+    bottom: Vec<f64>,
+    vertical: Vec<f64>,
+    edge_deg: Vec<f64>,
+    length: Vec<f64>,
+    angle_deg: Vec<f64>,
+    mid: Vec<(f64, f64)>,
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn max(v: &[f64]) -> f64 {
+    v.iter().copied().fold(0.0, f64::max)
+}
+
+impl Errors {
+    fn add(&mut self, obs: &Observation, i: usize, t: &BoxTruth, prefix: Option<&str>) {
+        let name = |part: &str| match prefix {
+            Some(p) => format!("{p}_{part}"),
+            None => block_point(i, part),
+        };
+        let pos = |part: &str| {
+            obs.point(&name(part))
+                .unwrap_or_else(|| panic!("no {}", name(part)))
+                .position
+        };
+        self.centroid.push((pos("centroid") - t.centre).norm());
+        self.top.push((pos("top") - t.top).norm());
+        self.bottom.push((pos("bottom") - t.bottom).norm());
+        let v = obs
+            .line(&name("vertical"))
+            .unwrap_or_else(|| panic!("no {}", name("vertical")));
+        self.vertical
+            .push(((v.end - v.start) - (t.top - t.bottom)).norm());
+        let (dv, tv) = (v.end - v.start, t.top - t.bottom);
+        self.length.push(dv.norm() - tv.norm());
+        self.angle_deg
+            .push(tv.perp(&dv).atan2(tv.dot(&dv)).to_degrees());
+        let mid_found = Point2::from((pos("top").coords + pos("bottom").coords) / 2.0);
+        let mid_true = Point2::from((t.top.coords + t.bottom.coords) / 2.0);
+        self.mid.push((
+            (mid_found - mid_true).dot(&tv.normalize()),
+            (mid_found - mid_true).perp(&tv.normalize()),
+        ));
+        for k in 0..2 {
+            if let Some(e) = obs.line(&name(&format!("edge_{k}"))) {
+                let d = e.end - e.start;
+                let err = line_angle_deg(d, t.edge_dirs[0]).min(line_angle_deg(d, t.edge_dirs[1]));
+                self.edge_deg.push(err);
+            }
+        }
+    }
+
+    /// Asserts RMS and max bounds: centroid, top and bottom, vertical vector, edge angle.
+    #[allow(clippy::too_many_arguments)]
+    fn check(
+        &self,
+        c_rms: f64,
+        c_max: f64,
+        tb_rms: f64,
+        tb_max: f64,
+        v_rms: f64,
+        v_max: f64,
+        e_rms: f64,
+        e_max: f64,
+    ) {
+        let tb: Vec<f64> = self.top.iter().chain(&self.bottom).copied().collect();
+        for (what, v, r, m) in [
+            ("centroid", &self.centroid, c_rms, c_max),
+            ("top and bottom", &tb, tb_rms, tb_max),
+            ("vertical vector", &self.vertical, v_rms, v_max),
+            ("edge angle", &self.edge_deg, e_rms, e_max),
+        ] {
+            assert!(rms(v) < r, "{what}: RMS {:.3} >= {r}", rms(v));
+            assert!(max(v) < m, "{what}: max {:.3} >= {m}", max(v));
+        }
+        assert!(
+            self.edge_deg.len() >= self.centroid.len(),
+            "an edge for every box"
+        );
+    }
+
+    fn print(&self, label: &str) {
+        eprintln!(
+            "{label}: {} boxes; centroid RMS {:.3} max {:.3} px; top RMS {:.3} max {:.3}; bottom RMS {:.3} max {:.3}; vertical vector RMS {:.3} max {:.3} px; {} edges RMS {:.3} max {:.3} deg",
+            self.centroid.len(),
+            rms(&self.centroid),
+            max(&self.centroid),
+            rms(&self.top),
+            max(&self.top),
+            rms(&self.bottom),
+            max(&self.bottom),
+            rms(&self.vertical),
+            max(&self.vertical),
+            self.edge_deg.len(),
+            rms(&self.edge_deg),
+            max(&self.edge_deg),
+        );
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let along: Vec<f64> = self.mid.iter().map(|m| m.0).collect();
+        let across: Vec<f64> = self.mid.iter().map(|m| m.1).collect();
+        eprintln!(
+            "   vertical length error mean {:.3} RMS {:.3} px; angle mean {:.3} RMS {:.3} deg; top-bottom midpoint along mean {:.3} RMS {:.3}, across mean {:.3} RMS {:.3}",
+            mean(&self.length),
+            rms(&self.length),
+            mean(&self.angle_deg),
+            rms(&self.angle_deg),
+            mean(&along),
+            rms(&along),
+            mean(&across),
+            rms(&across)
+        );
+    }
+}
+
+/// Three boxes in a line across the view with the given yaws and heights
+/// (multiples of a cube), jittered positions.
+fn row_of_boxes(rng: &mut Rng, yaws: [f64; 3], heights: [f64; 3]) -> Vec<Cuboid> {
+    (0..3)
+        .map(|k| {
+            let x = -130.0 + 130.0 * k as f64 + rng.uniform(-15.0, 15.0);
+            let y = rng.uniform(-30.0, 30.0);
+            let mut b = Cuboid::cube(x, y, CUBE, yaws[k]);
+            b.height = CUBE * heights[k];
+            b
+        })
+        .collect()
+}
+
+fn extract(img: &GrayImage) -> (Result<Observation, VisionError>, BlockReport) {
+    let mut ex = BlockExtractor::new(BlockParams::default());
+    let r = ex.extract(img);
+    let report = ex.last_report().cloned().expect("a report");
+    (r, report)
+}
+
+/// Runs random free-block scenes; returns the errors.
+fn free_block_errors(
+    scale: f64,
+    seeds: std::ops::Range<u64>,
+    noise: f64,
+    heights: [f64; 3],
+    yaw: impl Fn(f64, &mut Rng) -> f64,
+) -> Errors {
+    let mut errs = Errors::default();
+    for seed in seeds {
+        let mut rng = Rng::new(seed);
+        let az = rng.uniform(-45.0, 45.0);
+        let cam = camera_at(scale, az, rng.uniform(-3.0, 3.0));
+        let yaws = [yaw(az, &mut rng), yaw(az, &mut rng), yaw(az, &mut rng)];
+        let boxes = row_of_boxes(&mut rng, yaws, heights);
+        let groups: Vec<Vec<Cuboid>> = boxes.iter().map(|b| vec![b.clone()]).collect();
+        let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, noise, &mut rng);
+        let (r, report) = extract(&img);
+        let obs = r.unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(
+            block_count(&obs),
+            3,
+            "seed {seed} (yaws {yaws:?}): {:?}",
+            report.rejected
+        );
+        let mut truths: Vec<BoxTruth> = boxes.iter().map(|b| box_truth(&cam, b)).collect();
+        truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
+        for (i, t) in truths.iter().enumerate() {
+            errs.add(&obs, i, t, None);
+            if std::env::var("BLOCKS_DEBUG_CENTROID").is_ok() {
+                let b = &report.blocks[i];
+                eprintln!(
+                    "centroid {:?} error {:.3} (area {:.3}, diagonals {:?}) kinds {:?}",
+                    b.shape.centre_source,
+                    errs.centroid.last().unwrap_or(&0.0),
+                    (b.area_centroid - t.centre).norm(),
+                    b.shape.diagonal_centre.map(|d| (d - t.centre).norm()),
+                    b.shape.sides.iter().map(|s| s.kind).collect::<Vec<_>>()
+                );
+            }
+            if std::env::var("BLOCKS_DEBUG_TEST").is_ok()
+                && errs.length.last().unwrap_or(&0.0).abs()
+                    > std::env::var("BLOCKS_DEBUG_TEST")
+                        .ok()
+                        .and_then(|v| v.parse().ok())
+                        .unwrap_or(1.0)
+            {
+                let b = &report.blocks[i];
+                eprintln!(
+                    "seed {seed} block {i} yaws {yaws:?}: length error {:.2}; {:?} scans {} spread {:.3} kinds {:?}",
+                    errs.length.last().unwrap_or(&0.0),
+                    b.shape.height_source,
+                    b.shape.scans,
+                    b.shape.height_spread_px,
+                    b.shape.sides.iter().map(|s| s.kind).collect::<Vec<_>>()
+                );
+            }
+        }
+        assert!(obs.point(HAND).is_none() && report.held.is_none());
+    }
+    errs
+}
+
+#[test]
+fn free_blocks_at_random_yaws() {
+    let errs = free_block_errors(1.0, 0..60, 2.0, [1.0; 3], |_, r| r.uniform(0.0, 90.0));
+    errs.print("free blocks, noise 2");
+    errs.check(0.25, 0.8, 0.35, 1.2, 0.4, 1.3, 0.4, 3.0);
+    // Nearly affine (the camera 100 times farther, same image scale): what
+    // is left is the image processing alone.
+    let errs = free_block_errors(100.0, 0..30, 2.0, [1.0; 3], |_, r| r.uniform(0.0, 90.0));
+    errs.print("free blocks, noise 2, nearly affine");
+    errs.check(0.15, 0.5, 0.25, 1.0, 0.35, 1.3, 0.2, 1.5);
+}
+
+#[test]
+fn face_on_and_corner_on_views() {
+    // Yaw relative to the camera's line of sight: 0 is face-on.
+    for rel in [0.0, 1.0, 3.0, 8.0, 45.0, 87.0] {
+        let errs = free_block_errors(1.0, 100..110, 2.0, [1.0; 3], |az, r| {
+            -az + rel + r.uniform(-0.3, 0.3)
+        });
+        errs.print(&format!("yaw {rel} deg from face-on"));
+        errs.check(0.35, 0.8, 0.45, 1.2, 0.6, 1.4, 0.5, 2.5);
+    }
+}
+
+#[test]
+fn towers_of_two_and_three() {
+    let errs = free_block_errors(1.0, 200..220, 2.0, [1.0, 2.0, 3.0], |_, r| {
+        r.uniform(0.0, 90.0)
+    });
+    errs.print("a block and towers of 2 and 3");
+    errs.check(0.3, 0.9, 0.45, 1.4, 0.6, 1.8, 0.4, 3.0);
+}
+
+#[test]
+fn more_noise() {
+    let errs = free_block_errors(1.0, 300..320, 5.0, [1.0; 3], |_, r| r.uniform(0.0, 90.0));
+    errs.print("free blocks, noise 5");
+    errs.check(0.35, 1.0, 0.5, 1.5, 0.6, 1.8, 0.6, 3.5);
+}
+
+/// A scene with the open hand above the table: returns (image, camera, pad centres, boxes).
+fn hand_scene(seed: u64, noise: f64) -> (GrayImage, Cam, [Point3<f64>; 2], Vec<Cuboid>) {
+    let mut rng = Rng::new(seed);
+    let az = rng.uniform(-45.0, 45.0);
+    let cam = camera(az, rng.uniform(-3.0, 3.0));
+    let yaws = [
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+    ];
+    let boxes = row_of_boxes(&mut rng, yaws, [1.0; 3]);
+    let centre = Point3::new(
+        rng.uniform(-100.0, 100.0),
+        rng.uniform(-30.0, 30.0),
+        rng.uniform(110.0, 180.0),
+    );
+    let (mut groups, pads) = hand(centre, rng.uniform(0.0, 180.0), 70.0);
+    groups.extend(boxes.iter().map(|b| vec![b.clone()]));
+    let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, noise, &mut rng);
+    (img, cam, pads, boxes)
+}
+
+#[test]
+fn fingertips_of_the_open_hand() {
+    let (mut mid_err, mut tip_err, mut blocks_seen) = (Vec::new(), Vec::new(), 0);
+    let mut hidden = Vec::new();
+    for seed in 400..430 {
+        let (img, cam, pads, boxes) = hand_scene(seed, 2.0);
+        let (r, report) = extract(&img);
+        let obs = r.unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let mut truth = pads.map(|p| cam.project(&p));
+        truth.sort_by(|a, b| a.x.total_cmp(&b.x));
+        let mid = Point2::from((truth[0].coords + truth[1].coords) / 2.0);
+        let found = |name: &str| {
+            obs.point(name)
+                .unwrap_or_else(|| {
+                    panic!("seed {seed}: no {name}; {:?}", report.fingertips_missing)
+                })
+                .position
+        };
+        assert!(report.held.is_none(), "seed {seed}: nothing is held");
+        // The hand may hide a block; the others are still found.
+        blocks_seen += block_count(&obs);
+        assert!(block_count(&obs) <= boxes.len());
+        let e = (found(HAND) - mid).norm();
+        // One pad partly behind the other finger: flagged by a large residual.
+        let residual = obs.point(HAND).map_or(0.0, |p| p.residual_px);
+        if report
+            .fingertips
+            .iter()
+            .any(|p| p.hidden_fraction > HIDDEN_PAD_FRACTION)
+        {
+            assert!(
+                residual > e,
+                "seed {seed}: residual {residual:.2} hides error {e:.2}"
+            );
+            hidden.push(e);
+            continue;
+        }
+        assert!(residual < 0.5, "seed {seed}: residual {residual:.2}");
+        mid_err.push(e);
+        tip_err.push((found(FINGERTIP_0) - truth[0]).norm());
+        tip_err.push((found(FINGERTIP_1) - truth[1]).norm());
+        let fingers = obs.line(FINGERS).expect("fingers line");
+        assert_eq!(
+            (fingers.start, fingers.end),
+            (found(FINGERTIP_0), found(FINGERTIP_1))
+        );
+    }
+    eprintln!(
+        "open hand: pad midpoint RMS {:.3} max {:.3} px, pads RMS {:.3} max {:.3} px over {} frames; {} frames with a pad partly hidden (midpoint error max {:.2} px, flagged by the residual); {blocks_seen} of 90 blocks found",
+        rms(&mid_err),
+        max(&mid_err),
+        rms(&tip_err),
+        max(&tip_err),
+        mid_err.len(),
+        hidden.len(),
+        max(&hidden),
+    );
+    assert!(rms(&mid_err) < 0.3 && max(&mid_err) < 0.8, "pad midpoint");
+    assert!(rms(&tip_err) < 0.4 && max(&tip_err) < 1.2, "pads");
+    assert!(mid_err.len() >= 25, "{} clear frames", mid_err.len());
+    assert!(blocks_seen >= 85, "{blocks_seen} of 90 blocks");
+}
+
+/// A block held in the hand (lifted `lift` mm, pads on the faces whose
+/// normal is `grip_deg` from the block's yaw axis) and two free blocks.
+fn held_scene(
+    seed: u64,
+    grip_rel_deg: f64,
+) -> (GrayImage, Cam, Cuboid, [Point3<f64>; 2], Vec<Cuboid>) {
+    let mut rng = Rng::new(seed);
+    let az = rng.uniform(-45.0, 45.0);
+    let cam = camera(az, rng.uniform(-3.0, 3.0));
+    let yaws = [
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+    ];
+    let mut boxes = row_of_boxes(&mut rng, yaws, [1.0; 3]);
+    let mut held = boxes.remove(1);
+    held.base.z = rng.uniform(40.0, 100.0);
+    // The grip axis relative to the line of sight; the block turned to match.
+    let sight = 90.0 - az;
+    held.yaw_deg = sight + grip_rel_deg;
+    let (mut groups, pads) = hand(held.centre(), held.yaw_deg, CUBE + PAD);
+    groups.push(vec![held.clone()]);
+    groups.extend(boxes.iter().map(|b| vec![b.clone()]));
+    let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, 2.0, &mut rng);
+    (img, cam, held, pads, boxes)
+}
+
+#[test]
+fn held_block_with_pads_and_fingers() {
+    // Grip axis from along the line of sight (the front pad on the front
+    // face, the back one hidden) to across it (both pads stick out).
+    for rel in [0.0, 20.0, 45.0, 70.0, 90.0] {
+        let mut errs = Errors::default();
+        let (mut tips, mut mid_err) = (0, Vec::new());
+        for seed in 500..510 {
+            let (img, cam, held, pads, boxes) = held_scene(seed, rel);
+            let (r, report) = extract(&img);
+            let obs = r.unwrap_or_else(|e| panic!("grip {rel}, seed {seed}: {e}"));
+            assert!(
+                report.held.is_some(),
+                "grip {rel}, seed {seed}: no held block; {:?}",
+                report.rejected
+            );
+            errs.add(&obs, 0, &box_truth(&cam, &held), Some("held"));
+            assert_eq!(block_count(&obs), boxes.len(), "grip {rel}, seed {seed}");
+            if obs.point(HAND).is_some() {
+                tips += 1;
+                let t = pads.map(|p| cam.project(&p));
+                let mid = Point2::from((t[0].coords + t[1].coords) / 2.0);
+                mid_err.push((obs.point(HAND).map(|p| p.position).unwrap_or(mid) - mid).norm());
+            }
+        }
+        errs.print(&format!(
+            "held block, grip axis {rel} deg from the line of sight"
+        ));
+        eprintln!(
+            "   fingertips reported in {tips} of 10 frames; hand point error RMS {:.3} max {:.3} px",
+            rms(&mid_err),
+            max(&mid_err)
+        );
+        errs.check(1.0, 2.0, 1.0, 2.5, 1.0, 2.5, 1.5, 5.0);
+    }
+}
+
+#[test]
+fn images_without_blocks_are_errors() {
+    let mut ex = BlockExtractor::new(BlockParams::default());
+    let flat = GrayImage::from_pixel(100, 80, image::Luma([25]));
+    assert!(matches!(
+        ex.extract(&flat),
+        Err(VisionError::NotFound {
+            feature: BLOCKS,
+            ..
+        })
+    ));
+    let tiny = GrayImage::from_pixel(10, 10, image::Luma([25]));
+    assert!(matches!(
+        ex.extract(&tiny),
+        Err(VisionError::InvalidImage { .. })
+    ));
+    // A bright square touching the border and a speck: no features.
+    let mut img = GrayImage::from_pixel(200, 150, image::Luma([25]));
+    for y in 0..60 {
+        for x in 0..60 {
+            img.put_pixel(x, y, image::Luma([220]));
+        }
+    }
+    img.put_pixel(150, 100, image::Luma([220]));
+    let err = ex.extract(&img).expect_err("nothing usable");
+    assert!(err.to_string().contains("border"), "{err}");
+    let bad = BlockExtractor::try_new(BlockParams {
+        min_scans: 0,
+        ..Default::default()
+    });
+    assert!(matches!(
+        bad,
+        Err(VisionError::InvalidParams {
+            field: "min_scans",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn name_helpers() {
+    assert_eq!(block_point(2, "top"), "block_2_top");
+    assert_eq!(block_line(0, "edge_1"), "block_0_edge_1");
+    let mut obs = Observation::default();
+    assert_eq!(block_count(&obs), 0);
+    for i in [0, 1, 3] {
+        obs.points.push(PointFeature {
+            name: block_point(i, "centroid"),
+            position: Point2::origin(),
+            residual_px: 0.0,
+        });
+    }
+    assert_eq!(block_count(&obs), 2, "counts the blocks 0..n without a gap");
+}
+
+#[test]
+#[ignore]
+fn debug_dump() {
+    let seed: u64 = std::env::var("SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(36);
+    let mut rng = Rng::new(seed);
+    let az = rng.uniform(-45.0, 45.0);
+    let scale: f64 = std::env::var("SCALE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.0);
+    let cam = camera_at(scale, az, rng.uniform(-3.0, 3.0));
+    let yaws = [
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+        rng.uniform(0.0, 90.0),
+    ];
+    let boxes = row_of_boxes(&mut rng, yaws, [1.0; 3]);
+    let groups: Vec<Vec<Cuboid>> = boxes.iter().map(|b| vec![b.clone()]).collect();
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
+    let img = render_faces(
+        SIZE,
+        &scene_faces(&cam, &groups),
+        BG,
+        env("BLUR", BLUR),
+        env("NOISE", 2.0),
+        &mut rng,
+    );
+    img.save("/tmp/blocks-debug.png").expect("save");
+    let (r, report) = extract(&img);
+    eprintln!("{:?}", r.map(|o| o.points.len()));
+    for b in &report.blocks {
+        eprintln!(
+            "block at {:?} ({:?}, area {:?}, diag {:?}): height {:.2} up {:?} half up {:.2} down {:.2} from {:?} ({} scans) top {:?} bottom {:?}",
+            b.centroid,
+            b.shape.centre_source,
+            b.area_centroid,
+            b.shape.diagonal_centre,
+            b.shape.height_px,
+            b.shape.up,
+            b.shape.half_up_px,
+            b.shape.half_down_px,
+            b.shape.height_source,
+            b.shape.scans,
+            b.top(),
+            b.bottom()
+        );
+        for s in &b.shape.sides {
+            eprintln!(
+                "   {:?} {:?} -> {:?} n {} rms {:.3}",
+                s.kind, s.start, s.end, s.edge_points, s.rms_px
+            );
+        }
+    }
+    eprintln!("{:#?}", report.rejected);
+    for b in &boxes {
+        let t = box_truth(&cam, b);
+        eprintln!(
+            "truth {:?} centre vertical {:.3}",
+            t,
+            (t.top - t.bottom).norm()
+        );
+        let [ax, ay] = b.axes();
+        for (sx, sy) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+            let base = b.base + ax * (sx * b.size / 2.0) + ay * (sy * b.size / 2.0);
+            let (p0, p1) = (
+                cam.project(&base),
+                cam.project(&(base + Vector3::new(0.0, 0.0, b.height))),
+            );
+            eprintln!("   edge at {:?}: length {:.3}", p0, (p1 - p0).norm());
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_pixels() {
+    let img = image::open("/tmp/blocks-debug.png")
+        .expect("open")
+        .to_luma8();
+    let (x0, y0): (u32, u32) = (158, 328);
+    for y in y0..y0 + 18 {
+        let row: Vec<String> = (x0..x0 + 22)
+            .map(|x| format!("{:3}", img.get_pixel(x, y).0[0]))
+            .collect();
+        eprintln!("{y} {}", row.join(" "));
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_hand() {
+    let seed: u64 = std::env::var("SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(400);
+    let (img, cam, pads, _) = hand_scene(seed, 2.0);
+    img.save("/tmp/blocks-hand.png").expect("save");
+    let (r, report) = extract(&img);
+    let obs = r.expect("obs");
+    eprintln!(
+        "pads truth {:?} {:?}",
+        cam.project(&pads[0]),
+        cam.project(&pads[1])
+    );
+    eprintln!(
+        "found {:?} {:?}",
+        obs.point(FINGERTIP_0),
+        obs.point(FINGERTIP_1)
+    );
+    for p in &report.pads {
+        eprintln!(
+            "pad centre {:?} residual {:.3} centroid {:?}",
+            p.centre, p.centre_residual_px, p.centroid
+        );
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_crop() {
+    let path = std::env::var("IMG").unwrap_or("/tmp/blocks-hand.png".into());
+    let img = image::open(&path).expect("open").to_luma8();
+    let x: u32 = std::env::var("X")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(190);
+    let y: u32 = std::env::var("Y")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60);
+    let w: u32 = std::env::var("W")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(40);
+    let k: u32 = std::env::var("K")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(8);
+    let crop = image::imageops::crop_imm(&img, x, y, w, w).to_image();
+    let big = image::imageops::resize(&crop, w * k, w * k, image::imageops::FilterType::Nearest);
+    big.save("/tmp/blocks-crop.png").expect("save");
+}
