@@ -3,11 +3,11 @@
 //! * Pads pressed on a block's sides merge with its silhouette. A
 //!   morphological opening (`imageproc::morphology::open`, Euclidean disc of
 //!   radius `opening_radius_px`: larger than half a pad, smaller than half a
-//!   block) removes them; the removed parts that are thick enough to hold a
-//!   disc of radius 3 are the pads (the corners of the block that the disc
-//!   cannot reach are thin slivers and do not count). An opening keeps a
-//!   centrally symmetric shape centrally symmetric, so it does not move the
-//!   block's centroid.
+//!   block) removes them; the removed parts that are compact (elongation at
+//!   most 2.5) and thick enough to hold a disc of radius 3 are the pads (the
+//!   block's corners that the disc cannot reach are thin slivers, and the
+//!   strip a finger in front of the block leaves beside its notch is long;
+//!   neither counts). The block is the silhouette without the pads.
 //! * A dark finger in front of a block cuts a notch into its silhouette: the
 //!   largest connected part of the convex hull that the silhouette misses.
 
@@ -83,7 +83,6 @@ pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> 
         i64::from(oy) - 1 - i64::from(m),
     );
     let opened = open(&mask, Norm::L2, radius);
-    let block = mask_blobs(&opened, dx, dy, 1).into_iter().next()?;
     let residue = GrayImage::from_fn(w, h, |x, y| {
         let inside = mask.get_pixel(x, y).0[0] > 127 && opened.get_pixel(x, y).0[0] <= 127;
         Luma([if inside { 255 } else { 0 }])
@@ -97,7 +96,7 @@ pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> 
             .runs
             .iter()
             .any(|r| (r.x0..r.x1).any(|x| cores.get_pixel(x, r.y).0[0] > 127));
-        if !has_core || (part.area as f64) < min_pad_area {
+        if !has_core || (part.area as f64) < min_pad_area || elongation(&part.runs) > MAX_PAD_ELONGATION {
             continue;
         }
         for r in &part.runs {
@@ -116,8 +115,82 @@ pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> 
                 .collect(),
         );
     }
+    // The block: the silhouette without the pads (not the opened
+    // silhouette, which also loses thin parts, such as a strip left beside
+    // a finger in front of the block).
+    let rest = GrayImage::from_fn(w, h, |x, y| {
+        let keep = mask.get_pixel(x, y).0[0] > 127 && pad_mask.get_pixel(x, y).0[0] == 0;
+        Luma([if keep { 255 } else { 0 }])
+    });
+    let block = mask_blobs(&rest, dx, dy, 1).into_iter().next()?;
     let near = (!pads.is_empty()).then(|| (dilate(&pad_mask, Norm::LInf, keep_off), (dx, dy)));
     Some(PadSplit { block, pads, near })
+}
+
+impl PadSplit {
+    /// A held block whose pads do not merge with it (they touch its sides
+    /// edge on, with a blurred gap between): the block is `block`, the pads
+    /// stay blobs of their own and image points within `keep_off` px of them
+    /// are near a pad.
+    pub fn beside(block: &[Run], pads: &[&[Run]], keep_off: u8) -> Option<PadSplit> {
+        let all: Vec<Run> = pads.iter().flat_map(|r| r.iter().copied()).collect();
+        let (mask0, (ox, oy)) = runs_mask(&all)?;
+        let m = u32::from(keep_off) + 1;
+        let (w, h) = (mask0.width() + 2 * m, mask0.height() + 2 * m);
+        let mut mask = GrayImage::new(w, h);
+        image::imageops::replace(&mut mask, &mask0, i64::from(m), i64::from(m));
+        let (dx, dy) = (i64::from(ox) - 1 - i64::from(m), i64::from(oy) - 1 - i64::from(m));
+        Some(PadSplit {
+            block: block.to_vec(),
+            pads: Vec::new(),
+            near: Some((dilate(&mask, Norm::LInf, keep_off), (dx, dy))),
+        })
+    }
+}
+
+/// Smallest distance (px) between the outer boundaries of two silhouettes.
+pub fn gap(a: &[Run], b: &[Run]) -> f64 {
+    let (pa, pb) = (outer_boundary(a), outer_boundary(b));
+    let mut best = f64::INFINITY;
+    for p in &pa {
+        for q in &pb {
+            best = best.min((p - q).norm_squared());
+        }
+    }
+    best.sqrt()
+}
+
+/// Largest elongation (square root of the ratio of the principal second
+/// moments) of a part that counts as a pad: a pad sticks out as a compact
+/// lump; a thin strip (beside a finger's notch) is long.
+const MAX_PAD_ELONGATION: f64 = 2.5;
+
+/// Square root of the ratio of the principal second moments of `runs`.
+fn elongation(runs: &[Run]) -> f64 {
+    let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for r in runs {
+        for x in r.x0..r.x1 {
+            n += 1.0;
+            sx += f64::from(x);
+            sy += f64::from(r.y);
+        }
+    }
+    if n < 2.0 {
+        return 1.0;
+    }
+    let (mx, my) = (sx / n, sy / n);
+    let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
+    for r in runs {
+        for x in r.x0..r.x1 {
+            let (dx, dy) = (f64::from(x) - mx, f64::from(r.y) - my);
+            xx += dx * dx;
+            xy += dx * dy;
+            yy += dy * dy;
+        }
+    }
+    let (t, d) = ((xx + yy) / 2.0, ((xx - yy).powi(2) / 4.0 + xy * xy).sqrt());
+    let (l1, l2) = (t + d, (t - d).max(1e-9));
+    (l1 / l2).sqrt()
 }
 
 /// The silhouette's dark notches: (area of the largest connected part of
@@ -181,7 +254,7 @@ mod tests {
         let split = split_pads(&runs, 10, 30.0, 6).expect("split");
         assert_eq!(split.pads.len(), 2, "two pads");
         let area: usize = split.block.iter().map(Run::len).sum();
-        assert!((3400..=3600).contains(&area), "block area {area}");
+        assert!((3600..=3700).contains(&area), "block area {area}");
         assert!(split.near_pad(Point2::new(190.0, 130.0)));
         assert!(split.near_pad(Point2::new(203.0, 130.0)));
         assert!(!split.near_pad(Point2::new(230.0, 105.0)));

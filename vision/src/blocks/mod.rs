@@ -364,6 +364,7 @@ impl BlockExtractor {
                 contrast: lv.contrast(),
                 avoid,
                 occluded,
+                background: lv.background,
             };
             silhouette::analyse(&sampler, runs, &s)
         };
@@ -384,6 +385,7 @@ impl BlockExtractor {
                 contrast: lv.contrast(),
                 avoid: &|_| false,
                 occluded: false,
+                background: lv.background,
             };
             let r = silhouette::cube_centre(&sampler, runs, &s);
             if std::env::var("BLOCKS_DEBUG").is_ok() {
@@ -432,6 +434,17 @@ impl BlockExtractor {
                 }
             }
             held_pick = best.map(|(_, k, split)| (k, split));
+        } else if let [a, b] = two_pads(&pad_blobs, &free_pads).as_slice() {
+            // Pads pressed on a block's sides seen edge on stay blobs of their
+            // own, a blurred gap from it: a block touching both is held.
+            for (k, bx) in box_blobs.iter().enumerate() {
+                if held::gap(&bx.runs, a) <= p.max_pad_gap_px
+                    && held::gap(&bx.runs, b) <= p.max_pad_gap_px
+                {
+                    held_pick = held::PadSplit::beside(&bx.runs, &[a, b], keep_off).map(|s| (k, s));
+                    break;
+                }
+            }
         }
 
         // The boxes on the table.
@@ -596,6 +609,17 @@ impl BlockExtractor {
             None => Ok(obs),
         }
     }
+}
+
+/// The runs of the two largest free pads (`free` is sorted largest first
+/// and made from `blobs` in order of their areas).
+fn two_pads<'a>(blobs: &[&'a Blob], free: &[PadReport]) -> Vec<&'a [Run]> {
+    if free.len() < 2 {
+        return Vec::new();
+    }
+    let mut by_area: Vec<&&Blob> = blobs.iter().collect();
+    by_area.sort_by_key(|b| std::cmp::Reverse(b.area));
+    by_area.iter().take(2).map(|b| b.runs.as_slice()).collect()
 }
 
 /// The weighted centroid of a pad and its offset from its hull's centroid.

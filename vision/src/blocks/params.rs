@@ -43,6 +43,8 @@ pub struct BlockParams {
     pub outlier_sigma: f64,
     /// A side whose RMS line-fit residual exceeds this is not used (px).
     pub max_residual_px: f64,
+    /// An edge whose dark side is brighter than the background by more than this is the edge of a dark finger in front of the object, not the object's silhouette (grey levels; the fingers are about 10 above the table).
+    pub occluder_grey_margin: f64,
     /// Smallest grey-level step from a side face up into the (brighter) top face that is measured as the top face's edge.
     pub min_face_contrast: f64,
     /// Spacing of the profiles along the vertical that measure a box's height (px).
@@ -57,6 +59,8 @@ pub struct BlockParams {
     pub opening_radius_px: u8,
     /// Smallest part of a silhouette removed by the opening that counts as a fingertip pad (px²).
     pub min_protrusion_area_px: f64,
+    /// Two pad blobs within this distance of a block's silhouette (pads pressed on its sides, seen edge on) make it the held block (px).
+    pub max_pad_gap_px: f64,
     /// Smallest dark notch in a box silhouette (convex hull minus silhouette) that counts as a finger in front of it (px²).
     pub min_notch_area_px: f64,
     /// Largest fraction of its convex hull a box silhouette may miss (occluded by fingers) and still be measured.
@@ -82,6 +86,7 @@ impl Default for BlockParams {
             line_inlier_px: 0.3,
             outlier_sigma: 3.0,
             max_residual_px: 0.6,
+            occluder_grey_margin: 5.0,
             min_face_contrast: 12.0,
             scan_spacing_px: 1.5,
             min_scans: 4,
@@ -89,6 +94,7 @@ impl Default for BlockParams {
             pad_min_edge_points: 4,
             opening_radius_px: 10,
             min_protrusion_area_px: 30.0,
+            max_pad_gap_px: 3.0,
             min_notch_area_px: 60.0,
             max_notch_fraction: 0.3,
         }
@@ -192,6 +198,7 @@ impl BlockParams {
         positive(self.line_inlier_px, "line_inlier_px")?;
         positive(self.outlier_sigma, "outlier_sigma")?;
         positive(self.max_residual_px, "max_residual_px")?;
+        in_range(self.occluder_grey_margin, 0.0, 255.0, "occluder_grey_margin")?;
         in_range(self.min_face_contrast, 1.0, 255.0, "min_face_contrast")?;
         positive(self.scan_spacing_px, "scan_spacing_px")?;
         check(self.min_scans >= 1, "min_scans", || {
@@ -215,6 +222,11 @@ impl BlockParams {
             format!("must be at least 1, got {}", self.opening_radius_px)
         })?;
         positive(self.min_protrusion_area_px, "min_protrusion_area_px")?;
+        check(
+            self.max_pad_gap_px.is_finite() && self.max_pad_gap_px >= 0.0,
+            "max_pad_gap_px",
+            || format!("must be finite and >= 0, got {}", self.max_pad_gap_px),
+        )?;
         positive(self.min_notch_area_px, "min_notch_area_px")?;
         check(
             self.max_notch_fraction.is_finite()

@@ -107,6 +107,9 @@ pub enum CentreSource {
     /// The midpoint of the two lateral vertical edges (near a face-on view,
     /// where some corners are too shallow for the diagonals).
     VerticalEdges,
+    /// The midpoint of the top and bottom vertices (a finger hides a
+    /// vertical side; affine approximation).
+    TopBottom,
 }
 
 /// Where a box's height was measured.
@@ -129,14 +132,15 @@ pub struct BoxShape {
     pub centre: Point2<f64>,
     /// How [`centre`](Self::centre) was found.
     pub centre_source: CentreSource,
-    /// Centroid of the polygon bounded by the side lines.
+    /// Centroid of the polygon bounded by the side lines (the centre when
+    /// not all sides are visible).
     pub polygon_centroid: Point2<f64>,
     /// Where the lines joining opposite corners meet (the images of the
     /// box's space diagonals: the image of its centre, also under
     /// perspective), when the polygon is a hexagon or a quadrilateral with
     /// clear corners.
     pub diagonal_centre: Option<Point2<f64>>,
-    /// Area of that polygon (px²).
+    /// Area of that polygon (px²; 0 when not all sides are visible).
     pub polygon_area_px: f64,
     /// Unit image direction of the box's vertical, pointing up.
     pub up: Vector2<f64>,
@@ -188,6 +192,8 @@ pub struct ShapeSearch<'a> {
     /// Whether something (a finger) hides part of the silhouette: its
     /// corners may then lie off the visible outline.
     pub occluded: bool,
+    /// Mean grey level of the background.
+    pub background: f64,
 }
 
 /// Adjacent side lines closer to parallel than this (sine, 2 degrees) are one side.
@@ -430,6 +436,7 @@ fn fit_segment(
         min_contrast: 0.5 * search.contrast,
     };
     let mut points = Vec::new();
+    let mut outside = Vec::new();
     let mut t = c0;
     while t <= len - c1 {
         let q = seg.a + d * t;
@@ -438,7 +445,17 @@ fn fit_segment(
             continue;
         }
         if let Some(e) = edge_crossing(s, q, normal, &edge) {
+            // The grey level just clear of the edge's blur, beyond it.
+            let beyond: Vec<f64> = [3.0, 3.5, 4.0]
+                .iter()
+                .filter_map(|d| s.at(e + normal * *d))
+                .collect();
             points.push(e);
+            outside.push(if beyond.is_empty() {
+                search.background
+            } else {
+                beyond.iter().sum::<f64>() / beyond.len() as f64
+            });
         }
     }
     if points.len() < p.min_edge_points {
@@ -461,6 +478,23 @@ fn fit_segment(
         return Err(format!(
             "RMS residual {:.2} px > max_residual_px {}",
             main.rms, p.max_residual_px
+        ));
+    }
+    // An edge against something darker than the object but brighter than
+    // the background is a finger's in front of it, not the silhouette's.
+    let mut dark: Vec<f64> = points
+        .iter()
+        .zip(&outside)
+        .filter(|(q, _)| main.line.signed_distance(**q).abs() <= p.line_inlier_px)
+        .map(|(_, o)| *o)
+        .collect();
+    dark.sort_by(f64::total_cmp);
+    if let Some(&level) = dark.get(dark.len() / 2)
+        && level > search.background + p.occluder_grey_margin
+    {
+        return Err(format!(
+            "the edge of something dark in front (grey {level:.0} beyond it, background {:.0})",
+            search.background
         ));
     }
     // A second straight part: the side carries on into a shallow neighbour.
@@ -738,7 +772,13 @@ fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Resul
     let (segs, outline) = outline_segments(runs, p)?;
     let mut fits = Vec::with_capacity(segs.len());
     for k in 0..segs.len() {
-        match fit_segment(s, &segs, k, search) {
+        let r = fit_segment(s, &segs, k, search);
+        if std::env::var("BLOCKS_DEBUG").is_ok()
+            && let Err(e) = &r
+        {
+            eprintln!("segment {k} failed: {e}");
+        }
+        match r {
             Ok(f) => fits.extend(f),
             Err(e)
                 if matches!(
@@ -898,7 +938,136 @@ pub fn cube_centre(
 }
 
 /// Measures the box silhouette made of `runs` in the image behind `s`.
+/// When part of it is hidden (`search.occluded`) and the full measurement
+/// fails, a partial one: see [`analyse_partial`].
 pub fn analyse(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    match analyse_full(s, runs, search) {
+        Err(e) if search.occluded => analyse_partial(s, runs, search)
+            .map_err(|e2| format!("{e}; as partly hidden: {e2}")),
+        r => r,
+    }
+}
+
+/// A box silhouette of which a finger hides one vertical side (or more):
+/// the centre is the midpoint of the top and bottom vertices (where the two
+/// upper sides meet and where the two lower sides meet: opposite corners of
+/// the box, so the midpoint is the centre's image under affine projection,
+/// a few tenths of a pixel off under perspective); the vertical and the
+/// height come from a visible vertical side between its corners.
+fn analyse_partial(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    let p = search.params;
+    let (segs, outline) = outline_segments(runs, p)?;
+    let mut fits: Vec<Fit> = Vec::new();
+    for k in 0..segs.len() {
+        if let Ok(f) = fit_segment(s, &segs, k, search) {
+            fits.extend(f);
+        }
+    }
+    // The two best-supported sides of each chain, in order.
+    let two = |kind: SideKind| -> Vec<&Fit> {
+        let mut v: Vec<(usize, &Fit)> = fits.iter().enumerate().filter(|(_, f)| f.kind == kind).collect();
+        v.sort_by_key(|(_, f)| std::cmp::Reverse(f.points));
+        v.truncate(2);
+        v.sort_by_key(|(k, _)| *k);
+        v.into_iter().map(|(_, f)| f).collect()
+    };
+    let uppers = two(SideKind::Upper);
+    let lowers = two(SideKind::Lower);
+    let ([u0, u1], [l0, l1]) = (uppers.as_slice(), lowers.as_slice()) else {
+        return Err(format!(
+            "{} upper and {} lower sides visible (need two each)",
+            uppers.len(),
+            lowers.len()
+        ));
+    };
+    let meet = |a: &Fit, b: &Fit, min_sin: f64| a.line.intersect(&b.line, min_sin);
+    let (Some(top), Some(bottom)) = (
+        meet(u0, u1, MIN_SIN_DIAGONAL),
+        meet(l0, l1, MIN_SIN_DIAGONAL),
+    ) else {
+        return Err("the top or bottom vertex is too shallow".into());
+    };
+    for c in [top, bottom] {
+        let d = distance_to_outline(c, &outline);
+        if d > OCCLUDED_CORNER_SHIFT_PX {
+            return Err(format!("a vertex is {d:.1} px off the outline: not a box"));
+        }
+    }
+    let centre = Point2::from((top.coords + bottom.coords) / 2.0);
+    // A vertical side with clear corners: the left one runs from the last
+    // lower side to the first upper side, the right one from the last upper
+    // side to the first lower side.
+    let mut best: Option<(usize, f64, Point2<f64>, Point2<f64>)> = None;
+    for v in fits
+        .iter()
+        .filter(|f| matches!(f.kind, SideKind::LeftVertical | SideKind::RightVertical))
+    {
+        let (below, above) = if v.kind == SideKind::LeftVertical {
+            (*l1, *u0)
+        } else {
+            (*l0, *u1)
+        };
+        let (Some(b), Some(t)) = (meet(v, below, MIN_SIN_HEIGHT), meet(v, above, MIN_SIN_HEIGHT))
+        else {
+            continue;
+        };
+        if best.as_ref().is_none_or(|(n, ..)| v.points > *n) {
+            best = Some((v.points, (t - b).norm(), t, b));
+        }
+    }
+    let Some((_, height_px, t, b)) = best else {
+        return Err("no vertical side with clear corners".into());
+    };
+    let up = unit(t - b);
+    let upper_segs: Vec<&Segment> = segs.iter().filter(|g| g.kind == SideKind::Upper).collect();
+    let sides: Vec<Side> = [*u0, *u1]
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            // The upper sides run from their outline ends to the top vertex.
+            let far = upper_segs
+                .get(k)
+                .map_or(top, |g| f.line.project(if k == 0 { g.a } else { g.b }));
+            let (start, end) = if k == 0 { (far, top) } else { (top, far) };
+            Side {
+                kind: f.kind,
+                line: f.line.into(),
+                start,
+                end,
+                edge_points: f.points,
+                rms_px: f.rms,
+            }
+        })
+        .collect();
+    let total: usize = fits.iter().map(|f| f.points).sum();
+    let ss: f64 = fits.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
+    Ok(BoxShape {
+        sides,
+        centre,
+        centre_source: CentreSource::TopBottom,
+        polygon_centroid: centre,
+        diagonal_centre: None,
+        polygon_area_px: 0.0,
+        up,
+        height_px,
+        half_up_px: height_px / 2.0,
+        half_down_px: height_px / 2.0,
+        height_spread_px: 0.0,
+        height_source: HeightSource::Corners,
+        scans: 0,
+        residual_px: (ss / total.max(1) as f64).sqrt(),
+    })
+}
+
+fn analyse_full(
     s: &Sampler<'_>,
     runs: &[Run],
     search: &ShapeSearch<'_>,
