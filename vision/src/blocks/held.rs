@@ -96,7 +96,10 @@ pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> 
             .runs
             .iter()
             .any(|r| (r.x0..r.x1).any(|x| cores.get_pixel(x, r.y).0[0] > 127));
-        if !has_core || (part.area as f64) < min_pad_area || elongation(&part.runs) > MAX_PAD_ELONGATION {
+        if !has_core
+            || (part.area as f64) < min_pad_area
+            || elongation(&part.runs) > MAX_PAD_ELONGATION
+        {
             continue;
         }
         for r in &part.runs {
@@ -139,7 +142,10 @@ impl PadSplit {
         let (w, h) = (mask0.width() + 2 * m, mask0.height() + 2 * m);
         let mut mask = GrayImage::new(w, h);
         image::imageops::replace(&mut mask, &mask0, i64::from(m), i64::from(m));
-        let (dx, dy) = (i64::from(ox) - 1 - i64::from(m), i64::from(oy) - 1 - i64::from(m));
+        let (dx, dy) = (
+            i64::from(ox) - 1 - i64::from(m),
+            i64::from(oy) - 1 - i64::from(m),
+        );
         Some(PadSplit {
             block: block.to_vec(),
             pads: Vec::new(),

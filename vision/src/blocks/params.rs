@@ -198,7 +198,12 @@ impl BlockParams {
         positive(self.line_inlier_px, "line_inlier_px")?;
         positive(self.outlier_sigma, "outlier_sigma")?;
         positive(self.max_residual_px, "max_residual_px")?;
-        in_range(self.occluder_grey_margin, 0.0, 255.0, "occluder_grey_margin")?;
+        in_range(
+            self.occluder_grey_margin,
+            0.0,
+            255.0,
+            "occluder_grey_margin",
+        )?;
         in_range(self.min_face_contrast, 1.0, 255.0, "min_face_contrast")?;
         positive(self.scan_spacing_px, "scan_spacing_px")?;
         check(self.min_scans >= 1, "min_scans", || {

@@ -946,8 +946,9 @@ pub fn analyse(
     search: &ShapeSearch<'_>,
 ) -> Result<BoxShape, String> {
     match analyse_full(s, runs, search) {
-        Err(e) if search.occluded => analyse_partial(s, runs, search)
-            .map_err(|e2| format!("{e}; as partly hidden: {e2}")),
+        Err(e) if search.occluded => {
+            analyse_partial(s, runs, search).map_err(|e2| format!("{e}; as partly hidden: {e2}"))
+        }
         r => r,
     }
 }
@@ -973,7 +974,11 @@ fn analyse_partial(
     }
     // The two best-supported sides of each chain, in order.
     let two = |kind: SideKind| -> Vec<&Fit> {
-        let mut v: Vec<(usize, &Fit)> = fits.iter().enumerate().filter(|(_, f)| f.kind == kind).collect();
+        let mut v: Vec<(usize, &Fit)> = fits
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| f.kind == kind)
+            .collect();
         v.sort_by_key(|(_, f)| std::cmp::Reverse(f.points));
         v.truncate(2);
         v.sort_by_key(|(k, _)| *k);
@@ -1015,8 +1020,10 @@ fn analyse_partial(
         } else {
             (*l0, *u1)
         };
-        let (Some(b), Some(t)) = (meet(v, below, MIN_SIN_HEIGHT), meet(v, above, MIN_SIN_HEIGHT))
-        else {
+        let (Some(b), Some(t)) = (
+            meet(v, below, MIN_SIN_HEIGHT),
+            meet(v, above, MIN_SIN_HEIGHT),
+        ) else {
             continue;
         };
         if best.as_ref().is_none_or(|(n, ..)| v.points > *n) {

@@ -507,7 +507,10 @@ fn held_block_with_pads_and_fingers() {
         }
     }
     eprintln!("held block found in {found_total} of {frames} frames");
-    assert!(found_total * 10 >= frames * 8, "held block found in {found_total} of {frames}");
+    assert!(
+        found_total * 10 >= frames * 8,
+        "held block found in {found_total} of {frames}"
+    );
 }
 
 #[test]
@@ -652,7 +655,16 @@ fn debug_pixels() {
     let img = image::open("/tmp/blocks-debug.png")
         .expect("open")
         .to_luma8();
-    let (x0, y0): (u32, u32) = (std::env::var("X").ok().and_then(|s| s.parse().ok()).unwrap_or(158), std::env::var("Y").ok().and_then(|s| s.parse().ok()).unwrap_or(328));
+    let (x0, y0): (u32, u32) = (
+        std::env::var("X")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(158),
+        std::env::var("Y")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(328),
+    );
     for y in y0..y0 + 18 {
         let row: Vec<String> = (x0..x0 + 22)
             .map(|x| format!("{:3}", img.get_pixel(x, y).0[0]))
@@ -719,15 +731,34 @@ fn debug_crop() {
 #[test]
 #[ignore]
 fn debug_held() {
-    let seed: u64 = std::env::var("SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(500);
-    let rel: f64 = std::env::var("REL").ok().and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let seed: u64 = std::env::var("SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(500);
+    let rel: f64 = std::env::var("REL")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20.0);
     let (img, cam, held, pads, _) = held_scene(seed, rel);
     img.save("/tmp/blocks-held.png").expect("save");
     let (r, report) = extract(&img);
     eprintln!("{:?}", r.map(|o| o.points.len()));
-    eprintln!("truth {:?} pads {:?} {:?}", box_truth(&cam, &held), cam.project(&pads[0]), cam.project(&pads[1]));
+    eprintln!(
+        "truth {:?} pads {:?} {:?}",
+        box_truth(&cam, &held),
+        cam.project(&pads[0]),
+        cam.project(&pads[1])
+    );
     if let Some(h) = &report.held {
-        eprintln!("held centre {:?} ({:?}) top {:?} bottom {:?} pads removed {} notch {}", h.centroid, h.shape.centre_source, h.top(), h.bottom(), h.pads_removed, h.notch_px);
+        eprintln!(
+            "held centre {:?} ({:?}) top {:?} bottom {:?} pads removed {} notch {}",
+            h.centroid,
+            h.shape.centre_source,
+            h.top(),
+            h.bottom(),
+            h.pads_removed,
+            h.notch_px
+        );
     }
     eprintln!("{:?}", report.rejected);
 }
