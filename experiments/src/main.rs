@@ -45,7 +45,8 @@ enum Command {
         #[arg(long, value_name = "K/N")]
         shard: Option<sweep::Shard>,
         /// Also write a rerun recording of the first trials of the first group
-        /// (re-run from their seeds after the sweep) to this .rrd file.
+        /// (of the first cell of a [sweep]), re-run from their seeds after the
+        /// sweep, to this .rrd file.
         #[arg(long, value_name = "FILE.rrd")]
         rerun: Option<PathBuf>,
         /// How many trials `--rerun` records.
@@ -289,8 +290,9 @@ fn run(cli: Cli) -> Result<()> {
 fn check_rerun(path: Option<&PathBuf>) -> Result<()> {
     if path.is_some() && !cfg!(feature = "rerun") {
         anyhow::bail!(
-            "--rerun: this uvs binary was built without rerun support (cargo feature `rerun`); \
-             rebuild it with `cargo build --release -p uvs-experiments --features rerun`"
+            "--rerun: this uvs binary was built without rerun support (cargo feature `rerun`, \
+             dropped by --no-default-features); rebuild it with the default features: \
+             `cargo build --release -p uvs-experiments`"
         );
     }
     Ok(())
@@ -361,8 +363,10 @@ fn replay(
     Ok(())
 }
 
-/// `uvs run --rerun`: record the first `count` trials of the first group that
-/// this run holds, re-run from their seeds; warn if one does not reproduce.
+/// `uvs run --rerun`: record the first `count` trials of the first arm (the
+/// first sweep cell's first group, with the cell's config and the name its
+/// records carry) that this run holds, re-run from their seeds; warn if one
+/// does not reproduce.
 #[cfg(feature = "rerun")]
 fn record_first_trials(
     registry: &Registry,

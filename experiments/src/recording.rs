@@ -12,6 +12,7 @@
 //! | `world` | the 3-D scene from ground truth, metres, z up |
 //! | `world/hand`, `world/target` | the true hand and target points |
 //! | `world/hand_path` | the hand point's path so far |
+//! | `world/scene/<name>` | each scene object's edges: `target` and `hand` triangles, or `block_<i>`, `pad_<0\|1>`, `finger_<0\|1>`, `palm` |
 //! | `world/cameras/{left,right}` | each camera's true pose (it moves when bumped) |
 //! | `world/cameras/{side}/image` | its pinhole and the captured image |
 //! | `world/cameras/{side}/image/features` | the features the extractor found, labelled |
@@ -23,9 +24,6 @@
 //! | `error/true_mm` | the true 3-D hand-to-target distance |
 //! | `decision`, `outcome` | what the task decided each step; how the trial ended |
 //! | `blocks` | block events of a stacking scene |
-//!
-//! The task's scene objects (triangles, blocks) are not drawn in 3-D: the
-//! simulator does not expose their geometry, only the points above.
 
 use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
 use crate::tasks::{Decision, MoveKind};
@@ -89,6 +87,7 @@ const SIDES: [&str; 2] = ["left", "right"];
 const HAND: [u8; 4] = [255, 140, 0, 255];
 const TARGET: [u8; 4] = [0, 190, 255, 255];
 const TRUTH: [u8; 4] = [80, 255, 80, 255];
+const SCENE: [u8; 4] = [220, 220, 220, 255];
 
 /// Records one trial into a rerun stream, as a [`TrialObserver`].
 pub struct TrialRecorder {
@@ -179,6 +178,23 @@ impl TrialRecorder {
                 .with_colors([rgba(HAND)])
                 .with_radii([0.001]),
         );
+        for outline in &truth.outlines {
+            let colour = match outline.name.as_str() {
+                "target" => TARGET,
+                name if name.starts_with("block") => SCENE,
+                _ => HAND,
+            };
+            let strips = outline
+                .strips
+                .iter()
+                .map(|s| s.iter().map(metres).collect::<Vec<_>>());
+            self.log(
+                &["world", "scene", &outline.name],
+                &rerun::LineStrips3D::new(strips)
+                    .with_colors([rgba(colour)])
+                    .with_radii([0.0008]),
+            );
+        }
         self.scalar(&["error", "true_mm"], truth.error_mm());
         if let Some(cameras) = &truth.cameras {
             for (side, camera) in SIDES.iter().zip(cameras) {

@@ -4,9 +4,10 @@
 //! stereo frame, the features found in it, the task's view (image error, the
 //! Jacobian estimate), its decision, and after each move or grip the rig's new
 //! state; with a rig that knows its ground truth, also the truth (3-D hand and
-//! target points, true Jacobian, camera poses, blocks). The normal sweep runs
-//! with no observer and does no extra work. Nothing an observer sees goes back
-//! into the loop, so an observed trial gives the same record as an unobserved one.
+//! target points, true Jacobian, camera poses, blocks, the scene objects'
+//! outlines). The normal sweep runs with no observer and does no extra work.
+//! Nothing an observer sees goes back into the loop, so an observed trial
+//! gives the same record as an unobserved one.
 //!
 //! [`ReplayPlan`] re-runs trial N of a finished run folder from its seed, each
 //! group with the config it ran with, and [`differences`] compares the new
@@ -23,7 +24,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use uvs_rigs::sim::camera::Camera;
-use uvs_rigs::{BlocksTruth, Collision, GripperCommand, GroundTruth, StereoFrame};
+use uvs_rigs::{BlocksTruth, Collision, GripperCommand, GroundTruth, Outline, StereoFrame};
 
 /// Sees a trial as it runs. Every method does nothing by default: implement
 /// the ones you need. Called from the trial's own thread, in loop order.
@@ -107,6 +108,8 @@ pub struct TruthSnapshot {
     pub collision: Option<Collision>,
     /// The blocks of a stacking scene, if it has any.
     pub blocks: Option<BlocksTruth>,
+    /// The scene's objects, for drawing (empty if the rig does not know them).
+    pub outlines: Vec<Outline>,
 }
 
 impl TruthSnapshot {
@@ -119,6 +122,7 @@ impl TruthSnapshot {
             cameras: cameras.cloned(),
             collision: truth.collision(),
             blocks: truth.blocks(),
+            outlines: truth.outlines(),
         }
     }
 

@@ -252,9 +252,12 @@ fn a_replay_writes_a_recording_of_the_trial() {
     ] {
         assert!(rows(entity) > 0, "{entity}");
     }
-    // One true error per state the record scored: the start and after every move.
+    // One true error per state the record scored: the start and after every
+    // move; the triangles are drawn in 3-D at each of them.
     let scored = stored["error_mm"].as_array().expect("error_mm").len();
     assert_eq!(rows("/error/true_mm"), scored);
+    assert_eq!(rows("/world/scene/target"), scored);
+    assert_eq!(rows("/world/scene/hand"), scored);
     // One capture per move, plus the one the task finished on (unless the
     // trial ended in a collision or a rig failure right after a move); the
     // pinhole is logged once, statically, beside the images.
@@ -294,4 +297,81 @@ fn a_run_records_its_first_trials() {
     let contents = recording::contents(&file).expect("the recording reads back");
     let has = |trial: &str| contents.rows.keys().any(|p| p.contains(trial));
     assert!(has("trial_0") && has("trial_1") && !has("trial_2"));
+}
+
+/// `uvs run CONFIG --rerun FILE` with `--set`s, into a fresh folder named
+/// `name`; its stdout, the folder and the recording's contents.
+#[cfg(feature = "rerun")]
+fn run_recorded(
+    name: &str,
+    config: &str,
+    set: &[&str],
+) -> (String, PathBuf, uvs_experiments::recording::Contents) {
+    let dir = scratch(name);
+    let file = scratch(&format!("{name}.rrd"));
+    let mut args = vec!["run", config, "--quiet", "--out", s(&dir)];
+    args.extend(set.iter().flat_map(|kv| ["--set", kv]));
+    args.extend(["--rerun", s(&file), "--rerun-trials", "1"]);
+    let out = uvs(&args);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}{stderr}");
+    assert!(!stderr.contains("warning"), "{stderr}");
+    let contents = uvs_experiments::recording::contents(&file).expect("the recording reads back");
+    (stdout, dir, contents)
+}
+
+#[cfg(feature = "rerun")]
+#[test]
+fn a_sweep_run_records_its_first_arm_under_the_summarys_name() {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/sweep-noise.toml");
+    let (stdout, dir, contents) = run_recorded("sweep-rerun", config, &["trials=1"]);
+    // The first arm is the first cell's first group, named as in summary.json.
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary JSON");
+    let first = summary["groups"][0]["name"].as_str().expect("a group name");
+    assert!(first.contains('['), "{first}");
+    assert!(
+        stdout.contains(&format!("recorded 1 trials of {first} in")),
+        "{stdout}"
+    );
+    // Recorded under that name (beside rerun's own `/__properties`), re-run
+    // with that cell's config (another config would differ from the sweep's
+    // record and warn).
+    let root = uvs_experiments::recording::trial_root(first, 0).to_string();
+    assert!(
+        contents
+            .rows
+            .keys()
+            .all(|p| p.starts_with(&root) || p.starts_with("/__")),
+        "{root} vs {:?}",
+        contents.rows.keys()
+    );
+    assert!(
+        contents
+            .rows
+            .contains_key(&format!("{root}/world/scene/target"))
+    );
+}
+
+#[cfg(feature = "rerun")]
+#[test]
+fn a_stacking_recording_draws_the_blocks_and_the_gripper() {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-stacking.toml");
+    let (stdout, _, contents) = run_recorded("stacking-rerun", config, &["trials=1"]);
+    assert!(stdout.contains("recorded 1 trials"), "{stdout}");
+    let rows = |name: &str| {
+        contents
+            .rows
+            .iter()
+            .find(|(p, _)| p.ends_with(&format!("/trial_0/world/scene/{name}")))
+            .map_or(0, |(_, n)| *n)
+    };
+    for name in [
+        "block_0", "block_1", "block_2", "pad_0", "pad_1", "finger_0", "finger_1", "palm",
+    ] {
+        assert!(rows(name) > 1, "{name}: {:?}", contents.rows.keys());
+    }
+    assert_eq!(rows("block_3"), 0);
 }

@@ -197,6 +197,20 @@ pub trait GroundTruth {
     fn blocks(&self) -> Option<BlocksTruth> {
         None
     }
+    /// The scene's objects as they are now, for drawing in 3-D (triangles,
+    /// blocks, the gripper's parts); empty for rigs that do not know them.
+    fn outlines(&self) -> Vec<Outline> {
+        Vec::new()
+    }
+}
+
+/// One scene object's edges, for drawing it in 3-D.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outline {
+    /// The object, one word: `"target"`, `"hand"`, `"block_0"`, `"pad_1"`, `"palm"`.
+    pub name: String,
+    /// Polylines along its edges, world frame, mm; a closed one ends where it starts.
+    pub strips: Vec<Vec<Point3<f64>>>,
 }
 
 /// The truth about a stacking scene, for the recorder.

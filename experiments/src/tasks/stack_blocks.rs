@@ -7,7 +7,9 @@
 //! own, from one camera); move down onto the block without visual feedback (the
 //! fingertips and the block cannot be told apart once they touch), using the
 //! estimated J; close; lift. Then servo the held block's bottom over the top of
-//! the tower, lower it to just above it, open, and lift the hand clear.
+//! the tower (a block height above it), lower it blind to just above it (once
+//! close, the held block and the tower are one blob in both images), open, and
+//! lift the hand clear, blind.
 //!
 //! Why the rotation is servoed separately rather than through a 4-DOF J: the
 //! wrist yaw turns the fingers about the hand point, so it does not move the
@@ -50,17 +52,20 @@ pub struct StackBlocksParams {
     pub max_yaw_moves: usize,
     /// Servoing over a block or the tower is done within this error, pixels.
     pub approach_tolerance_px: f64,
-    /// Lowering the held block onto the tower is done within this error, pixels.
+    /// Servoing the held block over the tower (before it is lowered blind)
+    /// is done within this error, pixels.
     pub tolerance_px: f64,
     /// Before grasping, the fingertips stop this many block heights above the
     /// block's top face (then go down blind to its centre).
     pub pregrasp_height: f64,
-    /// The held block is first brought this many block heights above the
-    /// tower's top, then lowered.
+    /// The held block is servoed to this many block heights above the
+    /// tower's top, then lowered blind by J (closer, it and the tower are one
+    /// blob in the images).
     pub carry_height: f64,
     /// The gap left under the held block when it is released, block heights.
     pub release_gap: f64,
-    /// After grasping and after releasing, the hand rises this many block heights.
+    /// After releasing, the hand rises this many block heights; after
+    /// grasping, this many above the tower's top.
     pub lift_height: f64,
     /// Before the blind descent onto a block, the "zed" motor alone moves by
     /// this many counts (up: positive) and J's zed column is measured again
@@ -92,7 +97,7 @@ impl Default for StackBlocksParams {
             approach_tolerance_px: 2.0,
             tolerance_px: 1.0,
             pregrasp_height: 1.5,
-            carry_height: 1.0,
+            carry_height: 1.5,
             release_gap: 0.15,
             lift_height: 2.0,
             zed_check_counts: 80,
@@ -264,8 +269,11 @@ enum Phase {
     Closed,
     /// Servo the held block over the tower.
     Carry,
-    /// Lower the held block onto the tower.
-    Lower,
+    /// Over the tower, turn the held block to the tower's top edges (left
+    /// image) so that the tower stays one box; then lower it blind.
+    Turn,
+    /// The held block is over the tower's top: open the gripper.
+    Release,
     /// The gripper was opened: lift the empty hand.
     Released,
 }
@@ -282,7 +290,8 @@ pub struct StackBlocks {
     probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
     /// Blocks by their index at the start (sorted by image x); `None` once held or stacked.
     tracks: Vec<Option<Track>>,
-    /// The block at the bottom of the tower.
+    /// The tower: the track of the block at its bottom, which follows the
+    /// tower's top block once blocks are placed on it.
     base: usize,
     /// The blocks to pick up, in order, and how far along the plan is.
     plan: Vec<usize>,
@@ -296,6 +305,14 @@ pub struct StackBlocks {
     /// The grasped block's vertical extent in p, seen before the descent
     /// (the lift does not need to see it in the fingers).
     block_height: Vector3<f64>,
+    /// The same, in each image (left, right).
+    grasped_vertical: (Vector2<f64>, Vector2<f64>),
+    /// The held block's vertical extent in p, last seen over the tower.
+    held_height: Vector3<f64>,
+    /// The held block as last seen over the tower (left, right).
+    held_seen: Option<(BlockView, BlockView)>,
+    /// The tower as last seen while the held block is carried (left, right).
+    tower_seen: Option<(BlockView, BlockView)>,
     /// Where the held block was last seen (left, right image), to tell it
     /// from the blocks standing still.
     held: Option<Track>,
@@ -304,6 +321,11 @@ pub struct StackBlocks {
     yaw_gain: f64,
     last_yaw: Option<(f64, f64)>,
     yaw_moves: usize,
+    /// The fingertip line's left-image angle at the grasp, and the yaw
+    /// counts turned since: where the held block's edge is when the
+    /// fingertips are hidden.
+    grasp_angle: f64,
+    turned_since_grasp: i32,
     moves_per_block: Vec<usize>,
     stalled: usize,
     error: Option<DVector<f64>>,
@@ -333,10 +355,16 @@ impl StackBlocks {
             holding: false,
             zed_check: None,
             block_height: Vector3::zeros(),
+            grasped_vertical: (Vector2::zeros(), Vector2::zeros()),
+            held_height: Vector3::zeros(),
+            held_seen: None,
+            tower_seen: None,
             held: None,
             yaw_gain: 0.0,
             last_yaw: None,
             yaw_moves: 0,
+            grasp_angle: 0.0,
+            turned_since_grasp: 0,
             moves_per_block: Vec::new(),
             stalled: 0,
             error: None,
@@ -398,10 +426,17 @@ impl StackBlocks {
         let one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
-            if let (Some(c), Some(v)) = (o.point("held_centroid"), o.line("held_vertical")) {
+            if let Some(c) = o.point("held_centroid") {
+                // Without a vertical of its own (a finger hides too much of
+                // it), the block's as seen on the table before the grasp.
+                let vertical = match o.line("held_vertical") {
+                    Some(v) => v.end - v.start,
+                    None if right => self.grasped_vertical.1,
+                    None => self.grasped_vertical.0,
+                };
                 return Ok(BlockView {
                     centroid: c.position,
-                    vertical: v.end - v.start,
+                    vertical,
                     edges: [None, None],
                 });
             }
@@ -444,12 +479,6 @@ impl StackBlocks {
         Ok((one(false)?, one(true)?))
     }
 
-    /// The held block's vertical extent in p.
-    fn held_vertical(&self, observation: &StereoObservation) -> Result<Vector3<f64>, String> {
-        let (l, r) = self.held_views(observation)?;
-        Ok(Self::p_vector(l.vertical, r.vertical))
-    }
-
     /// Find tracked block `index` in both images (nearest to where it was last
     /// seen), update the track, and return the two views.
     fn find(
@@ -484,6 +513,19 @@ impl StackBlocks {
             right: right.centroid,
         });
         Ok((left, right))
+    }
+
+    /// The tower's top block in both images. The tower stands still, so
+    /// where the held block hides it or merges with it in an image, it is
+    /// where it was last seen while this block is carried.
+    fn tower(&mut self, observation: &StereoObservation) -> Result<(BlockView, BlockView), String> {
+        match self.find(observation, self.base) {
+            Ok(views) => {
+                self.tower_seen = Some(views);
+                Ok(views)
+            }
+            Err(e) => self.tower_seen.ok_or(e),
+        }
     }
 
     /// The first capture: the blocks, the tower's base (the middle one) and the order.
@@ -635,6 +677,7 @@ impl StackBlocks {
         // longer tracked on the table.
         self.tracks[block] = None;
         self.block_height = Self::p_vector(l.vertical, r.vertical);
+        self.grasped_vertical = (l.vertical, r.vertical);
         self.held = Some(Track {
             left: l.centroid,
             right: r.centroid,
@@ -768,6 +811,62 @@ impl StackBlocks {
             .ok_or_else(|| "left camera: no fingertip line".to_string())
     }
 
+    /// Lower the held block blind from over the tower to `release_gap` above
+    /// it, then release: near the tower the held block and the tower touch
+    /// in the images and are one blob, so there is nothing left to servo on.
+    /// Nothing is learnt from these moves either.
+    fn lower(&mut self, rig: RigState<'_>) -> Result<Decision, (Outcome, String)> {
+        let drop = self.params.carry_height - self.params.release_gap;
+        let down = -self.held_height * drop;
+        // From now on the tower is tracked by its new top block: where the
+        // held block will be.
+        self.tower_seen = None;
+        if let Some((l, r)) = self.held_seen.take() {
+            self.tracks[self.base] = Some(Track {
+                left: l.centroid - l.vertical * drop,
+                right: r.centroid - r.vertical * drop,
+            });
+        }
+        let moves = self
+            .blind_moves(&down, rig)
+            .map_err(|e| (Outcome::LawFailed, e))?;
+        Ok(self
+            .next_blind(moves, Phase::Release, None)
+            .unwrap_or_else(|| self.release()))
+    }
+
+    /// Open the gripper over the tower.
+    fn release(&mut self) -> Decision {
+        self.holding = false;
+        self.held = None;
+        self.phase = Phase::Released;
+        Decision::Grip(GripperCommand::Open)
+    }
+
+    /// One yaw move turning the fingertip line (now at `angle`) by `error`
+    /// degrees in the left image, or `None` when the turn is done: within
+    /// tolerance, out of moves, or below one count.
+    fn yaw_step(&mut self, error: f64, angle: f64, rig: RigState<'_>) -> Option<Decision> {
+        if error.abs() < self.params.yaw_tolerance_deg
+            || self.yaw_moves >= self.params.max_yaw_moves
+        {
+            return None;
+        }
+        let y = self.yaw_motor?;
+        let (m, p) = (&rig.motors[y], rig.positions[y]);
+        let counts = (error / self.yaw_gain).round().clamp(
+            f64::from((m.min - p).max(-m.max_step)),
+            f64::from((m.max - p).min(m.max_step)),
+        ) as i32;
+        if counts == 0 {
+            return None;
+        }
+        self.yaw_moves += 1;
+        self.turned_since_grasp += counts;
+        self.last_yaw = Some((angle, f64::from(counts)));
+        Some(self.yaw_move(counts))
+    }
+
     fn yaw_move(&mut self, counts: i32) -> Decision {
         let mut delta = vec![0; self.k()];
         if let Some(y) = self.yaw_motor {
@@ -890,23 +989,52 @@ impl StackBlocks {
                     .map(|&e| angle_diff(e, angle))
                     .min_by(|a, b| a.abs().total_cmp(&b.abs()))
                     .ok_or_else(|| lost(format!("left camera: no edge of block {block}")))?;
-                if error.abs() < self.params.yaw_tolerance_deg
-                    || self.yaw_moves >= self.params.max_yaw_moves
+                match self.yaw_step(error, angle, rig) {
+                    Some(d) => Ok(d),
+                    None => {
+                        self.grasp_angle = angle;
+                        self.turned_since_grasp = 0;
+                        self.check_then_descend(observation, rig)
+                    }
+                }
+            }
+            Phase::Turn => {
+                // The held block's edge: the fingertip line when both pads
+                // show (the grasp squared the block to the fingers), else
+                // where the turns since the grasp have taken it.
+                let left = Self::side(observation, false).map_err(lost)?;
+                let held_edges: Vec<f64> = ["held_edge_0", "held_edge_1"]
+                    .iter()
+                    .filter_map(|n| left.line(n).map(|l| line_angle(l.start, l.end)))
+                    .collect();
+                let seen = Self::finger_angle(observation).ok();
+                if let (Some((before, counts)), Some(now)) = (self.last_yaw.take(), seen)
+                    && counts.abs() >= 5.0
+                    && (angle_diff(now, before) / counts).signum() == self.yaw_gain.signum()
                 {
-                    return self.check_then_descend(observation, rig);
+                    self.yaw_gain = angle_diff(now, before) / counts;
                 }
-                let y = self.yaw_motor.unwrap_or(0);
-                let (m, p) = (&rig.motors[y], rig.positions[y]);
-                let counts = (error / self.yaw_gain).round().clamp(
-                    f64::from((m.min - p).max(-m.max_step)),
-                    f64::from((m.max - p).min(m.max_step)),
-                ) as i32;
-                if counts == 0 {
-                    return self.check_then_descend(observation, rig);
+                let angle = seen.unwrap_or_else(|| {
+                    self.grasp_angle + self.yaw_gain * f64::from(self.turned_since_grasp)
+                });
+                // The held block's own top edges, when they are seen, are
+                // matched to the tower's directly.
+                let candidates = if held_edges.is_empty() {
+                    vec![angle]
+                } else {
+                    held_edges
+                };
+                let (l, _) = self.find(observation, self.base).map_err(lost)?;
+                let error = l
+                    .edges
+                    .iter()
+                    .flatten()
+                    .flat_map(|&e| candidates.iter().map(move |&h| angle_diff(e, h)))
+                    .min_by(|a, b| a.abs().total_cmp(&b.abs()));
+                match error.and_then(|e| self.yaw_step(e, angle, rig)) {
+                    Some(d) => Ok(d),
+                    None => self.lower(rig),
                 }
-                self.yaw_moves += 1;
-                self.last_yaw = Some((angle, f64::from(counts)));
-                Ok(self.yaw_move(counts))
             }
             Phase::Blind(queue, next) => {
                 let hand = self.hand(observation).ok();
@@ -942,63 +1070,57 @@ impl StackBlocks {
                     ));
                 }
                 self.holding = true;
+                // Clear the tower too: the carry moves sideways.
+                let lift = self.params.lift_height + self.step as f64;
                 let moves = self
-                    .blind_moves(&(self.block_height * self.params.lift_height), rig)
+                    .blind_moves(&(self.block_height * lift), rig)
                     .map_err(|e| (Outcome::LawFailed, e))?;
                 let hand = self.hand(observation).ok();
                 self.next_blind(moves, Phase::Carry, hand)
                     .map_or_else(|| self.decide_inner(observation, rig), Ok)
             }
-            Phase::Carry | Phase::Lower => {
+            Phase::Carry => {
                 let hand = self.hand(observation).map_err(lost)?;
-                if let Ok((l, r)) = self.held_views(observation) {
-                    self.held = Some(Track {
-                        left: l.centroid,
-                        right: r.centroid,
-                    });
-                }
+                let (hl, hr) = self.held_views(observation).map_err(lost)?;
+                self.held = Some(Track {
+                    left: hl.centroid,
+                    right: hr.centroid,
+                });
+                self.held_seen = Some((hl, hr));
                 self.learn(Some(hand));
-                let (l, r) = self.find(observation, self.base).map_err(lost)?;
-                let up = self.held_vertical(observation).map_err(lost)?;
+                let (l, r) = self.tower(observation).map_err(lost)?;
+                let up = Self::p_vector(hl.vertical, hr.vertical);
                 let top = stereo_point(&l.top(), &r.top(), observation.image_height);
                 let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
-                let (height, tolerance, next) = if phase == Phase::Carry {
-                    (
-                        self.params.carry_height,
-                        self.params.approach_tolerance_px,
-                        Phase::Lower,
-                    )
-                } else {
-                    (
-                        self.params.release_gap,
-                        self.params.tolerance_px,
-                        Phase::Released,
-                    )
-                };
-                let goal = top + up * height + sideways;
-                if let Some(d) = self.servo_to(observation, rig, hand.0, hand.1, goal, tolerance) {
+                let over = top + up * self.params.carry_height + sideways;
+                if let Some(d) = self.servo_to(
+                    observation,
+                    rig,
+                    hand.0,
+                    hand.1,
+                    over,
+                    self.params.tolerance_px,
+                ) {
                     return Ok(d);
                 }
-                self.phase = next;
-                if self.phase == Phase::Released {
-                    self.holding = false;
-                    self.held = None;
-                    Ok(Decision::Grip(GripperCommand::Open))
-                } else {
-                    self.decide_inner(observation, rig)
+                self.held_height = up;
+                if self.params.align_yaw && self.yaw_motor.is_some() {
+                    self.yaw_moves = 0;
+                    self.last_yaw = None;
+                    self.phase = Phase::Turn;
+                    return self.decide_inner(observation, rig);
                 }
+                self.lower(rig)
             }
+            Phase::Release => Ok(self.release()),
             Phase::Released => {
-                // Lift the empty hand clear of the tower by the base's height, blind.
-                let (l, r) = self.find(observation, self.base).map_err(lost)?;
-                let up = Self::p_vector(l.vertical, r.vertical);
-                let per_block = up / (self.step + 2) as f64;
+                // Lift the empty hand clear of the tower, blind: the open
+                // fingertips still touch the tower in the images.
                 let moves = self
-                    .blind_moves(&(per_block * self.params.lift_height), rig)
+                    .blind_moves(&(self.block_height * self.params.lift_height), rig)
                     .map_err(|e| (Outcome::LawFailed, e))?;
-                let hand = self.hand(observation).ok();
                 self.step += 1;
-                self.next_blind(moves, Phase::Approach, hand)
+                self.next_blind(moves, Phase::Approach, None)
                     .map_or_else(|| self.decide_inner(observation, rig), Ok)
             }
         }

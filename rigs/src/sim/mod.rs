@@ -681,6 +681,47 @@ impl GroundTruth for SimRig {
             Objects::Triangles { .. } => None,
         }
     }
+
+    /// Triangles: `target` and `hand`, each one closed triangle. Blocks:
+    /// `block_<i>`, `pad_<0|1>`, `finger_<0|1>` and `palm`, each a box's
+    /// twelve edges (bottom and top loops, four uprights).
+    fn outlines(&self) -> Vec<crate::Outline> {
+        let q = self.q_real();
+        let outline = |name: String, strips| crate::Outline { name, strips };
+        match &self.objects {
+            Objects::Triangles { target } => [("target", *target), ("hand", self.hand_plate(&q))]
+                .into_iter()
+                .map(|(name, plate)| {
+                    let [a, b, c] = plate.corners;
+                    outline(name.into(), vec![vec![a, b, c, a]])
+                })
+                .collect(),
+            Objects::Blocks(world) => {
+                let box_edges = |b: blocks::Cuboid| {
+                    let c = b.corners();
+                    let mut strips = vec![
+                        vec![c[0], c[1], c[2], c[3], c[0]],
+                        vec![c[4], c[5], c[6], c[7], c[4]],
+                    ];
+                    strips.extend((0..4).map(|i| vec![c[i], c[i + 4]]));
+                    strips
+                };
+                let p = world.hand_parts(&self.hand_frame(&q));
+                let hand = [
+                    ("pad_0", p.pads[0]),
+                    ("pad_1", p.pads[1]),
+                    ("finger_0", p.fingers[0]),
+                    ("finger_1", p.fingers[1]),
+                    ("palm", p.palm),
+                ];
+                (0..world.blocks().len())
+                    .map(|i| (format!("block_{i}"), world.cuboid(i)))
+                    .chain(hand.map(|(name, part)| (name.to_string(), part)))
+                    .map(|(name, b)| outline(name, box_edges(b)))
+                    .collect()
+            }
+        }
+    }
 }
 
 #[cfg(test)]

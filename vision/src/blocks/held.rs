@@ -199,6 +199,18 @@ fn elongation(runs: &[Run]) -> f64 {
     (l1 / l2).sqrt()
 }
 
+/// The convex hull of the silhouette's outer boundary (pixel corners).
+pub fn hull(runs: &[Run]) -> Vec<Point2<f64>> {
+    let pts: Vec<Point<f64>> = outer_boundary(runs)
+        .iter()
+        .map(|q| Point::new(q.x, q.y))
+        .collect();
+    convex_hull(pts)
+        .into_iter()
+        .map(|q| Point2::new(q.x, q.y))
+        .collect()
+}
+
 /// The silhouette's dark notches: (area of the largest connected part of
 /// its convex hull that it misses, total missed area), px².
 pub fn notch_area(runs: &[Run]) -> (usize, usize) {

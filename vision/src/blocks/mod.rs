@@ -144,6 +144,13 @@ pub struct BoxReport {
 }
 
 impl PadReport {
+    /// How much smaller this pad is than `other` (0 when it is as large or larger).
+    pub fn hidden_fraction_of(&self, other: &PadReport) -> f64 {
+        (1.0 - self.area_px / other.area_px.max(1.0))
+            .max(1.0 - other.area_px / self.area_px.max(1.0))
+            .max(0.0)
+    }
+
     /// The fingertip point: the diagonals' centre, else the weighted centroid.
     pub fn point(&self) -> Point2<f64> {
         self.centre.unwrap_or(self.centroid)
@@ -411,7 +418,9 @@ impl BlockExtractor {
             .iter()
             .map(|b| held::notch_area(&b.runs))
             .collect();
-        let keep_off = (p.edge_search_half_width_px.ceil() as u8).saturating_add(2);
+        let keep_off = (p.edge_search_half_width_px.ceil() as u8)
+            .saturating_sub(1)
+            .max(1);
         let mut held_pick: Option<(usize, held::PadSplit)> = None;
         if free_pads.len() < 2 {
             let mut best: Option<((usize, usize), usize, held::PadSplit)> = None;
@@ -482,7 +491,7 @@ impl BlockExtractor {
         if let Some((k, split)) = &held_pick {
             let b = box_blobs[*k];
             let avoid = |q: Point2<f64>| split.near_pad(q);
-            let result = search(&avoid, true, &split.block).and_then(|shape| {
+            let held_report = |shape| {
                 box_report(
                     image,
                     &split.block,
@@ -492,16 +501,59 @@ impl BlockExtractor {
                     notches[*k].0,
                     split.pads.len(),
                 )
-            });
-            match result {
-                Ok(r) => report.held = Some(r),
-                Err(e) => reject(&mut report, b, format!("held block: {e}")),
-            }
+            };
+            let result = search(&avoid, true, &split.block).and_then(held_report);
             merged_pads = split
                 .pads
                 .iter()
                 .filter_map(|runs| pad_report(image, runs, lv.threshold, lv.background, true))
                 .collect();
+            // Fingers along the vertical sides: the block is centred between
+            // the pads; its vertical from the other blocks'.
+            let pads_seen: Vec<&PadReport> = if free_pads.len() >= 2 {
+                free_pads.iter().take(2).collect()
+            } else {
+                free_pads.iter().chain(&merged_pads).collect()
+            };
+            let result = match (result, pads_seen.as_slice()) {
+                (Err(e), [a, c]) if a.hidden_fraction_of(c) < HIDDEN_PAD_FRACTION => {
+                    // Without a finger in front the silhouette's own centroid
+                    // (the pads taken off); else the pads' midpoint.
+                    let area =
+                        moments::weighted_area(image, &split.block, lv.threshold, lv.background);
+                    let centre = match area {
+                        Some(w)
+                            if (held::notch_area(&split.block).0 as f64) < p.min_notch_area_px =>
+                        {
+                            w.centroid
+                        }
+                        _ => midpoint_3d(a.point(), a.area_px, c.point(), c.area_px),
+                    };
+                    let up = mean_up(&blocks);
+                    let s = ShapeSearch {
+                        params: &p,
+                        threshold: lv.threshold,
+                        contrast: lv.contrast(),
+                        avoid: &|_| false,
+                        occluded: true,
+                        background: lv.background,
+                    };
+                    silhouette::column_box(&sampler, centre, up, &s)
+                        .map_err(|e2| format!("{e}; between the pads: {e2}"))
+                        .and_then(held_report)
+                }
+                (r, _) => r,
+            };
+            // Last, the hull's centroid: the centre without a vertical.
+            let result = result.or_else(|e| {
+                silhouette::hull_box(&held::hull(&split.block))
+                    .ok_or(e)
+                    .and_then(held_report)
+            });
+            match result {
+                Ok(r) => report.held = Some(r),
+                Err(e) => reject(&mut report, b, format!("held block: {e}")),
+            }
         }
 
         // Fingertips: two free pads, else the free and merged ones together.
@@ -548,7 +600,7 @@ impl BlockExtractor {
             };
             let (pa, pb) = (a.point(), b.point());
             let residual = a.residual_px().max(b.residual_px());
-            let mid = Point2::from((pa.coords + pb.coords) / 2.0);
+            let mid = midpoint_3d(pa, a.area_px, pb, b.area_px);
             obs.points.push(point(FINGERTIP_0, pa, a.residual_px()));
             obs.points.push(point(FINGERTIP_1, pb, b.residual_px()));
             obs.points.push(point(HAND, mid, residual));
@@ -580,7 +632,15 @@ impl BlockExtractor {
                 HELD_EDGE_1,
             ]
             .map(String::from);
-            push_box(&mut obs, r, &names);
+            if r.shape.centre_source == CentreSource::Hull {
+                obs.points.push(PointFeature {
+                    name: HELD_CENTROID.into(),
+                    position: r.centroid,
+                    residual_px: (r.area_centroid - r.centroid).norm(),
+                });
+            } else {
+                push_box(&mut obs, r, &names);
+            }
         }
         report.blocks = blocks;
         report.pads = free_pads.into_iter().chain(merged_pads).collect();
@@ -609,6 +669,27 @@ impl BlockExtractor {
             None => Ok(obs),
         }
     }
+}
+
+/// The mean image direction of the blocks' verticals (straight up with none).
+fn mean_up(blocks: &[BoxReport]) -> nalgebra::Vector2<f64> {
+    let sum: nalgebra::Vector2<f64> = blocks.iter().map(|b| b.shape.up).sum();
+    if sum.norm() > 0.5 {
+        sum / sum.norm()
+    } else {
+        nalgebra::Vector2::new(0.0, -1.0)
+    }
+}
+
+/// The image of the 3-D midpoint between two equal cubes seen at `pa` and
+/// `pb` with image areas `area_a` and `area_b`. Under perspective the image
+/// of the midpoint is the average of the images weighted by depth, and a
+/// cube's image scale (the square root of its area) is inversely
+/// proportional to its depth. The plain image midpoint is off by up to a
+/// pixel for pads 80 mm apart 1.2 m away.
+fn midpoint_3d(pa: Point2<f64>, area_a: f64, pb: Point2<f64>, area_b: f64) -> Point2<f64> {
+    let (wa, wb) = (1.0 / area_a.max(1.0).sqrt(), 1.0 / area_b.max(1.0).sqrt());
+    Point2::from((pa.coords * wa + pb.coords * wb) / (wa + wb))
 }
 
 /// The runs of the two largest free pads (`free` is sorted largest first

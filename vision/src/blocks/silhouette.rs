@@ -110,6 +110,14 @@ pub enum CentreSource {
     /// The midpoint of the top and bottom vertices (a finger hides a
     /// vertical side; affine approximation).
     TopBottom,
+    /// The image of the fingertip pads' midpoint (a held block, centred
+    /// between the pads, whose vertical sides the fingers hide).
+    Pads,
+    /// The centroid of the silhouette's convex hull (a held block whose
+    /// outline a finger breaks too much for side fits; the hull bridges the
+    /// finger, and a cube's silhouette is centrally symmetric about its
+    /// centre's image up to perspective). No vertical or height.
+    Hull,
 }
 
 /// Where a box's height was measured.
@@ -221,7 +229,7 @@ const KINK_CLEARANCE_PX: f64 = 2.0;
 const SIDE_CLEARANCE_PX: f64 = 1.5;
 /// Smallest sine between a vertical side and its neighbours for its
 /// corners to give the height of a side face too narrow for profiles.
-const MIN_SIN_NARROW: f64 = 0.1;
+const MIN_SIN_NARROW: f64 = 0.25;
 /// Fewest profiles over one side face for a line along the top face's edge there.
 const MIN_FACE_SCANS: usize = 3;
 
@@ -436,7 +444,6 @@ fn fit_segment(
         min_contrast: 0.5 * search.contrast,
     };
     let mut points = Vec::new();
-    let mut outside = Vec::new();
     let mut t = c0;
     while t <= len - c1 {
         let q = seg.a + d * t;
@@ -445,17 +452,17 @@ fn fit_segment(
             continue;
         }
         if let Some(e) = edge_crossing(s, q, normal, &edge) {
-            // The grey level just clear of the edge's blur, beyond it.
-            let beyond: Vec<f64> = [3.0, 3.5, 4.0]
+            // A dark finger in front of the box makes an edge with no
+            // background beyond it: the darkest grey 1.5-4 px beyond the
+            // edge is the finger's, not the background's. (A finger beside
+            // the box, its pad pressed on the box, leaves a gap.)
+            let beyond = [1.5, 2.0, 2.5, 3.0, 3.5, 4.0]
                 .iter()
                 .filter_map(|d| s.at(e + normal * *d))
-                .collect();
-            points.push(e);
-            outside.push(if beyond.is_empty() {
-                search.background
-            } else {
-                beyond.iter().sum::<f64>() / beyond.len() as f64
-            });
+                .fold(f64::INFINITY, f64::min);
+            if beyond <= search.background + p.occluder_grey_margin {
+                points.push(e);
+            }
         }
     }
     if points.len() < p.min_edge_points {
@@ -478,23 +485,6 @@ fn fit_segment(
         return Err(format!(
             "RMS residual {:.2} px > max_residual_px {}",
             main.rms, p.max_residual_px
-        ));
-    }
-    // An edge against something darker than the object but brighter than
-    // the background is a finger's in front of it, not the silhouette's.
-    let mut dark: Vec<f64> = points
-        .iter()
-        .zip(&outside)
-        .filter(|(q, _)| main.line.signed_distance(**q).abs() <= p.line_inlier_px)
-        .map(|(_, o)| *o)
-        .collect();
-    dark.sort_by(f64::total_cmp);
-    if let Some(&level) = dark.get(dark.len() / 2)
-        && level > search.background + p.occluder_grey_margin
-    {
-        return Err(format!(
-            "the edge of something dark in front (grey {level:.0} beyond it, background {:.0})",
-            search.background
         ));
     }
     // A second straight part: the side carries on into a shallow neighbour.
@@ -555,6 +545,109 @@ fn sin_between(a: &Line2, b: &Line2) -> f64 {
     a.dir.perp(&b.dir).abs()
 }
 
+/// When a vertical side's outline carries on into a shallow neighbour (the
+/// top face's depth edge above it near a face-on view, or a narrow face's
+/// bottom edge below it), both straight parts can be near vertical and the
+/// longer is not always the box's vertical edge. The box's two vertical
+/// edges are parallel (up to perspective) while such neighbours lean away:
+/// of the near-vertical parts of the two vertical sides, the pair closest to
+/// parallel are the vertical edges; the other part of each side is an upper
+/// side if above it, a lower side if below.
+fn choose_verticals(groups: &mut [Vec<Fit>], segs: &[Segment], max_tilt_deg: f64) {
+    let max_tan = max_tilt_deg.to_radians().tan();
+    let n = segs.len();
+    let find = |kind: SideKind| segs.iter().position(|g| g.kind == kind);
+    let (Some(l), Some(r)) = (find(SideKind::LeftVertical), find(SideKind::RightVertical)) else {
+        return;
+    };
+    // Each side with its outline neighbours, in outline order: the left one
+    // runs up (lower side, vertical, upper side), the right one down.
+    let chain = |v: usize| -> Vec<(usize, usize)> {
+        [(v + n - 1) % n, v, (v + 1) % n]
+            .iter()
+            .flat_map(|&g| (0..groups[g].len()).map(move |k| (g, k)))
+            .collect()
+    };
+    let (chain_l, chain_r) = (chain(l), chain(r));
+    let up = |f: &Fit| {
+        if f.line.dir.y < 0.0 {
+            f.line.dir
+        } else {
+            -f.line.dir
+        }
+    };
+    let near_vertical = |&(g, k): &(usize, usize)| {
+        let d = groups[g][k].line.dir;
+        d.x.abs() <= max_tan * d.y.abs()
+    };
+    let angle = |a: (usize, usize), b: (usize, usize)| {
+        up(&groups[a.0][a.1]).perp(&up(&groups[b.0][b.1])).abs()
+    };
+    let mut best: Option<(f64, usize, usize)> = None;
+    for (i, a) in chain_l.iter().enumerate().filter(|(_, a)| near_vertical(a)) {
+        for (j, b) in chain_r.iter().enumerate().filter(|(_, b)| near_vertical(b)) {
+            let x = angle(*a, *b);
+            if best.is_none_or(|(y, ..)| x < y) {
+                best = Some((x, i, j));
+            }
+        }
+    }
+    let Some((best_angle, bi, bj)) = best else {
+        return;
+    };
+    // Keep the fits' own choice (the parts with the most points) unless it
+    // is clearly not parallel and another pair clearly is (in a nearly
+    // affine view a shallow upper part on one side and lower part on the
+    // other are parallel too).
+    let main = |c: &[(usize, usize)], kind: SideKind| {
+        c.iter().position(|&(g, k)| groups[g][k].kind == kind)
+    };
+    let (i, j) = match (
+        main(&chain_l, SideKind::LeftVertical),
+        main(&chain_r, SideKind::RightVertical),
+    ) {
+        (Some(i), Some(j)) => {
+            let a = angle(chain_l[i], chain_r[j]);
+            if a > SWITCH_VERTICALS_SIN && best_angle < a - SWITCH_VERTICALS_GAIN {
+                (bi, bj)
+            } else {
+                (i, j)
+            }
+        }
+        _ => (bi, bj),
+    };
+    for (c, chosen, vertical, before, after) in [
+        (
+            &chain_l,
+            i,
+            SideKind::LeftVertical,
+            SideKind::Lower,
+            SideKind::Upper,
+        ),
+        (
+            &chain_r,
+            j,
+            SideKind::RightVertical,
+            SideKind::Upper,
+            SideKind::Lower,
+        ),
+    ] {
+        for (m, &(g, k)) in c.iter().enumerate() {
+            groups[g][k].kind = match m.cmp(&chosen) {
+                std::cmp::Ordering::Less => before,
+                std::cmp::Ordering::Equal => vertical,
+                std::cmp::Ordering::Greater => after,
+            };
+        }
+    }
+}
+
+/// The vertical sides' main parts are replaced by more parallel ones only
+/// when they are more than this far from parallel (sine, 1.5 degrees) ...
+const SWITCH_VERTICALS_SIN: f64 = 0.026;
+/// ... and the other pair is parallel by this much more (sine, 1 degree).
+const SWITCH_VERTICALS_GAIN: f64 = 0.017;
+
 /// Drops lines until adjacent ones meet at a clear angle; the corners.
 fn line_polygon(mut fits: Vec<Fit>) -> Result<(Vec<Fit>, Vec<Point2<f64>>), String> {
     loop {
@@ -598,7 +691,7 @@ fn line_polygon(mut fits: Vec<Fit>) -> Result<(Vec<Fit>, Vec<Point2<f64>>), Stri
 }
 
 /// Centroid of a simple polygon.
-fn polygon_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
+pub(crate) fn polygon_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
     let n = poly.len();
     let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
     for k in 0..n {
@@ -770,7 +863,7 @@ struct Outline {
 fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Result<Outline, String> {
     let p = search.params;
     let (segs, outline) = outline_segments(runs, p)?;
-    let mut fits = Vec::with_capacity(segs.len());
+    let mut groups: Vec<Vec<Fit>> = Vec::with_capacity(segs.len());
     for k in 0..segs.len() {
         let r = fit_segment(s, &segs, k, search);
         if std::env::var("BLOCKS_DEBUG").is_ok()
@@ -779,7 +872,7 @@ fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Resul
             eprintln!("segment {k} failed: {e}");
         }
         match r {
-            Ok(f) => fits.extend(f),
+            Ok(f) => groups.push(f),
             Err(e)
                 if matches!(
                     segs[k].kind,
@@ -788,9 +881,11 @@ fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Resul
             {
                 return Err(format!("vertical side: {e}"));
             }
-            Err(_) => {}
+            Err(_) => groups.push(Vec::new()),
         }
     }
+    choose_verticals(&mut groups, &segs, p.max_vertical_tilt_deg);
+    let fits: Vec<Fit> = groups.into_iter().flatten().collect();
     if std::env::var("BLOCKS_DEBUG").is_ok() {
         for sg in &segs {
             eprintln!("seg {sg:?}");
@@ -951,6 +1046,83 @@ pub fn analyse(
         }
         r => r,
     }
+}
+
+/// A held box whose vertical sides the fingers hide, measured along one
+/// profile through `centre` (the image of its centre, known from the
+/// fingertip pads it is centred between) in the direction `up` (the image of
+/// the vertical there): from its bottom edge to the step up into its top
+/// face is its height. Returns the shape with no sides.
+pub fn column_box(
+    s: &Sampler<'_>,
+    centre: Point2<f64>,
+    up: Vector2<f64>,
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    let p = search.params;
+    let thr = f64::from(search.threshold);
+    // The silhouette's ends along the profile: walk out to the background,
+    // then find the edge sub-pixel.
+    let end = |dir: Vector2<f64>| -> Option<f64> {
+        let mut t = 0.0;
+        while s.at(centre + dir * t)? > thr {
+            t += SCAN_STEP;
+            if t > 500.0 {
+                return None;
+            }
+        }
+        let edge = EdgeSearch {
+            half_width: p.edge_search_half_width_px,
+            min_contrast: 0.5 * search.contrast,
+        };
+        let e = edge_crossing(s, centre + dir * t, dir, &edge)?;
+        Some((e - centre).dot(&dir))
+    };
+    let (Some(down), Some(top)) = (end(-up), end(up)) else {
+        return Err("the profile through the centre leaves the image".into());
+    };
+    let crossing = scan_height(s, centre, up, -down, top, search).ok_or_else(|| {
+        "no step up into the top face on the profile through the centre".to_string()
+    })?;
+    let height_px = crossing + down;
+    Ok(BoxShape {
+        sides: Vec::new(),
+        centre,
+        centre_source: CentreSource::Pads,
+        polygon_centroid: centre,
+        diagonal_centre: None,
+        polygon_area_px: 0.0,
+        up,
+        height_px,
+        half_up_px: height_px / 2.0,
+        half_down_px: height_px / 2.0,
+        height_spread_px: 0.0,
+        height_source: HeightSource::TopFace,
+        scans: 1,
+        residual_px: 0.0,
+    })
+}
+
+/// The shape of a held block known only by its convex hull `hull` (see
+/// [`CentreSource::Hull`]): the centre and nothing else.
+pub fn hull_box(hull: &[Point2<f64>]) -> Option<BoxShape> {
+    let centre = polygon_centroid(hull)?;
+    Some(BoxShape {
+        sides: Vec::new(),
+        centre,
+        centre_source: CentreSource::Hull,
+        polygon_centroid: centre,
+        diagonal_centre: None,
+        polygon_area_px: signed_area2(hull).abs() / 2.0,
+        up: Vector2::new(0.0, -1.0),
+        height_px: 0.0,
+        half_up_px: 0.0,
+        half_down_px: 0.0,
+        height_spread_px: 0.0,
+        height_source: HeightSource::Corners,
+        scans: 0,
+        residual_px: 0.0,
+    })
 }
 
 /// A box silhouette of which a finger hides one vertical side (or more):
