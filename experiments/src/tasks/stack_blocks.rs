@@ -272,6 +272,8 @@ enum Phase {
     /// Over the tower, turn the held block to the tower's top edges (left
     /// image) so that the tower stays one box; then lower it blind.
     Turn,
+    /// The zed check over the tower was sent: read it, then lower blind.
+    Lower,
     /// The held block is over the tower's top: open the gripper.
     Release,
     /// The gripper was opened: lift the empty hand.
@@ -307,12 +309,10 @@ pub struct StackBlocks {
     block_height: Vector3<f64>,
     /// The same, in each image (left, right).
     grasped_vertical: (Vector2<f64>, Vector2<f64>),
-    /// The held block's vertical extent in p, last seen over the tower.
-    held_height: Vector3<f64>,
-    /// The held block as last seen over the tower (left, right).
-    held_seen: Option<(BlockView, BlockView)>,
     /// The tower as last seen while the held block is carried (left, right).
     tower_seen: Option<(BlockView, BlockView)>,
+    /// The tower's top block where the last block was set down (left, right).
+    tower_placed: Option<(BlockView, BlockView)>,
     /// Where the held block was last seen (left, right image), to tell it
     /// from the blocks standing still.
     held: Option<Track>,
@@ -326,6 +326,9 @@ pub struct StackBlocks {
     /// fingertips are hidden.
     grasp_angle: f64,
     turned_since_grasp: i32,
+    /// Yaw moves made before the current turn over the tower (the turns
+    /// while carrying one block share `max_yaw_moves`).
+    turn_from: usize,
     moves_per_block: Vec<usize>,
     stalled: usize,
     error: Option<DVector<f64>>,
@@ -356,15 +359,15 @@ impl StackBlocks {
             zed_check: None,
             block_height: Vector3::zeros(),
             grasped_vertical: (Vector2::zeros(), Vector2::zeros()),
-            held_height: Vector3::zeros(),
-            held_seen: None,
             tower_seen: None,
+            tower_placed: None,
             held: None,
             yaw_gain: 0.0,
             last_yaw: None,
             yaw_moves: 0,
             grasp_angle: 0.0,
             turned_since_grasp: 0,
+            turn_from: 0,
             moves_per_block: Vec::new(),
             stalled: 0,
             error: None,
@@ -517,14 +520,15 @@ impl StackBlocks {
 
     /// The tower's top block in both images. The tower stands still, so
     /// where the held block hides it or merges with it in an image, it is
-    /// where it was last seen while this block is carried.
+    /// where it was last seen while this block is carried, or else where the
+    /// last block was set down.
     fn tower(&mut self, observation: &StereoObservation) -> Result<(BlockView, BlockView), String> {
         match self.find(observation, self.base) {
             Ok(views) => {
                 self.tower_seen = Some(views);
                 Ok(views)
             }
-            Err(e) => self.tower_seen.ok_or(e),
+            Err(e) => self.tower_seen.or(self.tower_placed).ok_or(e),
         }
     }
 
@@ -698,13 +702,27 @@ impl StackBlocks {
         observation: &StereoObservation,
         rig: RigState<'_>,
     ) -> Result<Decision, (Outcome, String)> {
+        match self.zed_check_move(observation, rig, Phase::Descend)? {
+            Some(d) => Ok(d),
+            None => self.start_descent(observation, rig),
+        }
+    }
+
+    /// The zed check move, with `then` as the phase that reads it; `None`
+    /// when checks are off (`zed_check_counts` 0) or there is no zed motor.
+    fn zed_check_move(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+        then: Phase,
+    ) -> Result<Option<Decision>, (Outcome, String)> {
         let zed = self
             .position_motors
             .iter()
             .position(|&i| rig.motors[i].name == "zed");
         let counts = self.params.zed_check_counts;
         let (Some(column), true) = (zed, counts != 0) else {
-            return self.start_descent(observation, rig);
+            return Ok(None);
         };
         let hand = self
             .hand(observation)
@@ -713,9 +731,22 @@ impl StackBlocks {
         step[column] = counts;
         self.zed_check = Some((hand.1, column, counts));
         let delta = self.position_delta(&step);
-        self.phase = Phase::Descend;
+        self.phase = then;
         self.last = None;
-        Ok(self.servo_move(delta))
+        Ok(Some(self.servo_move(delta)))
+    }
+
+    /// Put the zed check's measured image motion per count into J's zed column.
+    fn read_zed_check(&mut self, observation: &StereoObservation) {
+        if let (Some((before, column, counts)), Ok((_, now))) =
+            (self.zed_check.take(), self.hand(observation))
+            && let Some(j) = self.estimator.jacobian()
+        {
+            let mut j = j.clone();
+            let measured = (now - before) / f64::from(counts);
+            j.set_column(column, &DVector::from_column_slice(measured.as_slice()));
+            self.estimator.initialize(j);
+        }
     }
 
     /// One law step toward `goal` for `hand`, or `None` when within `tolerance`.
@@ -811,24 +842,55 @@ impl StackBlocks {
             .ok_or_else(|| "left camera: no fingertip line".to_string())
     }
 
-    /// Lower the held block blind from over the tower to `release_gap` above
-    /// it, then release: near the tower the held block and the tower touch
-    /// in the images and are one blob, so there is nothing left to servo on.
-    /// Nothing is learnt from these moves either.
-    fn lower(&mut self, rig: RigState<'_>) -> Result<Decision, (Outcome, String)> {
-        let drop = self.params.carry_height - self.params.release_gap;
-        let down = -self.held_height * drop;
-        // From now on the tower is tracked by its new top block: where the
-        // held block will be.
-        self.tower_seen = None;
-        if let Some((l, r)) = self.held_seen.take() {
-            self.tracks[self.base] = Some(Track {
-                left: l.centroid - l.vertical * drop,
-                right: r.centroid - r.vertical * drop,
-            });
+    /// Over the tower: the zed check (J's zed column measured on the held
+    /// block, here), then the blind lowering.
+    fn check_then_lower(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Decision, (Outcome, String)> {
+        match self.zed_check_move(observation, rig, Phase::Lower)? {
+            Some(d) => Ok(d),
+            None => self.lower(observation, rig),
         }
+    }
+
+    /// Lower the held block blind to `release_gap` above the tower's top,
+    /// then release: near the tower the held block and the tower touch in
+    /// the images and are one blob, so there is nothing left to servo on.
+    /// Nothing is learnt from these moves either.
+    fn lower(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Decision, (Outcome, String)> {
+        let lost = |why: String| (Outcome::LostFeatures, why);
+        let hand = self.hand(observation).map_err(lost)?;
+        let (hl, hr) = self.held_views(observation).map_err(lost)?;
+        let (tl, tr) = self.tower(observation).map_err(lost)?;
+        let up = Self::p_vector(hl.vertical, hr.vertical);
+        let top = stereo_point(&tl.top(), &tr.top(), observation.image_height);
+        let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
+        let goal = top + up * self.params.release_gap + sideways;
+        // From now on the tower is tracked by its new top block: the held
+        // block resting on the tower's top, with the tower's edges (it was
+        // turned to them). Where the vision cannot make out the new tower (a
+        // block set down slightly off or turned is no longer one box), the
+        // task goes on from there.
+        let rest = |held: BlockView, tower: BlockView| BlockView {
+            centroid: tower.top() + held.vertical / 2.0,
+            vertical: held.vertical,
+            edges: tower.edges,
+        };
+        let (l, r) = (rest(hl, tl), rest(hr, tr));
+        self.tracks[self.base] = Some(Track {
+            left: l.centroid,
+            right: r.centroid,
+        });
+        self.tower_placed = Some((l, r));
+        self.tower_seen = None;
         let moves = self
-            .blind_moves(&down, rig)
+            .blind_moves(&(goal - hand.1), rig)
             .map_err(|e| (Outcome::LawFailed, e))?;
         Ok(self
             .next_blind(moves, Phase::Release, None)
@@ -1033,7 +1095,13 @@ impl StackBlocks {
                     .min_by(|a, b| a.abs().total_cmp(&b.abs()));
                 match error.and_then(|e| self.yaw_step(e, angle, rig)) {
                     Some(d) => Ok(d),
-                    None => self.lower(rig),
+                    // Turning moves the block a little if it was not
+                    // grasped at its centre: servo over the tower again.
+                    None if self.yaw_moves > self.turn_from => {
+                        self.phase = Phase::Carry;
+                        self.decide_inner(observation, rig)
+                    }
+                    None => self.check_then_lower(observation, rig),
                 }
             }
             Phase::Blind(queue, next) => {
@@ -1045,16 +1113,12 @@ impl StackBlocks {
                 }
             }
             Phase::Descend => {
-                if let (Some((before, column, counts)), Ok((_, now))) =
-                    (self.zed_check.take(), self.hand(observation))
-                    && let Some(j) = self.estimator.jacobian()
-                {
-                    let mut j = j.clone();
-                    let measured = (now - before) / f64::from(counts);
-                    j.set_column(column, &DVector::from_column_slice(measured.as_slice()));
-                    self.estimator.initialize(j);
-                }
+                self.read_zed_check(observation);
                 self.start_descent(observation, rig)
+            }
+            Phase::Lower => {
+                self.read_zed_check(observation);
+                self.lower(observation, rig)
             }
             Phase::Close => {
                 self.phase = Phase::Closed;
@@ -1070,6 +1134,7 @@ impl StackBlocks {
                     ));
                 }
                 self.holding = true;
+                self.yaw_moves = 0;
                 // Clear the tower too: the carry moves sideways.
                 let lift = self.params.lift_height + self.step as f64;
                 let moves = self
@@ -1086,7 +1151,6 @@ impl StackBlocks {
                     left: hl.centroid,
                     right: hr.centroid,
                 });
-                self.held_seen = Some((hl, hr));
                 self.learn(Some(hand));
                 let (l, r) = self.tower(observation).map_err(lost)?;
                 let up = Self::p_vector(hl.vertical, hr.vertical);
@@ -1103,14 +1167,13 @@ impl StackBlocks {
                 ) {
                     return Ok(d);
                 }
-                self.held_height = up;
                 if self.params.align_yaw && self.yaw_motor.is_some() {
-                    self.yaw_moves = 0;
+                    self.turn_from = self.yaw_moves;
                     self.last_yaw = None;
                     self.phase = Phase::Turn;
                     return self.decide_inner(observation, rig);
                 }
-                self.lower(rig)
+                self.check_then_lower(observation, rig)
             }
             Phase::Release => Ok(self.release()),
             Phase::Released => {
