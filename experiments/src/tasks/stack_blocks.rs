@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::{GripperCommand, stereo_point};
-use uvs_vision::Observation;
+use uvs_vision::{LONE_FINGERTIP, Observation};
 
 /// Parameters of the stacking task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -82,6 +82,13 @@ pub struct StackBlocksParams {
     pub image_margin_px: f64,
     /// Stalled after this many steps in a row that round to zero counts.
     pub max_stalled_moves: usize,
+    /// A servo that has stayed within this error for `settle_moves` moves in
+    /// a row is done too, pixels: a held block's centroid is measured less
+    /// well than `tolerance_px` (a finger hides part of it), and the servo
+    /// would otherwise chase the measurement's noise.
+    pub settle_px: f64,
+    /// See `settle_px`.
+    pub settle_moves: usize,
     /// A block seen further than this from where it was last seen is a different block, pixels.
     pub track_radius_px: f64,
 }
@@ -106,6 +113,8 @@ impl Default for StackBlocksParams {
             max_moves_per_block: 60,
             image_margin_px: 20.0,
             max_stalled_moves: 3,
+            settle_px: 3.0,
+            settle_moves: 3,
             track_radius_px: 60.0,
         }
     }
@@ -146,6 +155,7 @@ impl StackBlocksParams {
             ("release_gap", self.release_gap),
             ("lift_height", self.lift_height),
             ("track_radius_px", self.track_radius_px),
+            ("settle_px", self.settle_px),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(k, format!("must be a positive number, got {v}"));
@@ -246,6 +256,9 @@ enum HandFeature {
     Fingertips,
     /// The held block's bottom-face centre.
     HeldBottom,
+    /// The fingertips' midpoint in the left image, the one fingertip seen in
+    /// the right (the other hidden behind its finger).
+    LoneFingertip,
 }
 
 /// Where the task is.
@@ -321,16 +334,19 @@ pub struct StackBlocks {
     yaw_gain: f64,
     last_yaw: Option<(f64, f64)>,
     yaw_moves: usize,
-    /// The fingertip line's left-image angle at the grasp, and the yaw
-    /// counts turned since: where the held block's edge is when the
-    /// fingertips are hidden.
-    grasp_angle: f64,
+    /// The held block's edge angle in the left image when last seen (at
+    /// first the fingertip line's at the grasp), and `turned_since_grasp`
+    /// then: where the edge is when nothing shows it.
+    held_angle: (f64, i32),
+    /// Yaw counts turned since the grasp.
     turned_since_grasp: i32,
     /// Yaw moves made before the current turn over the tower (the turns
     /// while carrying one block share `max_yaw_moves`).
     turn_from: usize,
     moves_per_block: Vec<usize>,
     stalled: usize,
+    /// Moves in a row within `settle_px`.
+    settled: usize,
     error: Option<DVector<f64>>,
     limit_violations: usize,
 }
@@ -365,11 +381,12 @@ impl StackBlocks {
             yaw_gain: 0.0,
             last_yaw: None,
             yaw_moves: 0,
-            grasp_angle: 0.0,
+            held_angle: (0.0, 0),
             turned_since_grasp: 0,
             turn_from: 0,
             moves_per_block: Vec::new(),
             stalled: 0,
+            settled: 0,
             error: None,
             limit_violations: 0,
         }
@@ -409,8 +426,24 @@ impl StackBlocks {
                 stereo_point(&l.bottom(), &r.bottom(), observation.image_height),
             ))
         } else {
-            Self::stereo(observation, "hand").map(|p| (HandFeature::Fingertips, p))
+            Self::stereo(observation, "hand")
+                .map(|p| (HandFeature::Fingertips, p))
+                .or_else(|e| Self::lone_fingertip_hand(observation).ok_or(e))
         }
+    }
+
+    /// The empty hand's point when the right camera sees one fingertip only.
+    /// The other is hidden straight behind the near finger, which hangs
+    /// along the image of the vertical: so it, and the midpoint, have about
+    /// the same image x as the pad seen (within the finger's half width
+    /// and the vertical's small tilt), and p takes only x from the right image.
+    fn lone_fingertip_hand(observation: &StereoObservation) -> Option<(HandFeature, Vector3<f64>)> {
+        let left = Self::side(observation, false).ok()?.point("hand")?;
+        let right = Self::side(observation, true).ok()?.point(LONE_FINGERTIP)?;
+        Some((
+            HandFeature::LoneFingertip,
+            stereo_point(&left.position, &right.position, observation.image_height),
+        ))
     }
 
     /// A p-space vector from an image vector in each camera (v down -> y_L up).
@@ -762,7 +795,13 @@ impl StackBlocks {
         let error = DVector::from_column_slice((goal - hand).as_slice());
         let size = error.amax();
         self.error = Some(error.clone());
-        if size < tolerance {
+        self.settled = if size < self.params.settle_px {
+            self.settled + 1
+        } else {
+            0
+        };
+        if size < tolerance || self.settled > self.params.settle_moves {
+            self.settled = 0;
             return None;
         }
         let budget = self.params.max_moves_per_block;
@@ -1054,39 +1093,42 @@ impl StackBlocks {
                 match self.yaw_step(error, angle, rig) {
                     Some(d) => Ok(d),
                     None => {
-                        self.grasp_angle = angle;
+                        self.held_angle = (angle, 0);
                         self.turned_since_grasp = 0;
                         self.check_then_descend(observation, rig)
                     }
                 }
             }
             Phase::Turn => {
-                // The held block's edge: the fingertip line when both pads
-                // show (the grasp squared the block to the fingers), else
-                // where the turns since the grasp have taken it.
+                // The held block's edge: its own top edges when they are
+                // seen, else the fingertip line (the grasp squared the block
+                // to the fingers), else where the turns since either was
+                // last seen have taken it. The gain is the one the grasp's
+                // turn measured: these sources differ by a degree or two.
                 let left = Self::side(observation, false).map_err(lost)?;
                 let held_edges: Vec<f64> = ["held_edge_0", "held_edge_1"]
                     .iter()
                     .filter_map(|n| left.line(n).map(|l| line_angle(l.start, l.end)))
                     .collect();
-                let seen = Self::finger_angle(observation).ok();
-                if let (Some((before, counts)), Some(now)) = (self.last_yaw.take(), seen)
-                    && counts.abs() >= 5.0
-                    && (angle_diff(now, before) / counts).signum() == self.yaw_gain.signum()
-                {
-                    self.yaw_gain = angle_diff(now, before) / counts;
-                }
-                let angle = seen.unwrap_or_else(|| {
-                    self.grasp_angle + self.yaw_gain * f64::from(self.turned_since_grasp)
+                let (anchor, at) = self.held_angle;
+                let predicted = anchor + self.yaw_gain * f64::from(self.turned_since_grasp - at);
+                let nearest = held_edges.iter().copied().min_by(|a, b| {
+                    angle_diff(*a, predicted)
+                        .abs()
+                        .total_cmp(&angle_diff(*b, predicted).abs())
                 });
-                // The held block's own top edges, when they are seen, are
-                // matched to the tower's directly.
+                let measured = nearest.or_else(|| Self::finger_angle(observation).ok());
+                if let Some(m) = measured {
+                    self.held_angle = (m, self.turned_since_grasp);
+                }
+                let angle = measured.unwrap_or(predicted);
+                self.last_yaw = None;
                 let candidates = if held_edges.is_empty() {
                     vec![angle]
                 } else {
                     held_edges
                 };
-                let (l, _) = self.find(observation, self.base).map_err(lost)?;
+                let (l, _) = self.tower(observation).map_err(lost)?;
                 let error = l
                     .edges
                     .iter()

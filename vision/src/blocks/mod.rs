@@ -16,7 +16,8 @@
 //! * Fingertips: points [`FINGERTIP_0`], [`FINGERTIP_1`] (left to right in the
 //!   image), [`HAND`] (their midpoint) and line [`FINGERS`] (from tip 0 to
 //!   tip 1): grey-weighted centroids of the pads. With a block held, only
-//!   when both pads stick out of its silhouette.
+//!   when both pads stick out of its silhouette. With one free pad only,
+//!   [`LONE_FINGERTIP`].
 //! * Every block or tower on the table, sorted by image x, `i = 0, 1, ...`:
 //!   points `block_{i}_centroid`, `block_{i}_top`, `block_{i}_bottom` (the
 //!   images of the centres of the box, its top face and its bottom face),
@@ -76,6 +77,9 @@ pub const FINGERTIP_1: &str = "fingertip_1";
 pub const HAND: &str = "hand";
 /// Line from [`FINGERTIP_0`] to [`FINGERTIP_1`].
 pub const FINGERS: &str = "fingers";
+/// The one free fingertip pad seen when the other is not (hidden behind
+/// the near finger: the finger line points at the camera); no [`HAND`] then.
+pub const LONE_FINGERTIP: &str = "lone_fingertip";
 /// Centre of the held block.
 pub const HELD_CENTROID: &str = "held_centroid";
 /// Centre of the held block's top face.
@@ -609,6 +613,13 @@ impl BlockExtractor {
                 start: pa,
                 end: pb,
                 residual_px: residual,
+            });
+        }
+        if let ([lone], []) = (pads.as_slice(), merged_pads.as_slice()) {
+            obs.points.push(PointFeature {
+                name: LONE_FINGERTIP.into(),
+                position: lone.point(),
+                residual_px: lone.residual_px(),
             });
         }
         for (i, r) in blocks.iter().enumerate() {
