@@ -65,7 +65,7 @@ pub struct StackBlocksParams {
     /// The gap left under the held block when it is released, block heights.
     pub release_gap: f64,
     /// After releasing, the hand rises this many block heights; after
-    /// grasping, this many above the tower's top.
+    /// grasping, the held block rises to this many above the tower's top.
     pub lift_height: f64,
     /// Before the blind descent onto a block, the "zed" motor alone moves by
     /// this many counts (up: positive) and J's zed column is measured again
@@ -89,6 +89,10 @@ pub struct StackBlocksParams {
     pub settle_px: f64,
     /// See `settle_px`.
     pub settle_moves: usize,
+    /// While carried, the held block may go unseen for this many moves in a
+    /// row (it passes another block in an image); the servo goes on from
+    /// where J says the moves took it.
+    pub max_coast_moves: usize,
     /// A block seen further than this from where it was last seen is a different block, pixels.
     pub track_radius_px: f64,
 }
@@ -115,6 +119,7 @@ impl Default for StackBlocksParams {
             max_stalled_moves: 3,
             settle_px: 3.0,
             settle_moves: 3,
+            max_coast_moves: 2,
             track_radius_px: 60.0,
         }
     }
@@ -249,6 +254,14 @@ struct Track {
     right: Point2<f64>,
 }
 
+/// The held block's image height may differ from what it was on the table
+/// by at most this factor (it is nearer the cameras when lifted).
+const MAX_HELD_SCALE: f64 = 1.4;
+
+/// A measured image motion farther than this (plus the predicted motion's
+/// length) from J's prediction is not learnt from, pixels.
+const OUTLIER_PX: f64 = 10.0;
+
 /// Which hand feature a move's image change was measured on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum HandFeature {
@@ -256,6 +269,8 @@ enum HandFeature {
     Fingertips,
     /// The held block's bottom-face centre.
     HeldBottom,
+    /// Not seen: predicted from the last move (never learnt from).
+    Predicted,
     /// The fingertips' midpoint in the left image, the one fingertip seen in
     /// the right (the other hidden behind its finger).
     LoneFingertip,
@@ -302,6 +317,8 @@ pub struct StackBlocks {
     /// Indices (into the rig's motors) of the position motors and of the yaw.
     position_motors: Vec<usize>,
     yaw_motor: Option<usize>,
+    /// The yaw's counts at the start.
+    start_yaw: Option<i32>,
     probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
     /// Blocks by their index at the start (sorted by image x); `None` once held or stacked.
     tracks: Vec<Option<Track>>,
@@ -347,6 +364,12 @@ pub struct StackBlocks {
     stalled: usize,
     /// Moves in a row within `settle_px`.
     settled: usize,
+    /// Moves in a row made on a predicted held block, and the held block
+    /// as last seen.
+    coasted: usize,
+    held_last: Option<(BlockView, BlockView)>,
+    /// The next servo step's image error is cut to this length, pixels.
+    step_limit_px: Option<f64>,
     error: Option<DVector<f64>>,
     limit_violations: usize,
 }
@@ -365,6 +388,7 @@ impl StackBlocks {
             phase: Phase::Probe,
             position_motors: Vec::new(),
             yaw_motor: None,
+            start_yaw: None,
             probes: (Vec::new(), Vec::new()),
             tracks: Vec::new(),
             base: 0,
@@ -387,6 +411,9 @@ impl StackBlocks {
             moves_per_block: Vec::new(),
             stalled: 0,
             settled: 0,
+            coasted: 0,
+            held_last: None,
+            step_limit_px: None,
             error: None,
             limit_violations: 0,
         }
@@ -462,19 +489,26 @@ impl StackBlocks {
         let one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
+            let grasped = if right {
+                self.grasped_vertical.1
+            } else {
+                self.grasped_vertical.0
+            };
             if let Some(c) = o.point("held_centroid") {
                 // Without a vertical of its own (a finger hides too much of
                 // it), the block's as seen on the table before the grasp.
-                let vertical = match o.line("held_vertical") {
-                    Some(v) => v.end - v.start,
-                    None if right => self.grasped_vertical.1,
-                    None => self.grasped_vertical.0,
-                };
-                return Ok(BlockView {
-                    centroid: c.position,
-                    vertical,
-                    edges: [None, None],
-                });
+                let vertical = o.line("held_vertical").map_or(grasped, |v| v.end - v.start);
+                // Far taller or shorter than the block was on the table, it
+                // is not the held block alone (it touches the tower in this
+                // image): not seen.
+                let ratio = vertical.norm() / grasped.norm().max(1e-9);
+                if (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&ratio) {
+                    return Ok(BlockView {
+                        centroid: c.position,
+                        vertical,
+                        edges: [None, None],
+                    });
+                }
             }
             let radius = self.params.track_radius_px;
             let standing: Vec<Point2<f64>> = self
@@ -828,9 +862,14 @@ impl StackBlocks {
         let limits = servo::feature_limits(observation, self.params.image_margin_px);
         let features = DVector::from_column_slice(hand.as_slice());
         let jacobian = jacobian.clone();
+        // A step toward a far goal goes at most `step_limit_px` of the way.
+        let step_error = match self.step_limit_px.take() {
+            Some(limit) if error.norm() > limit => &error * (limit / error.norm()),
+            _ => error,
+        };
         let Step { counts, violated } = match servo::law_step(
             self.law.as_mut(),
-            &error,
+            &step_error,
             &features,
             &jacobian,
             &bounds,
@@ -867,7 +906,14 @@ impl StackBlocks {
             if self.phase == Phase::Probe {
                 self.probes.0.push(dm);
                 self.probes.1.push(dp);
-            } else {
+            } else if self.estimator.jacobian().is_some_and(|j| {
+                // A motion unlike J's prediction by more than the prediction
+                // itself is a mismeasured feature (the held block merged
+                // with another in an image), not news about J: an update
+                // from it can leave J near singular.
+                let predicted = j * &dm;
+                (&dp - &predicted).norm() <= predicted.norm() + OUTLIER_PX
+            }) {
                 self.estimator.observe(&dm, &dp);
             }
         }
@@ -892,6 +938,20 @@ impl StackBlocks {
             Some(d) => Ok(d),
             None => self.lower(observation, rig),
         }
+    }
+
+    /// The held block where the last move should have taken it, while it is
+    /// not seen, at most `max_coast_moves` moves in a row. Nothing is learnt
+    /// from these moves.
+    fn coast(&mut self) -> Option<((HandFeature, Vector3<f64>), (BlockView, BlockView))> {
+        if self.coasted >= self.params.max_coast_moves {
+            return None;
+        }
+        let (_, before, dm) = self.last.take()?;
+        let predicted =
+            before + Vector3::from_column_slice((self.estimator.jacobian()? * dm).as_slice());
+        self.coasted += 1;
+        Some(((HandFeature::Predicted, predicted), self.held_last?))
     }
 
     /// Lower the held block blind to `release_gap` above the tower's top,
@@ -984,6 +1044,7 @@ impl StackBlocks {
         let lost = |why: String| (Outcome::LostFeatures, why);
         if self.tracks.is_empty() {
             self.yaw_motor = rig.motors.iter().position(|m| m.name == "yaw");
+            self.start_yaw = self.yaw_motor.map(|y| rig.positions[y]);
             self.position_motors = (0..rig.motors.len())
                 .filter(|&i| Some(i) != self.yaw_motor)
                 .collect();
@@ -1177,8 +1238,10 @@ impl StackBlocks {
                 }
                 self.holding = true;
                 self.yaw_moves = 0;
-                // Clear the tower too: the carry moves sideways.
-                let lift = self.params.lift_height + self.step as f64;
+                // Clear the tower (step + 1 blocks) by lift_height: the
+                // carry moves sideways, and a held block lower than its
+                // carry height over the tower overlaps it in the images.
+                let lift = self.params.lift_height + (self.step + 1) as f64;
                 let moves = self
                     .blind_moves(&(self.block_height * lift), rig)
                     .map_err(|e| (Outcome::LawFailed, e))?;
@@ -1187,18 +1250,34 @@ impl StackBlocks {
                     .map_or_else(|| self.decide_inner(observation, rig), Ok)
             }
             Phase::Carry => {
-                let hand = self.hand(observation).map_err(lost)?;
-                let (hl, hr) = self.held_views(observation).map_err(lost)?;
-                self.held = Some(Track {
-                    left: hl.centroid,
-                    right: hr.centroid,
-                });
-                self.learn(Some(hand));
+                let seen = self
+                    .hand(observation)
+                    .and_then(|h| Ok((h, self.held_views(observation)?)));
+                let (hand, (hl, hr)) = match seen {
+                    Ok((hand, views)) => {
+                        self.held = Some(Track {
+                            left: views.0.centroid,
+                            right: views.1.centroid,
+                        });
+                        self.learn(Some(hand));
+                        self.coasted = 0;
+                        self.held_last = Some(views);
+                        (hand, views)
+                    }
+                    // Passing another block the held one may merge with it
+                    // in an image for a move or two: go on from where the
+                    // last move should have taken it (by J), a few moves.
+                    Err(e) => self.coast().ok_or_else(|| lost(e))?,
+                };
                 let (l, r) = self.tower(observation).map_err(lost)?;
                 let up = Self::p_vector(hl.vertical, hr.vertical);
                 let top = stereo_point(&l.top(), &r.top(), observation.image_height);
                 let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
                 let over = top + up * self.params.carry_height + sideways;
+                // Steps of at most a block height in the images: a long
+                // step on an estimated J can dip the held block onto the
+                // tower's image (or the tower) on the way.
+                self.step_limit_px = Some(up.norm());
                 if let Some(d) = self.servo_to(
                     observation,
                     rig,
@@ -1221,9 +1300,23 @@ impl StackBlocks {
             Phase::Released => {
                 // Lift the empty hand clear of the tower, blind: the open
                 // fingertips still touch the tower in the images.
-                let moves = self
+                let mut moves = self
                     .blind_moves(&(self.block_height * self.params.lift_height), rig)
                     .map_err(|e| (Outcome::LawFailed, e))?;
+                // And turn the wrist back to where it was at the start, where
+                // both cameras saw both fingertips: turned to the tower's
+                // edges, one camera may look along the fingers.
+                if let (Some(y), Some(start)) = (self.yaw_motor, self.start_yaw) {
+                    let m = &rig.motors[y];
+                    let mut left = start.clamp(m.min, m.max) - rig.positions[y];
+                    while left != 0 {
+                        let c = left.clamp(-m.max_step, m.max_step);
+                        let mut delta = vec![0; self.k()];
+                        delta[y] = c;
+                        moves.push(delta);
+                        left -= c;
+                    }
+                }
                 self.step += 1;
                 self.next_blind(moves, Phase::Approach, None)
                     .map_or_else(|| self.decide_inner(observation, rig), Ok)
