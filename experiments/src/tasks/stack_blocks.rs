@@ -339,6 +339,8 @@ pub struct StackBlocks {
     block_height: Vector3<f64>,
     /// The same, in each image (left, right).
     grasped_vertical: (Vector2<f64>, Vector2<f64>),
+    /// The held block's vertical as last measured in the hand (left, right).
+    held_vertical_seen: (Option<Vector2<f64>>, Option<Vector2<f64>>),
     /// The tower as last seen while the held block is carried (left, right).
     tower_seen: Option<(BlockView, BlockView)>,
     /// The tower's top block where the last block was set down (left, right).
@@ -399,6 +401,7 @@ impl StackBlocks {
             zed_check: None,
             block_height: Vector3::zeros(),
             grasped_vertical: (Vector2::zeros(), Vector2::zeros()),
+            held_vertical_seen: (None, None),
             tower_seen: None,
             tower_placed: None,
             held: None,
@@ -489,14 +492,16 @@ impl StackBlocks {
         let one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
+            // The held block's vertical as last measured in the hand, else
+            // as seen on the table before the grasp (farther from the
+            // cameras, so a little shorter).
             let grasped = if right {
-                self.grasped_vertical.1
+                self.held_vertical_seen.1.unwrap_or(self.grasped_vertical.1)
             } else {
-                self.grasped_vertical.0
+                self.held_vertical_seen.0.unwrap_or(self.grasped_vertical.0)
             };
             if let Some(c) = o.point("held_centroid") {
-                // Without a vertical of its own (a finger hides too much of
-                // it), the block's as seen on the table before the grasp.
+                // Without a vertical of its own (a finger hides too much of it), that.
                 let vertical = o.line("held_vertical").map_or(grasped, |v| v.end - v.start);
                 // Far taller or shorter than the block was on the table, it
                 // is not the held block alone (it touches the tower in this
@@ -749,6 +754,7 @@ impl StackBlocks {
         self.tracks[block] = None;
         self.block_height = Self::p_vector(l.vertical, r.vertical);
         self.grasped_vertical = (l.vertical, r.vertical);
+        self.held_vertical_seen = (None, None);
         self.held = Some(Track {
             left: l.centroid,
             right: r.centroid,
@@ -1261,6 +1267,14 @@ impl StackBlocks {
                         });
                         self.learn(Some(hand));
                         self.coasted = 0;
+                        let measured = |right: bool| {
+                            let o = Self::side(observation, right).ok()?;
+                            o.line("held_vertical").map(|v| v.end - v.start)
+                        };
+                        self.held_vertical_seen = (
+                            measured(false).or(self.held_vertical_seen.0),
+                            measured(true).or(self.held_vertical_seen.1),
+                        );
                         self.held_last = Some(views);
                         (hand, views)
                     }

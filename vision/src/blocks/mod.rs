@@ -550,7 +550,7 @@ impl BlockExtractor {
             };
             // Last, the hull's centroid: the centre without a vertical.
             let result = result.or_else(|e| {
-                silhouette::hull_box(&held::hull(&split.block))
+                silhouette::hull_box(&held::hull(&b.runs))
                     .ok_or(e)
                     .and_then(held_report)
             });
