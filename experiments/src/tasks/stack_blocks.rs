@@ -262,6 +262,11 @@ const MAX_HELD_SCALE: f64 = 1.4;
 /// length) from J's prediction is not learnt from, pixels.
 const OUTLIER_PX: f64 = 10.0;
 
+/// The hand feature and its value in p.
+type Hand = (HandFeature, Vector3<f64>);
+/// A block in the left and the right image.
+type Views = (BlockView, BlockView);
+
 /// Which hand feature a move's image change was measured on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum HandFeature {
@@ -949,7 +954,7 @@ impl StackBlocks {
     /// The held block where the last move should have taken it, while it is
     /// not seen, at most `max_coast_moves` moves in a row. Nothing is learnt
     /// from these moves.
-    fn coast(&mut self) -> Option<((HandFeature, Vector3<f64>), (BlockView, BlockView))> {
+    fn coast(&mut self) -> Option<(Hand, Views)> {
         if self.coasted >= self.params.max_coast_moves {
             return None;
         }
