@@ -236,6 +236,22 @@ fn blocks_in(o: &Observation) -> Vec<BlockView> {
         .collect()
 }
 
+/// The blocks one camera sees standing on the table while the hand is empty:
+/// with the fingertips merged into its outline, the vision reports a block
+/// on the table as held.
+fn table_blocks_in(o: &Observation) -> Vec<BlockView> {
+    let mut views = blocks_in(o);
+    if let (Some(c), Some(v)) = (o.point("held_centroid"), o.line("held_vertical")) {
+        let edge = |name: &str| o.line(name).map(|l| line_angle(l.start, l.end));
+        views.push(BlockView {
+            centroid: c.position,
+            vertical: v.end - v.start,
+            edges: [edge("held_edge_0"), edge("held_edge_1")],
+        });
+    }
+    views
+}
+
 /// Angle of the line through a and b, degrees in [0, 180).
 fn line_angle(a: Point2<f64>, b: Point2<f64>) -> f64 {
     let d = b - a;
@@ -261,6 +277,11 @@ const MAX_HELD_SCALE: f64 = 1.4;
 /// A measured image motion farther than this (plus the predicted motion's
 /// length) from J's prediction is not learnt from, pixels.
 const OUTLIER_PX: f64 = 10.0;
+
+/// A yaw turn of at most this many `yaw_tolerance_deg` is small: the image
+/// angle is near linear in the counts over it, and a secant gain plans it
+/// to within the tolerance.
+const SMALL_TURN_TOLERANCES: f64 = 3.0;
 
 /// The hand feature and its value in p.
 type Hand = (HandFeature, Vector3<f64>);
@@ -347,22 +368,22 @@ pub struct StackBlocks {
     /// The held block's vertical as last measured in the hand (left, right).
     held_vertical_seen: (Option<Vector2<f64>>, Option<Vector2<f64>>),
     /// The tower as last seen while the held block is carried (left, right).
-    tower_seen: Option<(BlockView, BlockView)>,
+    tower_seen: Option<Views>,
     /// The tower's top block where the last block was set down (left, right).
-    tower_placed: Option<(BlockView, BlockView)>,
+    tower_placed: Option<Views>,
     /// Where the held block was last seen (left, right image), to tell it
     /// from the blocks standing still.
     held: Option<Track>,
-    /// Yaw: degrees of fingertip-line turn per count, the angle before the
-    /// last yaw move and that move.
-    yaw_gain: f64,
-    last_yaw: Option<(f64, f64)>,
+    /// Yaw: degrees of fingertip-line turn per count in each image (left,
+    /// right), the angles before the last yaw move and that move.
+    yaw_gain: [f64; 2],
+    last_yaw: Option<([Option<f64>; 2], f64)>,
     yaw_moves: usize,
     /// The held block's edge angle in the left image when last seen (at
-    /// first the fingertip line's at the grasp), and `turned_since_grasp`
-    /// then: where the edge is when nothing shows it.
+    /// first the fingertip line's as last seen before the grasp), and
+    /// `turned_since_grasp` then: where the edge is when nothing shows it.
     held_angle: (f64, i32),
-    /// Yaw counts turned since the grasp.
+    /// Yaw counts turned since the approach to the block held ended.
     turned_since_grasp: i32,
     /// Yaw moves made before the current turn over the tower (the turns
     /// while carrying one block share `max_yaw_moves`).
@@ -374,7 +395,11 @@ pub struct StackBlocks {
     /// Moves in a row made on a predicted held block, and the held block
     /// as last seen.
     coasted: usize,
-    held_last: Option<(BlockView, BlockView)>,
+    held_last: Option<Views>,
+    /// The empty hand where the approach ended: the turn to the block's
+    /// edge is about the hand point, so it is still there when the turned
+    /// fingertips merge with a block in an image.
+    approached: Option<Hand>,
     /// The next servo step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
     error: Option<DVector<f64>>,
@@ -410,7 +435,7 @@ impl StackBlocks {
             tower_seen: None,
             tower_placed: None,
             held: None,
-            yaw_gain: 0.0,
+            yaw_gain: [0.0; 2],
             last_yaw: None,
             yaw_moves: 0,
             held_angle: (0.0, 0),
@@ -421,6 +446,7 @@ impl StackBlocks {
             settled: 0,
             coasted: 0,
             held_last: None,
+            approached: None,
             step_limit_px: None,
             error: None,
             limit_violations: 0,
@@ -467,6 +493,15 @@ impl StackBlocks {
         }
     }
 
+    /// The hand feature now, or the empty hand where the approach left it
+    /// (only turned since then) when the turn has hidden a fingertip.
+    fn hand_over_block(&self, observation: &StereoObservation) -> Result<Hand, String> {
+        self.hand(observation).or_else(|e| match self.approached {
+            Some(hand) if !self.holding => Ok(hand),
+            _ => Err(e),
+        })
+    }
+
     /// The empty hand's point when the right camera sees one fingertip only.
     /// The other is hidden straight behind the near finger, which hangs
     /// along the image of the vertical: so it, and the midpoint, have about
@@ -490,10 +525,7 @@ impl StackBlocks {
     /// it saw the fingertips on a block, else the one block that is not
     /// standing where a block on the table was seen (the fingertips pressed
     /// flat against the faces can hide in the block's outline).
-    fn held_views(
-        &self,
-        observation: &StereoObservation,
-    ) -> Result<(BlockView, BlockView), String> {
+    fn held_views(&self, observation: &StereoObservation) -> Result<Views, String> {
         let one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
@@ -561,11 +593,7 @@ impl StackBlocks {
 
     /// Find tracked block `index` in both images (nearest to where it was last
     /// seen), update the track, and return the two views.
-    fn find(
-        &mut self,
-        observation: &StereoObservation,
-        index: usize,
-    ) -> Result<(BlockView, BlockView), String> {
+    fn find(&mut self, observation: &StereoObservation, index: usize) -> Result<Views, String> {
         let track =
             self.tracks[index].ok_or_else(|| format!("block {index} is not on the table"))?;
         let radius = self.params.track_radius_px;
@@ -578,16 +606,16 @@ impl StackBlocks {
                 .map(|(_, v)| v)
                 .ok_or_else(|| format!("{camera} camera: block {index} is no longer where it was"))
         };
-        let left = nearest(
-            blocks_in(Self::side(observation, false)?),
-            track.left,
-            "left",
-        )?;
-        let right = nearest(
-            blocks_in(Self::side(observation, true)?),
-            track.right,
-            "right",
-        )?;
+        let views = |right: bool| -> Result<Vec<BlockView>, String> {
+            let o = Self::side(observation, right)?;
+            Ok(if self.holding {
+                blocks_in(o)
+            } else {
+                table_blocks_in(o)
+            })
+        };
+        let left = nearest(views(false)?, track.left, "left")?;
+        let right = nearest(views(true)?, track.right, "right")?;
         self.tracks[index] = Some(Track {
             left: left.centroid,
             right: right.centroid,
@@ -599,7 +627,7 @@ impl StackBlocks {
     /// where the held block hides it or merges with it in an image, it is
     /// where it was last seen while this block is carried, or else where the
     /// last block was set down.
-    fn tower(&mut self, observation: &StereoObservation) -> Result<(BlockView, BlockView), String> {
+    fn tower(&mut self, observation: &StereoObservation) -> Result<Views, String> {
         match self.find(observation, self.base) {
             Ok(views) => {
                 self.tower_seen = Some(views);
@@ -745,7 +773,7 @@ impl StackBlocks {
     ) -> Result<Decision, (Outcome, String)> {
         let block = self.plan[self.step];
         let hand = self
-            .hand(observation)
+            .hand_over_block(observation)
             .map_err(|e| (Outcome::LostFeatures, e))?;
         let (l, r) = self
             .find(observation, block)
@@ -803,11 +831,16 @@ impl StackBlocks {
             return Ok(None);
         };
         let hand = self
-            .hand(observation)
+            .hand_over_block(observation)
             .map_err(|e| (Outcome::LostFeatures, e))?;
         let mut step = vec![0; self.position_motors.len()];
         step[column] = counts;
         self.zed_check = Some((hand.1, column, counts));
+        // Where the check move takes the empty hand, should it not be seen there.
+        self.approached = self.estimator.jacobian().map(|j| {
+            let up = j.column(column) * f64::from(counts);
+            (hand.0, hand.1 + Vector3::from_column_slice(up.as_slice()))
+        });
         let delta = self.position_delta(&step);
         self.phase = then;
         self.last = None;
@@ -845,7 +878,9 @@ impl StackBlocks {
         } else {
             0
         };
-        if size < tolerance || self.settled > self.params.settle_moves {
+        // Arrived only when seen there, never on a prediction.
+        let arrived = size < tolerance || self.settled > self.params.settle_moves;
+        if arrived && feature != HandFeature::Predicted {
             self.settled = 0;
             return None;
         }
@@ -932,10 +967,15 @@ impl StackBlocks {
 
     /// The fingertip line's angle in the left image, degrees in [0, 180).
     fn finger_angle(observation: &StereoObservation) -> Result<f64, String> {
-        let left = Self::side(observation, false)?;
-        left.line("fingers")
-            .map(|l| line_angle(l.start, l.end))
-            .ok_or_else(|| "left camera: no fingertip line".to_string())
+        Self::finger_angles(observation)[0].ok_or_else(|| "left camera: no fingertip line".into())
+    }
+
+    /// The fingertip line's angle in each image (left, right), where seen.
+    fn finger_angles(observation: &StereoObservation) -> [Option<f64>; 2] {
+        [false, true].map(|right| {
+            let line = Self::side(observation, right).ok()?.line("fingers")?;
+            Some(line_angle(line.start, line.end))
+        })
     }
 
     /// Over the tower: the zed check (J's zed column measured on the held
@@ -951,10 +991,11 @@ impl StackBlocks {
         }
     }
 
-    /// The held block where the last move should have taken it, while it is
-    /// not seen, at most `max_coast_moves` moves in a row. Nothing is learnt
-    /// from these moves.
-    fn coast(&mut self) -> Option<(Hand, Views)> {
+    /// The hand feature where the last move should have taken it (by J),
+    /// while it is not seen, at most `max_coast_moves` moves in a row: passing
+    /// a block, the hand (or the held block) can merge with it in an image
+    /// for a move or two. Nothing is learnt from these moves.
+    fn coast(&mut self) -> Option<Hand> {
         if self.coasted >= self.params.max_coast_moves {
             return None;
         }
@@ -962,7 +1003,19 @@ impl StackBlocks {
         let predicted =
             before + Vector3::from_column_slice((self.estimator.jacobian()? * dm).as_slice());
         self.coasted += 1;
-        Some(((HandFeature::Predicted, predicted), self.held_last?))
+        Some((HandFeature::Predicted, predicted))
+    }
+
+    /// The hand feature seen now (J learns from the last move), else coasted.
+    fn seen_or_coasted(&mut self, observation: &StereoObservation) -> Result<Hand, String> {
+        match self.hand(observation) {
+            Ok(hand) => {
+                self.learn(Some(hand));
+                self.coasted = 0;
+                Ok(hand)
+            }
+            Err(e) => self.coast().ok_or(e),
+        }
     }
 
     /// Lower the held block blind to `release_gap` above the tower's top,
@@ -1018,7 +1071,13 @@ impl StackBlocks {
     /// One yaw move turning the fingertip line (now at `angle`) by `error`
     /// degrees in the left image, or `None` when the turn is done: within
     /// tolerance, out of moves, or below one count.
-    fn yaw_step(&mut self, error: f64, angle: f64, rig: RigState<'_>) -> Option<Decision> {
+    fn yaw_step(
+        &mut self,
+        error: f64,
+        gain: f64,
+        angles: [Option<f64>; 2],
+        rig: RigState<'_>,
+    ) -> Option<Decision> {
         if error.abs() < self.params.yaw_tolerance_deg
             || self.yaw_moves >= self.params.max_yaw_moves
         {
@@ -1026,7 +1085,7 @@ impl StackBlocks {
         }
         let y = self.yaw_motor?;
         let (m, p) = (&rig.motors[y], rig.positions[y]);
-        let counts = (error / self.yaw_gain).round().clamp(
+        let counts = (error / gain).round().clamp(
             f64::from((m.min - p).max(-m.max_step)),
             f64::from((m.max - p).min(m.max_step)),
         ) as i32;
@@ -1035,7 +1094,7 @@ impl StackBlocks {
         }
         self.yaw_moves += 1;
         self.turned_since_grasp += counts;
-        self.last_yaw = Some((angle, f64::from(counts)));
+        self.last_yaw = Some((angles, f64::from(counts)));
         Some(self.yaw_move(counts))
     }
 
@@ -1085,8 +1144,11 @@ impl StackBlocks {
                     self.phase = Phase::Approach;
                     return self.decide_inner(observation, rig);
                 }
-                let angle = Self::finger_angle(observation).map_err(lost)?;
-                self.last_yaw = Some((angle, f64::from(self.params.yaw_probe_counts)));
+                Self::finger_angle(observation).map_err(lost)?;
+                self.last_yaw = Some((
+                    Self::finger_angles(observation),
+                    f64::from(self.params.yaw_probe_counts),
+                ));
                 self.phase = Phase::YawProbe;
                 let mut delta = vec![0; self.k()];
                 if let Some(y) = self.yaw_motor {
@@ -1099,17 +1161,29 @@ impl StackBlocks {
             }
             Phase::YawProbe => {
                 let angle = Self::finger_angle(observation).map_err(lost)?;
-                let (before, counts) = self.last_yaw.take().unwrap_or((angle, 1.0));
-                self.yaw_gain = angle_diff(angle, before) / counts;
-                if self.yaw_gain.abs() < 1e-4 {
+                let now = Self::finger_angles(observation);
+                let (before, counts) = self.last_yaw.take().unwrap_or((now, 1.0));
+                let turned = angle_diff(angle, before[0].unwrap_or(angle));
+                if (turned / counts).abs() < 1e-4 {
                     return Err((
                         Outcome::ProbeFailed,
                         format!(
-                            "the yaw probe of {counts} counts turned the fingertip line by {:.3} degrees",
-                            angle_diff(angle, before)
+                            "the yaw probe of {counts} counts turned the fingertip line by {turned:.3} degrees"
                         ),
                     ));
                 }
+                // The right image's gain, where it saw the line both times,
+                // else the left's (the same sense: both look down on the
+                // table); the turns in the right image update it anyway.
+                let right = now[1]
+                    .zip(before[1])
+                    .map(|(a, b)| angle_diff(a, b) / counts);
+                self.yaw_gain = [
+                    turned / counts,
+                    right
+                        .filter(|g| g.signum() == turned.signum() && g.abs() >= 1e-4)
+                        .unwrap_or(turned / counts),
+                ];
                 self.phase = Phase::Approach;
                 self.decide_inner(observation, rig)
             }
@@ -1120,8 +1194,7 @@ impl StackBlocks {
                         format!("stacked {} blocks", self.tracks.len()),
                     ));
                 };
-                let hand = self.hand(observation).map_err(lost)?;
-                self.learn(Some(hand));
+                let hand = self.seen_or_coasted(observation).map_err(lost)?;
                 let (l, r) = self.find(observation, block).map_err(lost)?;
                 let up = Self::p_vector(l.vertical, r.vertical);
                 let goal = stereo_point(&l.centroid, &r.centroid, observation.image_height)
@@ -1137,6 +1210,8 @@ impl StackBlocks {
                     return Ok(d);
                 }
                 self.yaw_moves = 0;
+                self.turned_since_grasp = 0;
+                self.approached = Some(hand);
                 if self.params.align_yaw && self.yaw_motor.is_some() {
                     self.phase = Phase::Align;
                     self.decide_inner(observation, rig)
@@ -1146,29 +1221,58 @@ impl StackBlocks {
             }
             Phase::Align => {
                 let block = self.plan[self.step];
-                let angle = Self::finger_angle(observation).map_err(lost)?;
-                if let Some((before, counts)) = self.last_yaw.take() {
-                    let turned = angle_diff(angle, before);
-                    // Secant update of the gain, only from a move big enough to measure.
-                    if counts.abs() >= 5.0 && (turned / counts).signum() == self.yaw_gain.signum() {
-                        self.yaw_gain = turned / counts;
+                let now = Self::finger_angles(observation);
+                let last = self.last_yaw.take();
+                if let Some((before, counts)) = last {
+                    for (c, gain) in self.yaw_gain.iter_mut().enumerate() {
+                        let Some((a, b)) = now[c].zip(before[c]) else {
+                            continue;
+                        };
+                        let turned = angle_diff(a, b);
+                        // Secant update, only from a move big enough to measure.
+                        if counts.abs() >= 5.0 && (turned / counts).signum() == gain.signum() {
+                            *gain = turned / counts;
+                        }
                     }
                 }
-                let (l, _) = self.find(observation, block).map_err(lost)?;
-                let error = l
-                    .edges
+                if let Some(a) = now[0] {
+                    self.held_angle = (a, self.turned_since_grasp);
+                }
+                // One camera measures the turn: the left, else the right where
+                // the turn has hidden a left fingertip (behind its finger, or
+                // on a block) or the block's edges.
+                let (l, r) = self.find(observation, block).map_err(lost)?;
+                let seen = [l, r]
                     .iter()
-                    .flatten()
-                    .map(|&e| angle_diff(e, angle))
-                    .min_by(|a, b| a.abs().total_cmp(&b.abs()))
-                    .ok_or_else(|| lost(format!("left camera: no edge of block {block}")))?;
-                match self.yaw_step(error, angle, rig) {
-                    Some(d) => Ok(d),
-                    None => {
-                        self.held_angle = (angle, 0);
-                        self.turned_since_grasp = 0;
-                        self.check_then_descend(observation, rig)
+                    .zip(now)
+                    .enumerate()
+                    .find_map(|(c, (view, angle))| {
+                        let angle = angle?;
+                        let error = view
+                            .edges
+                            .iter()
+                            .flatten()
+                            .map(|&e| angle_diff(e, angle))
+                            .min_by(|a, b| a.abs().total_cmp(&b.abs()))?;
+                        Some((c, error))
+                    });
+                // A last turn of a few tolerances, planned by a measured gain,
+                // ends within the tolerance: even unseen, the hand is aligned.
+                let small = |(_, counts): ([Option<f64>; 2], f64)| {
+                    (counts * self.yaw_gain[0]).abs()
+                        <= SMALL_TURN_TOLERANCES * self.params.yaw_tolerance_deg
+                };
+                match seen {
+                    Some((camera, error)) => {
+                        match self.yaw_step(error, self.yaw_gain[camera], now, rig) {
+                            Some(d) => Ok(d),
+                            None => self.check_then_descend(observation, rig),
+                        }
                     }
+                    None if last.is_some_and(small) => self.check_then_descend(observation, rig),
+                    None => Err(lost(format!(
+                        "neither camera sees the fingertip line and an edge of block {block}"
+                    ))),
                 }
             }
             Phase::Turn => {
@@ -1183,7 +1287,7 @@ impl StackBlocks {
                     .filter_map(|n| left.line(n).map(|l| line_angle(l.start, l.end)))
                     .collect();
                 let (anchor, at) = self.held_angle;
-                let predicted = anchor + self.yaw_gain * f64::from(self.turned_since_grasp - at);
+                let predicted = anchor + self.yaw_gain[0] * f64::from(self.turned_since_grasp - at);
                 let nearest = held_edges.iter().copied().min_by(|a, b| {
                     angle_diff(*a, predicted)
                         .abs()
@@ -1207,7 +1311,8 @@ impl StackBlocks {
                     .flatten()
                     .flat_map(|&e| candidates.iter().map(move |&h| angle_diff(e, h)))
                     .min_by(|a, b| a.abs().total_cmp(&b.abs()));
-                match error.and_then(|e| self.yaw_step(e, angle, rig)) {
+                let gain = self.yaw_gain[0];
+                match error.and_then(|e| self.yaw_step(e, gain, [Some(angle), None], rig)) {
                     Some(d) => Ok(d),
                     // Turning moves the block a little if it was not
                     // grasped at its centre: servo over the tower again.
@@ -1286,7 +1391,10 @@ impl StackBlocks {
                     // Passing another block the held one may merge with it
                     // in an image for a move or two: go on from where the
                     // last move should have taken it (by J), a few moves.
-                    Err(e) => self.coast().ok_or_else(|| lost(e))?,
+                    Err(e) => match (self.held_last, self.coast()) {
+                        (Some(views), Some(hand)) => (hand, views),
+                        _ => return Err(lost(e)),
+                    },
                 };
                 let (l, r) = self.tower(observation).map_err(lost)?;
                 let up = Self::p_vector(hl.vertical, hr.vertical);
