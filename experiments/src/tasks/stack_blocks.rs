@@ -67,9 +67,13 @@ pub struct StackBlocksParams {
     /// After releasing, the hand rises this many block heights; after
     /// grasping, the held block rises to this many above the tower's top.
     pub lift_height: f64,
-    /// Before the blind descent onto a block, the "zed" motor alone moves by
-    /// this many counts (up: positive) and J's zed column is measured again
-    /// from the fingertips' image motion (0: descend on the J the servo left).
+    /// Before each blind move down (onto a block, onto the tower), the "zed"
+    /// motor alone moves by this many counts (up: positive) and J's zed
+    /// column is measured again from the hand feature's image motion (0:
+    /// move on the J the servo left). The motion must be long against the
+    /// held block's few pixels of measurement error, which the blind move
+    /// scales up: at 80 counts (about 30 px) a 5 px error made a lowering 12 %
+    /// short; much higher, the check lifts the features out of sight.
     pub zed_check_counts: i32,
     /// The placement goal is shifted sideways (along x in both images) by this
     /// many block heights: 0 for stacking; large values make blocks topple.
@@ -111,7 +115,7 @@ impl Default for StackBlocksParams {
             carry_height: 1.5,
             release_gap: 0.15,
             lift_height: 2.0,
-            zed_check_counts: 80,
+            zed_check_counts: 160,
             place_offset: 0.0,
             empty_gripper_counts: 30,
             max_moves_per_block: 60,
@@ -395,6 +399,8 @@ pub struct StackBlocks {
     /// Moves in a row made on a predicted held block, and the held block
     /// as last seen.
     coasted: usize,
+    /// The length of the last coasted move as J predicts it, pixels.
+    coasted_px: f64,
     held_last: Option<Views>,
     /// The empty hand where the approach ended: the turn to the block's
     /// edge is about the hand point, so it is still there when the turned
@@ -445,6 +451,7 @@ impl StackBlocks {
             stalled: 0,
             settled: 0,
             coasted: 0,
+            coasted_px: 0.0,
             held_last: None,
             approached: None,
             step_limit_px: None,
@@ -489,8 +496,25 @@ impl StackBlocks {
         } else {
             Self::stereo(observation, "hand")
                 .map(|p| (HandFeature::Fingertips, p))
-                .or_else(|e| Self::lone_fingertip_hand(observation).ok_or(e))
+                .or_else(|e| {
+                    Self::lone_fingertip_hand(observation)
+                        .filter(|&(_, p)| !self.unlike_prediction(p))
+                        .ok_or(e)
+                })
         }
+    }
+
+    /// Whether `p`, the hand feature now, is farther from where J predicts
+    /// the last move took it than that move's predicted length (plus
+    /// `OUTLIER_PX`): a mismeasured feature (merged with another block in
+    /// an image), not a motion.
+    fn unlike_prediction(&self, p: Vector3<f64>) -> bool {
+        let (Some((_, before, dm)), Some(j)) = (&self.last, self.estimator.jacobian()) else {
+            return false;
+        };
+        let motion = j * dm;
+        let predicted = before + Vector3::from_column_slice(motion.as_slice());
+        (p - predicted).norm() > motion.norm() + OUTLIER_PX
     }
 
     /// The hand feature now, or the empty hand where the approach left it
@@ -878,9 +902,10 @@ impl StackBlocks {
         } else {
             0
         };
-        // Arrived only when seen there, never on a prediction.
+        // Arrived on a prediction only after a move shorter than the
+        // tolerance: its error is a fraction of that move.
         let arrived = size < tolerance || self.settled > self.params.settle_moves;
-        if arrived && feature != HandFeature::Predicted {
+        if arrived && (feature != HandFeature::Predicted || self.coasted_px < tolerance) {
             self.settled = 0;
             return None;
         }
@@ -945,6 +970,10 @@ impl StackBlocks {
     /// Learn J from the last position move, if its effect was measured on the
     /// same hand feature.
     fn learn(&mut self, now: Option<(HandFeature, Vector3<f64>)>) {
+        // A motion unlike J's prediction is a mismeasured feature (the held
+        // block merged with another in an image), not news about J: an
+        // update from it can leave J near singular.
+        let outlier = now.is_some_and(|(_, after)| self.unlike_prediction(after));
         if let (Some((feature, before, dm)), Some((f, after))) = (self.last.take(), now)
             && feature == f
         {
@@ -952,14 +981,7 @@ impl StackBlocks {
             if self.phase == Phase::Probe {
                 self.probes.0.push(dm);
                 self.probes.1.push(dp);
-            } else if self.estimator.jacobian().is_some_and(|j| {
-                // A motion unlike J's prediction by more than the prediction
-                // itself is a mismeasured feature (the held block merged
-                // with another in an image), not news about J: an update
-                // from it can leave J near singular.
-                let predicted = j * &dm;
-                (&dp - &predicted).norm() <= predicted.norm() + OUTLIER_PX
-            }) {
+            } else if !outlier && self.estimator.jacobian().is_some() {
                 self.estimator.observe(&dm, &dp);
             }
         }
@@ -1000,9 +1022,10 @@ impl StackBlocks {
             return None;
         }
         let (_, before, dm) = self.last.take()?;
-        let predicted =
-            before + Vector3::from_column_slice((self.estimator.jacobian()? * dm).as_slice());
+        let motion = self.estimator.jacobian()? * dm;
+        let predicted = before + Vector3::from_column_slice(motion.as_slice());
         self.coasted += 1;
+        self.coasted_px = motion.norm();
         Some((HandFeature::Predicted, predicted))
     }
 
