@@ -275,7 +275,8 @@ struct Track {
 }
 
 /// The held block's image height may differ from what it was on the table
-/// by at most this factor (it is nearer the cameras when lifted).
+/// by at most this factor (it is nearer the cameras when lifted); a block on
+/// the table's, from what it was, too (it is then not alone in the view).
 const MAX_HELD_SCALE: f64 = 1.4;
 
 /// A measured image motion farther than this (plus the predicted motion's
@@ -375,6 +376,8 @@ pub struct StackBlocks {
     tower_seen: Option<Views>,
     /// The tower's top block where the last block was set down (left, right).
     tower_placed: Option<Views>,
+    /// The tracked blocks as last seen alone (left, right).
+    last_seen: Vec<Option<Views>>,
     /// Where the held block was last seen (left, right image), to tell it
     /// from the blocks standing still.
     held: Option<Track>,
@@ -440,6 +443,7 @@ impl StackBlocks {
             held_vertical_seen: (None, None),
             tower_seen: None,
             tower_placed: None,
+            last_seen: Vec::new(),
             held: None,
             yaw_gain: [0.0; 2],
             last_yaw: None,
@@ -616,35 +620,64 @@ impl StackBlocks {
     }
 
     /// Find tracked block `index` in both images (nearest to where it was last
-    /// seen), update the track, and return the two views.
+    /// seen), update the track, and return the two views. A block on the
+    /// table stands still: where an image shows it merged with another
+    /// tracked block (the view found is nearer that one's track, or, but for
+    /// the tower, which grows, far taller or shorter than it was), or not at
+    /// all (hidden behind it), it is as it was last seen alone.
     fn find(&mut self, observation: &StereoObservation, index: usize) -> Result<Views, String> {
         let track =
             self.tracks[index].ok_or_else(|| format!("block {index} is not on the table"))?;
         let radius = self.params.track_radius_px;
-        let nearest = |views: Vec<BlockView>, at: Point2<f64>, camera: &str| {
-            views
-                .into_iter()
-                .map(|v| ((v.centroid - at).norm(), v))
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .filter(|(d, _)| *d <= radius)
-                .map(|(_, v)| v)
-                .ok_or_else(|| format!("{camera} camera: block {index} is no longer where it was"))
+        let others: Vec<Track> = (self.tracks.iter().enumerate())
+            .filter(|&(i, _)| i != index)
+            .filter_map(|(_, t)| *t)
+            .collect();
+        let at = |t: &Track, right: bool| if right { t.right } else { t.left };
+        let last = self.last_seen[index];
+        let size = |right: bool| {
+            let v = last.filter(|_| index != self.base)?;
+            Some(if right { v.1 } else { v.0 }.vertical.norm())
         };
-        let views = |right: bool| -> Result<Vec<BlockView>, String> {
+        let alone = |right: bool| -> Result<Option<BlockView>, String> {
             let o = Self::side(observation, right)?;
-            Ok(if self.holding {
+            let views = if self.holding {
                 blocks_in(o)
             } else {
                 table_blocks_in(o)
-            })
+            };
+            let here = at(&track, right);
+            Ok(views
+                .into_iter()
+                .map(|v| ((v.centroid - here).norm(), v))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .filter(|(d, v)| {
+                    *d <= radius
+                        && others
+                            .iter()
+                            .all(|t| (v.centroid - at(t, right)).norm() >= *d)
+                        && size(right).is_none_or(|h| {
+                            let ratio = v.vertical.norm() / h.max(1e-9);
+                            (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&ratio)
+                        })
+                })
+                .map(|(_, v)| v))
         };
-        let left = nearest(views(false)?, track.left, "left")?;
-        let right = nearest(views(true)?, track.right, "right")?;
+        let (left, right) = (alone(false)?, alone(true)?);
+        let pick = |seen: Option<BlockView>, stored: Option<BlockView>, camera: &str| {
+            seen.or(stored)
+                .ok_or_else(|| format!("{camera} camera: block {index} is no longer where it was"))
+        };
+        let views = (
+            pick(left, last.map(|v| v.0), "left")?,
+            pick(right, last.map(|v| v.1), "right")?,
+        );
         self.tracks[index] = Some(Track {
-            left: left.centroid,
-            right: right.centroid,
+            left: views.0.centroid,
+            right: views.1.centroid,
         });
-        Ok((left, right))
+        self.last_seen[index] = Some(views);
+        Ok(views)
     }
 
     /// The tower's top block in both images. The tower stands still, so
@@ -682,6 +715,11 @@ impl StackBlocks {
                     right: r.centroid,
                 })
             })
+            .collect();
+        self.last_seen = left
+            .iter()
+            .zip(&right)
+            .map(|(l, r)| Some((*l, *r)))
             .collect();
         let n = self.tracks.len();
         self.base = n / 2;
@@ -809,6 +847,7 @@ impl StackBlocks {
         // Once touched, the block and the fingertips are one blob: it is no
         // longer tracked on the table.
         self.tracks[block] = None;
+        self.last_seen[block] = None;
         self.block_height = Self::p_vector(l.vertical, r.vertical);
         self.grasped_vertical = (l.vertical, r.vertical);
         self.held_vertical_seen = (None, None);
@@ -1073,6 +1112,7 @@ impl StackBlocks {
             left: l.centroid,
             right: r.centroid,
         });
+        self.last_seen[self.base] = Some((l, r));
         self.tower_placed = Some((l, r));
         self.tower_seen = None;
         let moves = self
