@@ -279,6 +279,11 @@ struct Track {
 /// the table's, from what it was, too (it is then not alone in the view).
 const MAX_HELD_SCALE: f64 = 1.4;
 
+/// Whether image heights `a` and `b` are within `MAX_HELD_SCALE` of each other.
+fn similar_height(a: f64, b: f64) -> bool {
+    (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&(a / b.max(1e-9)))
+}
+
 /// A measured image motion farther than this (plus the predicted motion's
 /// length) from J's prediction is not learnt from, pixels.
 const OUTLIER_PX: f64 = 10.0;
@@ -571,8 +576,7 @@ impl StackBlocks {
                 // Far taller or shorter than the block was on the table, it
                 // is not the held block alone (it touches the tower in this
                 // image): not seen.
-                let ratio = vertical.norm() / grasped.norm().max(1e-9);
-                if (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&ratio) {
+                if similar_height(vertical.norm(), grasped.norm()) {
                     return Ok(BlockView {
                         centroid: c.position,
                         vertical,
@@ -656,10 +660,7 @@ impl StackBlocks {
                         && others
                             .iter()
                             .all(|t| (v.centroid - at(t, right)).norm() >= *d)
-                        && size(right).is_none_or(|h| {
-                            let ratio = v.vertical.norm() / h.max(1e-9);
-                            (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&ratio)
-                        })
+                        && size(right).is_none_or(|h| similar_height(v.vertical.norm(), h))
                 })
                 .map(|(_, v)| v))
         };
