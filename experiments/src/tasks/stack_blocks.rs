@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::{GripperCommand, stereo_point};
-use uvs_vision::{LONE_FINGERTIP, Observation};
+use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
 
 /// Parameters of the stacking task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -307,8 +307,8 @@ enum HandFeature {
     HeldBottom,
     /// Not seen: predicted from the last move (never learnt from).
     Predicted,
-    /// The fingertips' midpoint in the left image, the one fingertip seen in
-    /// the right (the other hidden behind its finger).
+    /// The fingertips' midpoint, from the one fingertip seen in an image
+    /// (see [`StackBlocks::partly_seen_hand`]).
     LoneFingertip,
 }
 
@@ -414,6 +414,10 @@ pub struct StackBlocks {
     /// edge is about the hand point, so it is still there when the turned
     /// fingertips merge with a block in an image.
     approached: Option<Hand>,
+    /// Each image's (left, right) fingertips and their midpoint as last seen
+    /// together since the last turn or grip: a lone fingertip stands for the
+    /// midpoint by its offset from it then.
+    pads_seen: [Option<[Point2<f64>; 3]>; 2],
     /// The next servo step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
     error: Option<DVector<f64>>,
@@ -463,6 +467,7 @@ impl StackBlocks {
             coasted_px: 0.0,
             held_last: None,
             approached: None,
+            pads_seen: [None; 2],
             step_limit_px: None,
             error: None,
             limit_violations: 0,
@@ -503,10 +508,10 @@ impl StackBlocks {
                 stereo_point(&l.bottom(), &r.bottom(), observation.image_height),
             ))
         } else {
-            Self::stereo(observation, "hand")
+            Self::stereo(observation, HAND)
                 .map(|p| (HandFeature::Fingertips, p))
                 .or_else(|e| {
-                    Self::lone_fingertip_hand(observation)
+                    self.partly_seen_hand(observation)
                         .filter(|&(_, p)| !self.unlike_prediction(p))
                         .ok_or(e)
                 })
@@ -518,12 +523,17 @@ impl StackBlocks {
     /// `OUTLIER_PX`): a mismeasured feature (merged with another block in
     /// an image), not a motion.
     fn unlike_prediction(&self, p: Vector3<f64>) -> bool {
-        let (Some((_, before, dm)), Some(j)) = (&self.last, self.estimator.jacobian()) else {
-            return false;
-        };
-        let motion = j * dm;
-        let predicted = before + Vector3::from_column_slice(motion.as_slice());
-        (p - predicted).norm() > motion.norm() + OUTLIER_PX
+        self.predicted()
+            .is_some_and(|(predicted, motion)| (p - predicted).norm() > motion.norm() + OUTLIER_PX)
+    }
+
+    /// Where J predicts the last position move took the hand feature, and
+    /// that motion.
+    fn predicted(&self) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let (_, before, dm) = self.last.as_ref()?;
+        let motion = self.estimator.jacobian()? * dm;
+        let motion = Vector3::from_column_slice(motion.as_slice());
+        Some((before + motion, motion))
     }
 
     /// The hand feature now, or the empty hand where the approach left it
@@ -535,18 +545,61 @@ impl StackBlocks {
         })
     }
 
-    /// The empty hand's point when the right camera sees one fingertip only.
-    /// The other is hidden straight behind the near finger, which hangs
-    /// along the image of the vertical: so it, and the midpoint, have about
-    /// the same image x as the pad seen (within the finger's half width
-    /// and the vertical's small tilt), and p takes only x from the right image.
-    fn lone_fingertip_hand(observation: &StereoObservation) -> Option<(HandFeature, Vector3<f64>)> {
-        let left = Self::side(observation, false).ok()?.point("hand")?;
-        let right = Self::side(observation, true).ok()?.point(LONE_FINGERTIP)?;
+    /// The empty hand's point when an image sees one fingertip only (the
+    /// other merged with a block, or hidden behind its finger). Since the
+    /// last turn or grip the fingertips keep their offsets from the midpoint
+    /// in each image (but for perspective, a pixel or two), so the midpoint is
+    /// the lone fingertip less its offset as last seen; of the two
+    /// fingertips it is the one that puts the midpoint nearer J's prediction
+    /// (or, with none, that was nearer where this one is). With no offsets on
+    /// record, the right image's lone fingertip stands for the midpoint: the
+    /// other is hidden straight behind the near finger, which hangs along
+    /// the image of the vertical, so both have about the same image x, and
+    /// p takes only x from the right image.
+    fn partly_seen_hand(&self, observation: &StereoObservation) -> Option<Hand> {
+        let height = observation.image_height;
+        let predicted = self.predicted().map(|(p, _)| p);
+        let view = |right: bool| -> Option<Point2<f64>> {
+            let seen = Self::side(observation, right).ok()?;
+            if let Some(hand) = seen.point(HAND) {
+                return Some(hand.position);
+            }
+            let lone = seen.point(LONE_FINGERTIP)?.position;
+            let Some([a, b, mid]) = self.pads_seen[usize::from(right)] else {
+                return right.then_some(lone);
+            };
+            let miss = |pad: Point2<f64>| {
+                let hand = lone + (mid - pad);
+                let p = stereo_point(&hand, &hand, height);
+                match predicted {
+                    Some(q) if right => (p.y - q.y).abs(),
+                    Some(q) => (p.x - q.x).hypot(p.z - q.z),
+                    None => (lone - pad).norm(),
+                }
+            };
+            let pad = if miss(a) <= miss(b) { a } else { b };
+            Some(lone + (mid - pad))
+        };
         Some((
             HandFeature::LoneFingertip,
-            stereo_point(&left.position, &right.position, observation.image_height),
+            stereo_point(&view(false)?, &view(true)?, height),
         ))
+    }
+
+    /// Record each image's fingertips and midpoint where both are seen.
+    fn remember_pads(&mut self, observation: &StereoObservation) {
+        for right in [false, true] {
+            let Ok(seen) = Self::side(observation, right) else {
+                continue;
+            };
+            if let (Some(a), Some(b), Some(mid)) = (
+                seen.point(FINGERTIP_0),
+                seen.point(FINGERTIP_1),
+                seen.point(HAND),
+            ) {
+                self.pads_seen[usize::from(right)] = Some([a.position, b.position, mid.position]);
+            }
+        }
     }
 
     /// A p-space vector from an image vector in each camera (v down -> y_L up).
@@ -1061,9 +1114,8 @@ impl StackBlocks {
         if self.coasted >= self.params.max_coast_moves {
             return None;
         }
-        let (_, before, dm) = self.last.take()?;
-        let motion = self.estimator.jacobian()? * dm;
-        let predicted = before + Vector3::from_column_slice(motion.as_slice());
+        let (predicted, motion) = self.predicted()?;
+        self.last = None;
         self.coasted += 1;
         self.coasted_px = motion.norm();
         Some((HandFeature::Predicted, predicted))
@@ -1518,10 +1570,25 @@ impl StackBlocks {
 
 impl Task for StackBlocks {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
-        match self.decide_inner(observation, rig) {
+        if !self.holding {
+            self.remember_pads(observation);
+        }
+        let decision = match self.decide_inner(observation, rig) {
             Ok(d) => d,
             Err((outcome, detail)) => Self::finish(outcome, detail),
+        };
+        // A turn or a grip moves the fingertips about the midpoint.
+        let regrips = match &decision {
+            Decision::Move { delta, .. } => self
+                .yaw_motor
+                .is_some_and(|y| delta.get(y).is_some_and(|&c| c != 0)),
+            Decision::Grip(_) => true,
+            _ => false,
+        };
+        if regrips {
+            self.pads_seen = [None; 2];
         }
+        decision
     }
 
     fn snapshot(&self) -> TaskProbe {
