@@ -342,6 +342,56 @@ fn towers_of_two_and_three() {
     errs.check(0.2, 0.8, 0.3, 1.6, 0.4, 2.5, 0.3, 2.5);
 }
 
+/// Towers of two cubes set down the way a hand does: the upper a millimetre
+/// or two off and a degree or two turned, so each vertical side of the
+/// tower has a small step where the cubes meet. The tower is still one box
+/// from the lower cube's bottom to the upper cube's top.
+#[test]
+fn towers_of_cubes_slightly_off() {
+    let mut errs = Errors::default();
+    for seed in 300..340 {
+        let mut rng = Rng::new(seed);
+        let az = rng.uniform(-45.0, 45.0);
+        let cam = camera_at(1.0, az, rng.uniform(-3.0, 3.0));
+        let lower = Cuboid::cube(
+            rng.uniform(-60.0, 60.0),
+            rng.uniform(-30.0, 30.0),
+            CUBE,
+            rng.uniform(0.0, 90.0),
+        );
+        let mut upper = lower.clone();
+        upper.base += Vector3::new(rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), CUBE);
+        upper.yaw_deg += rng.uniform(-2.0, 2.0);
+        let groups = vec![vec![lower.clone(), upper.clone()]];
+        let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, 2.0, &mut rng);
+        let (r, report) = extract(&img);
+        let obs = r.unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        // A step as long as a side can make a notch as big as a finger's:
+        // the tower is then reported as the held block.
+        let prefix = match (block_count(&obs), &report.held) {
+            (1, None) => None,
+            (0, Some(_)) => Some("held"),
+            (n, _) => panic!("seed {seed}: {n} blocks; {:?}", report.rejected),
+        };
+        let half = Vector3::new(0.0, 0.0, CUBE / 2.0);
+        let (bottom, top) = (lower.centre() - half, upper.centre() + half);
+        let tower = BoxTruth {
+            centre: cam.project(&Point3::from((bottom.coords + top.coords) / 2.0)),
+            top: cam.project(&top),
+            bottom: cam.project(&bottom),
+            edge_dirs: box_truth(&cam, &upper).edge_dirs,
+        };
+        errs.add(&obs, 0, &tower, prefix);
+    }
+    errs.print("towers of two cubes slightly off");
+    // Not one box: with the upper cube up to 2 mm (about 3 px) off the
+    // lower, the tower's centre, ends and vertical are good to a few pixels;
+    // its top edges, the upper cube's, are as good as a lone cube's. A
+    // step read as a bend of the side made the bottom 17 px off, an edge
+    // 21 degrees, and one tower no box at all.
+    errs.check(1.5, 4.5, 1.5, 6.0, 2.2, 6.0, 0.3, 2.0);
+}
+
 #[test]
 fn more_noise() {
     let errs = free_block_errors(1.0, 300..320, 5.0, [1.0; 3], |_, r| r.uniform(0.0, 90.0));
