@@ -1184,23 +1184,37 @@ impl StackBlocks {
         Decision::Grip(GripperCommand::Open)
     }
 
-    /// One yaw move turning the fingertip line (now at `angle`) by `error`
-    /// degrees in the left image, or `None` when the turn is done: within
-    /// tolerance, out of moves, or below one count.
+    /// One yaw move turning toward the nearest of `errors` (image degrees,
+    /// one per pair of lines that may be made parallel: a cube's faces are
+    /// alike) that the wrist can reach within its limits, or `None` when the
+    /// turn is done: within tolerance, out of moves, or below one count.
+    /// Near a limit the nearest alignment can be out of reach, and another
+    /// edge, a quarter turn away, is not.
     fn yaw_step(
         &mut self,
-        error: f64,
+        errors: &[f64],
         gain: f64,
         angles: [Option<f64>; 2],
         rig: RigState<'_>,
     ) -> Option<Decision> {
-        if error.abs() < self.params.yaw_tolerance_deg
+        let y = self.yaw_motor?;
+        let (m, p) = (&rig.motors[y], rig.positions[y]);
+        let smallest = |e: &&f64, f: &&f64| e.abs().total_cmp(&f.abs());
+        let nearest = *errors.iter().min_by(smallest)?;
+        let reachable = |e: &&f64| {
+            (f64::from(m.min)..=f64::from(m.max)).contains(&(f64::from(p) + **e / gain).round())
+        };
+        let error = errors
+            .iter()
+            .filter(reachable)
+            .min_by(smallest)
+            .copied()
+            .unwrap_or(nearest);
+        if nearest.abs() < self.params.yaw_tolerance_deg
             || self.yaw_moves >= self.params.max_yaw_moves
         {
             return None;
         }
-        let y = self.yaw_motor?;
-        let (m, p) = (&rig.motors[y], rig.positions[y]);
         let counts = (error / gain).round().clamp(
             f64::from((m.min - p).max(-m.max_step)),
             f64::from((m.max - p).min(m.max_step)),
@@ -1364,13 +1378,13 @@ impl StackBlocks {
                     .enumerate()
                     .find_map(|(c, (view, angle))| {
                         let angle = angle?;
-                        let error = view
+                        let errors: Vec<f64> = view
                             .edges
                             .iter()
                             .flatten()
                             .map(|&e| angle_diff(e, angle))
-                            .min_by(|a, b| a.abs().total_cmp(&b.abs()))?;
-                        Some((c, error))
+                            .collect();
+                        (!errors.is_empty()).then_some((c, errors))
                     });
                 // A last turn of a few tolerances, planned by a measured gain,
                 // ends within the tolerance: even unseen, the hand is aligned.
@@ -1379,8 +1393,8 @@ impl StackBlocks {
                         <= SMALL_TURN_TOLERANCES * self.params.yaw_tolerance_deg
                 };
                 match seen {
-                    Some((camera, error)) => {
-                        match self.yaw_step(error, self.yaw_gain[camera], now, rig) {
+                    Some((camera, errors)) => {
+                        match self.yaw_step(&errors, self.yaw_gain[camera], now, rig) {
                             Some(d) => Ok(d),
                             None => self.check_then_descend(observation, rig),
                         }
@@ -1421,14 +1435,14 @@ impl StackBlocks {
                     held_edges
                 };
                 let (l, _) = self.tower(observation).map_err(lost)?;
-                let error = l
+                let errors: Vec<f64> = l
                     .edges
                     .iter()
                     .flatten()
                     .flat_map(|&e| candidates.iter().map(move |&h| angle_diff(e, h)))
-                    .min_by(|a, b| a.abs().total_cmp(&b.abs()));
+                    .collect();
                 let gain = self.yaw_gain[0];
-                match error.and_then(|e| self.yaw_step(e, gain, [Some(angle), None], rig)) {
+                match self.yaw_step(&errors, gain, [Some(angle), None], rig) {
                     Some(d) => Ok(d),
                     // Turning moves the block a little if it was not
                     // grasped at its centre: servo over the tower again.
