@@ -607,6 +607,17 @@ impl StackBlocks {
         Vector3::new(left.x, right.x, -left.y)
     }
 
+    /// The held block's vertical in one image as last measured in the hand,
+    /// else as seen on the table before the grasp (farther from the
+    /// cameras, so a little shorter).
+    fn held_vertical(&self, right: bool) -> Vector2<f64> {
+        if right {
+            self.held_vertical_seen.1.unwrap_or(self.grasped_vertical.1)
+        } else {
+            self.held_vertical_seen.0.unwrap_or(self.grasped_vertical.0)
+        }
+    }
+
     /// The held block in both images: the extractor's `held_*` features when
     /// it saw the fingertips on a block, else the one block that is not
     /// standing where a block on the table was seen (the fingertips pressed
@@ -615,14 +626,7 @@ impl StackBlocks {
         let one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
-            // The held block's vertical as last measured in the hand, else
-            // as seen on the table before the grasp (farther from the
-            // cameras, so a little shorter).
-            let grasped = if right {
-                self.held_vertical_seen.1.unwrap_or(self.grasped_vertical.1)
-            } else {
-                self.held_vertical_seen.0.unwrap_or(self.grasped_vertical.0)
-            };
+            let grasped = self.held_vertical(right);
             if let Some(c) = o.point("held_centroid") {
                 // Without a vertical of its own (a finger hides too much of it), that.
                 let vertical = o.line("held_vertical").map_or(grasped, |v| v.end - v.start);
@@ -1507,9 +1511,19 @@ impl StackBlocks {
                         });
                         self.learn(Some(hand));
                         self.coasted = 0;
+                        // Only a vertical like the block's on the table: one
+                        // far taller is the held block merged with another in
+                        // that image (measured against the last one seen, a
+                        // run of such could creep up).
                         let measured = |right: bool| {
                             let o = Self::side(observation, right).ok()?;
-                            o.line("held_vertical").map(|v| v.end - v.start)
+                            let v = o.line("held_vertical").map(|v| v.end - v.start)?;
+                            let table = if right {
+                                self.grasped_vertical.1
+                            } else {
+                                self.grasped_vertical.0
+                            };
+                            similar_height(v.norm(), table.norm()).then_some(v)
                         };
                         self.held_vertical_seen = (
                             measured(false).or(self.held_vertical_seen.0),
