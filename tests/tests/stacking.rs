@@ -43,8 +43,10 @@ fn blocks_put_down_off_the_towers_centre_topple() {
     );
     let centred = common::run_shipped("paper-stacking.toml", &["trials=10"]);
     let outcomes = |s: &Summary| format!("{:?}", s.groups[0].outcomes);
+    // Set down that far off, a block topples, or the fingertip over the
+    // tower's top hits it on the way down: nearly every trial fails.
     assert!(
-        count(&offset, "toppled") >= 5,
+        count(&offset, "toppled") + count(&offset, "collided") >= 8,
         "offset: {}",
         outcomes(&offset)
     );

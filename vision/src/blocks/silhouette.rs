@@ -1430,6 +1430,10 @@ fn analyse_full(
             (len, 0.0, HeightSource::Corners, 0)
         }
     };
+    if height_px.is_nan() || height_px <= 0.0 {
+        // A step into the top face below its bottom edge: not a box.
+        return Err(format!("height {height_px:.1} px: not a box"));
+    }
     // Without clear diagonals: the midpoint of the two lateral vertical
     // edges (diagonally opposite edges of the box), each located from its
     // clearer corner and its height.
