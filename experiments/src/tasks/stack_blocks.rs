@@ -279,6 +279,11 @@ struct Track {
 /// the table's, from what it was, too (it is then not alone in the view).
 const MAX_HELD_SCALE: f64 = 1.4;
 
+/// Of a (left, right) pair, the one for the right image or the left.
+fn in_image<T>((left, right): (T, T), of_right: bool) -> T {
+    if of_right { right } else { left }
+}
+
 /// Whether image heights `a` and `b` are within `MAX_HELD_SCALE` of each other.
 fn similar_height(a: f64, b: f64) -> bool {
     (1.0 / MAX_HELD_SCALE..=MAX_HELD_SCALE).contains(&(a / b.max(1e-9)))
@@ -611,11 +616,7 @@ impl StackBlocks {
     /// else as seen on the table before the grasp (farther from the
     /// cameras, so a little shorter).
     fn held_vertical(&self, right: bool) -> Vector2<f64> {
-        if right {
-            self.held_vertical_seen.1.unwrap_or(self.grasped_vertical.1)
-        } else {
-            self.held_vertical_seen.0.unwrap_or(self.grasped_vertical.0)
-        }
+        in_image(self.held_vertical_seen, right).unwrap_or(in_image(self.grasped_vertical, right))
     }
 
     /// The held block in both images: the extractor's `held_*` features when
@@ -1518,11 +1519,7 @@ impl StackBlocks {
                         let measured = |right: bool| {
                             let o = Self::side(observation, right).ok()?;
                             let v = o.line("held_vertical").map(|v| v.end - v.start)?;
-                            let table = if right {
-                                self.grasped_vertical.1
-                            } else {
-                                self.grasped_vertical.0
-                            };
+                            let table = in_image(self.grasped_vertical, right);
                             similar_height(v.norm(), table.norm()).then_some(v)
                         };
                         self.held_vertical_seen = (

@@ -487,7 +487,26 @@ fn fit_segment(
             main.rms, p.max_residual_px
         ));
     }
-    // A second straight part: the side carries on into a shallow neighbour.
+    // A second straight part: the side carries on into a shallow neighbour,
+    // past one end of the first. Where it lies among the first's points it
+    // is a wiggle (the step where the blocks of a tower do not quite line
+    // up), not a bend. Near a shallow bend the first's inliers run on past
+    // it, as far as the parts stay within `line_inlier_px` of each other.
+    let span = |f: &crate::edges::LineFit| {
+        f.inliers
+            .iter()
+            .map(|q| (q - seg.a).dot(&d))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
+                (lo.min(t), hi.max(t))
+            })
+    };
+    let main_span = span(&main);
+    let beyond = |f: &crate::edges::LineFit| {
+        let (lo, hi) = span(f);
+        let slack =
+            p.line_inlier_px / sin_between(&f.line, &main.line) + 2.0 * p.edge_sample_spacing_px;
+        lo >= main_span.1 - slack || hi <= main_span.0 + slack
+    };
     let rest: Vec<Point2<f64>> = points
         .iter()
         .copied()
@@ -500,32 +519,12 @@ fn fit_segment(
             f.inliers.len() >= p.min_edge_points
                 && f.rms <= p.max_residual_px
                 && sin_between(&f.line, &main.line) >= MIN_SIN_CORNER
+                && beyond(f)
         });
     let along = |f: &crate::edges::LineFit| {
         f.inliers.iter().map(|q| (q - seg.a).dot(&d)).sum::<f64>() / f.inliers.len() as f64
     };
-    let span = |f: &crate::edges::LineFit| {
-        f.inliers
-            .iter()
-            .map(|q| (q - seg.a).dot(&d))
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
-                (lo.min(t), hi.max(t))
-            })
-    };
     let main_pos = along(&main);
-    let main_span = span(&main);
-    // The second part carries the side on past one end of the first: where
-    // it lies among the first's points it is a wiggle (the step where the
-    // blocks of a tower do not quite line up), not a bend. Near a shallow
-    // bend the first's inliers run on past it, as far as the parts stay
-    // within `line_inlier_px` of each other.
-    let beyond = |f: &crate::edges::LineFit| {
-        let (lo, hi) = span(f);
-        let slack =
-            p.line_inlier_px / sin_between(&f.line, &main.line) + 2.0 * p.edge_sample_spacing_px;
-        lo >= main_span.1 - slack || hi <= main_span.0 + slack
-    };
-    let second = second.filter(beyond);
     let make = |f: crate::edges::LineFit, kind: SideKind| {
         // Orient as the outline runs.
         let dir = if f.line.dir.dot(&d) < 0.0 {
