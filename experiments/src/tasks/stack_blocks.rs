@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::{GripperCommand, stereo_point};
-use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
+use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation, VisionError};
 
 /// Parameters of the stacking task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -293,6 +293,62 @@ fn similar_height(a: f64, b: f64) -> bool {
 /// length) from J's prediction is not learnt from, pixels.
 const OUTLIER_PX: f64 = 10.0;
 
+/// A fingertip whose fit residual is above this is not cleanly fitted
+/// (merged with a block, or a sliver beside its finger), pixels. A clean fit
+/// is a twentieth of a pixel; a merged pad, several.
+const CLEAN_PAD_PX: f64 = 1.0;
+
+/// A zed check move under way: where it started and what it measures.
+#[derive(Clone, Debug)]
+struct ZedCheck {
+    /// The hand point before the move.
+    before: Vector3<f64>,
+    /// The zed motor's column in J.
+    column: usize,
+    /// The move's counts.
+    counts: i32,
+    /// Each image's fingertips before the move (none while holding).
+    pads: [PadsSeen; 2],
+}
+
+/// One image's cleanly fitted fingertips (see `CLEAN_PAD_PX`) and the
+/// fitted midpoint of both, where seen.
+type PadsSeen = (Vec<Point2<f64>>, Option<Point2<f64>>);
+
+/// The fingertips seen in one image.
+fn clean_pads(side: &Result<Observation, VisionError>) -> PadsSeen {
+    let Ok(seen) = side else {
+        return (Vec::new(), None);
+    };
+    let pads = [FINGERTIP_0, FINGERTIP_1, LONE_FINGERTIP]
+        .iter()
+        .filter_map(|&name| seen.point(name))
+        .filter(|p| p.residual_px <= CLEAN_PAD_PX)
+        .map(|p| p.position)
+        .collect();
+    (pads, seen.point(HAND).map(|p| p.position))
+}
+
+/// The image motion of a fingertip seen cleanly `before` and `now`: of the
+/// pairings, the one nearest `reference` (the midpoint's motion, or J's
+/// prediction), if within `2 * OUTLIER_PX` of it. A zed move translates the
+/// hand without turning it, so each fingertip moves as the midpoint does.
+/// The bound allows for the reference's own error (a merged midpoint's few
+/// pixels; J's column over the move, and in the right image the left
+/// image's y for its own) while a pairing of different fingertips is off
+/// by their spacing, some 40 px or more where both are seen apart.
+fn pad_motion(
+    before: &[Point2<f64>],
+    now: &[Point2<f64>],
+    reference: Vector2<f64>,
+) -> Option<Vector2<f64>> {
+    before
+        .iter()
+        .flat_map(|b| now.iter().map(move |a| a - b))
+        .min_by(|m, n| (m - reference).norm().total_cmp(&(n - reference).norm()))
+        .filter(|m| (m - reference).norm() <= 2.0 * OUTLIER_PX)
+}
+
 /// A yaw turn of at most this many `yaw_tolerance_deg` is small: the image
 /// angle is near linear in the counts over it, and a secant gain plans it
 /// to within the tolerance.
@@ -373,8 +429,8 @@ pub struct StackBlocks {
     last: Option<(HandFeature, Vector3<f64>, DVector<f64>)>,
     /// The hand holds a block.
     holding: bool,
-    /// The hand point before the zed check move, the zed column and the counts.
-    zed_check: Option<(Vector3<f64>, usize, i32)>,
+    /// The zed check under way, if any.
+    zed_check: Option<ZedCheck>,
     /// The grasped block's vertical extent in p, seen before the descent
     /// (the lift does not need to see it in the fingers).
     block_height: Vector3<f64>,
@@ -955,9 +1011,22 @@ impl StackBlocks {
         let hand = self
             .hand_over_block(observation)
             .map_err(|e| (Outcome::LostFeatures, e))?;
+        let pads = if self.holding {
+            Default::default()
+        } else {
+            [
+                clean_pads(&observation.left),
+                clean_pads(&observation.right),
+            ]
+        };
         let mut step = vec![0; self.position_motors.len()];
         step[column] = counts;
-        self.zed_check = Some((hand.1, column, counts));
+        self.zed_check = Some(ZedCheck {
+            before: hand.1,
+            column,
+            counts,
+            pads,
+        });
         // Where the check move takes the empty hand, should it not be seen there.
         self.approached = self.estimator.jacobian().map(|j| {
             let up = j.column(column) * f64::from(counts);
@@ -969,17 +1038,47 @@ impl StackBlocks {
         Ok(Some(self.servo_move(delta)))
     }
 
-    /// Put the zed check's measured image motion per count into J's zed column.
+    /// Put the zed check's measured image motion per count into J's zed
+    /// column. Each image's motion is a cleanly fitted fingertip's where
+    /// one is seen at both ends, else the hand point's: a fingertip merged
+    /// with the block below, or a sliver beside its finger, pulls the
+    /// midpoint by pixels, and the long blind descent multiplies the error
+    /// of the column.
     fn read_zed_check(&mut self, observation: &StereoObservation) {
-        if let (Some((before, column, counts)), Ok((_, now))) =
-            (self.zed_check.take(), self.hand(observation))
-            && let Some(j) = self.estimator.jacobian()
-        {
-            let mut j = j.clone();
-            let measured = (now - before) / f64::from(counts);
-            j.set_column(column, &DVector::from_column_slice(measured.as_slice()));
-            self.estimator.initialize(j);
+        let Some(check) = self.zed_check.take() else {
+            return;
+        };
+        let (Ok((_, now)), Some(j)) = (self.hand(observation), self.estimator.jacobian()) else {
+            return;
+        };
+        let mut motion = now - check.before;
+        if !self.holding {
+            let up = j.column(check.column) * f64::from(check.counts);
+            for (right, (before, mid_before)) in [false, true].into_iter().zip(&check.pads) {
+                let (pads, mid) =
+                    clean_pads(in_image((&observation.left, &observation.right), right));
+                // The right image's y is not in p: J's left y stands for it.
+                let predicted = Vector2::new(in_image((up[0], up[1]), right), -up[2]);
+                let reference = match (mid_before, mid) {
+                    (Some(b), Some(a)) => a - b,
+                    _ => predicted,
+                };
+                if let Some(m) = pad_motion(before, &pads, reference) {
+                    if right {
+                        motion.y = m.x;
+                    } else {
+                        motion.x = m.x;
+                        motion.z = -m.y;
+                    }
+                }
+            }
         }
+        let mut j = j.clone();
+        j.set_column(
+            check.column,
+            &DVector::from_column_slice((motion / f64::from(check.counts)).as_slice()),
+        );
+        self.estimator.initialize(j);
     }
 
     /// One law step toward `goal` for `hand`, or `None` when within `tolerance`.
@@ -1629,6 +1728,24 @@ impl Task for StackBlocks {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_zed_move_is_measured_on_the_fingertip_seen_at_both_ends() {
+        // Seen alone before (the other hidden), both after; the reference
+        // (J's prediction) is 8 px off the true motion of (1, -47).
+        let before = [Point2::new(532.0, 295.0)];
+        let now = [Point2::new(533.0, 248.0), Point2::new(543.0, 203.0)];
+        let m = pad_motion(&before, &now, Vector2::new(8.0, -57.0));
+        assert!(
+            m.is_some_and(|m| (m - Vector2::new(1.0, -47.0)).norm() < 1e-9),
+            "{m:?}"
+        );
+        // A pairing of different fingertips, off the reference by their
+        // spacing, is no measurement.
+        let far = pad_motion(&before, &now[1..], Vector2::new(1.0, -47.0));
+        assert!(far.is_none(), "{far:?}");
+        assert!(pad_motion(&[], &now, Vector2::zeros()).is_none());
+    }
 
     #[test]
     fn line_angles_wrap_at_180_degrees() {
