@@ -1063,7 +1063,12 @@ impl StackBlocks {
                     (Some(b), Some(a)) => a - b,
                     _ => predicted,
                 };
-                if let Some(m) = pad_motion(before, &pads, reference) {
+                // Without a fingertip seen cleanly at both ends, nor the
+                // midpoint fitted at both, this image measured nothing (the
+                // hand point stood in for a hidden midpoint): J's own motion.
+                let m = pad_motion(before, &pads, reference)
+                    .or((mid_before.is_none() || mid.is_none()).then_some(predicted));
+                if let Some(m) = m {
                     if right {
                         motion.y = m.x;
                     } else {
