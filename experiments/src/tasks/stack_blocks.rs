@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
 use uvs_rigs::{GripperCommand, stereo_point};
-use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation, VisionError};
+use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
 
 /// Parameters of the stacking task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -315,9 +315,9 @@ struct ZedCheck {
 /// fitted midpoint of both, where seen.
 type PadsSeen = (Vec<Point2<f64>>, Option<Point2<f64>>);
 
-/// The fingertips seen in one image.
-fn clean_pads(side: &Result<Observation, VisionError>) -> PadsSeen {
-    let Ok(seen) = side else {
+/// The fingertips seen in one image (none where it saw nothing).
+fn clean_pads(seen: Option<&Observation>) -> PadsSeen {
+    let Some(seen) = seen else {
         return (Vec::new(), None);
     };
     let pads = [FINGERTIP_0, FINGERTIP_1, LONE_FINGERTIP]
@@ -1014,10 +1014,7 @@ impl StackBlocks {
         let pads = if self.holding {
             Default::default()
         } else {
-            [
-                clean_pads(&observation.left),
-                clean_pads(&observation.right),
-            ]
+            [false, true].map(|right| clean_pads(Self::side(observation, right).ok()))
         };
         let mut step = vec![0; self.position_motors.len()];
         step[column] = counts;
@@ -1055,8 +1052,7 @@ impl StackBlocks {
         if !self.holding {
             let up = j.column(check.column) * f64::from(check.counts);
             for (right, (before, mid_before)) in [false, true].into_iter().zip(&check.pads) {
-                let (pads, mid) =
-                    clean_pads(in_image((&observation.left, &observation.right), right));
+                let (pads, mid) = clean_pads(Self::side(observation, right).ok());
                 // The right image's y is not in p: J's left y stands for it.
                 let predicted = Vector2::new(in_image((up[0], up[1]), right), -up[2]);
                 let reference = match (mid_before, mid) {
