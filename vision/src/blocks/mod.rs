@@ -513,7 +513,8 @@ impl BlockExtractor {
                 .filter_map(|runs| pad_report(image, runs, lv.threshold, lv.background, true))
                 .collect();
             // Fingers along the vertical sides: the block is centred between
-            // the pads; its vertical from the other blocks'.
+            // the pads across (not always along the vertical: a grasp may
+            // hold it high); its vertical from the other blocks'.
             let pads_seen: Vec<&PadReport> = if free_pads.len() >= 2 {
                 free_pads.iter().take(2).collect()
             } else {
@@ -521,8 +522,9 @@ impl BlockExtractor {
             };
             let result = match (result, pads_seen.as_slice()) {
                 (Err(e), [a, c]) if a.hidden_fraction_of(c) < HIDDEN_PAD_FRACTION => {
-                    // Without a finger in front the silhouette's own centroid
-                    // (the pads taken off); else the pads' midpoint.
+                    // A point on the block's vertical axis: without a finger in
+                    // front the silhouette's own centroid (the pads taken
+                    // off); else the pads' midpoint.
                     let area =
                         moments::weighted_area(image, &split.block, lv.threshold, lv.background);
                     let centre = match area {

@@ -110,8 +110,9 @@ pub enum CentreSource {
     /// The midpoint of the top and bottom vertices (a finger hides a
     /// vertical side; affine approximation).
     TopBottom,
-    /// The image of the fingertip pads' midpoint (a held block, centred
-    /// between the pads, whose vertical sides the fingers hide).
+    /// On the line up through the fingertip pads' midpoint (a held block,
+    /// centred between the pads across, whose vertical sides the fingers
+    /// hide), midway between the silhouette's ends on it.
     Pads,
     /// The centroid of the silhouette's convex hull (a held block whose
     /// outline a finger breaks too much for side fits; the hull bridges the
@@ -1069,13 +1070,17 @@ pub fn analyse(
 }
 
 /// A held box whose vertical sides the fingers hide, measured along one
-/// profile through `centre` (the image of its centre, known from the
-/// fingertip pads it is centred between) in the direction `up` (the image of
-/// the vertical there): from its bottom edge to the step up into its top
-/// face is its height. Returns the shape with no sides.
+/// profile through `on_axis` in the direction `up` (the image of the
+/// vertical there). `on_axis` is a point on the image of the box's vertical
+/// axis (the fingertip pads' midpoint: the pads are centred on the block
+/// across, but a grasp can hold it above or below its centre). From its
+/// bottom edge to the step up into its top face is its height; the centre is
+/// midway between the silhouette's two ends on the profile (a box's
+/// silhouette is centrally symmetric about the image of its centre).
+/// Returns the shape with no sides.
 pub fn column_box(
     s: &Sampler<'_>,
-    centre: Point2<f64>,
+    on_axis: Point2<f64>,
     up: Vector2<f64>,
     search: &ShapeSearch<'_>,
 ) -> Result<BoxShape, String> {
@@ -1085,7 +1090,7 @@ pub fn column_box(
     // then find the edge sub-pixel.
     let end = |dir: Vector2<f64>| -> Option<f64> {
         let mut t = 0.0;
-        while s.at(centre + dir * t)? > thr {
+        while s.at(on_axis + dir * t)? > thr {
             t += SCAN_STEP;
             if t > 500.0 {
                 return None;
@@ -1095,16 +1100,17 @@ pub fn column_box(
             half_width: p.edge_search_half_width_px,
             min_contrast: 0.5 * search.contrast,
         };
-        let e = edge_crossing(s, centre + dir * t, dir, &edge)?;
-        Some((e - centre).dot(&dir))
+        let e = edge_crossing(s, on_axis + dir * t, dir, &edge)?;
+        Some((e - on_axis).dot(&dir))
     };
     let (Some(down), Some(top)) = (end(-up), end(up)) else {
         return Err("the profile through the centre leaves the image".into());
     };
-    let crossing = scan_height(s, centre, up, -down, top, search).ok_or_else(|| {
+    let crossing = scan_height(s, on_axis, up, -down, top, search).ok_or_else(|| {
         "no step up into the top face on the profile through the centre".to_string()
     })?;
     let height_px = crossing + down;
+    let centre = on_axis + up * ((top - down) / 2.0);
     Ok(BoxShape {
         sides: Vec::new(),
         centre,

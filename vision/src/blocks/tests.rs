@@ -565,6 +565,64 @@ fn held_block_with_pads_and_fingers() {
 }
 
 #[test]
+fn a_held_block_measured_along_its_axis_is_centred_wherever_the_pads_hold_it() {
+    // The pads' midpoint is on the block's vertical axis, but a grasp can
+    // hold the block up to a few millimetres above or below its centre: the
+    // centre comes from the silhouette's ends on the profile, not the pads.
+    let mut rng = Rng::new(77);
+    let mut errs = Vec::new();
+    for k in 0..12 {
+        let az = rng.uniform(-45.0, 45.0);
+        let cam = camera(az, rng.uniform(-3.0, 3.0));
+        let mut cube = Cuboid::cube(rng.uniform(-60.0, 60.0), 0.0, CUBE, rng.uniform(0.0, 90.0));
+        cube.base.z = rng.uniform(40.0, 100.0);
+        let img = render_faces(
+            SIZE,
+            &scene_faces(&cam, &[vec![cube.clone()]]),
+            BG,
+            BLUR,
+            2.0,
+            &mut rng,
+        );
+        let (w, h) = img.dimensions();
+        let lv = levels(&img, Rect::full(w, h), None).expect("levels");
+        let params = BlockParams::default();
+        let search = ShapeSearch {
+            params: &params,
+            threshold: lv.threshold,
+            contrast: lv.contrast(),
+            avoid: &|_| false,
+            occluded: true,
+            background: lv.background,
+        };
+        let truth = box_truth(&cam, &cube);
+        let vertical = truth.top - truth.bottom;
+        let up = vertical / vertical.norm();
+        for offset_px in [-8.0, 0.0, 8.0] {
+            let on_axis = truth.centre + up * offset_px;
+            let shape = silhouette::column_box(&Sampler::new(&img), on_axis, up, &search)
+                .unwrap_or_else(|e| panic!("scene {k}, offset {offset_px}: {e}"));
+            let err = (shape.centre - truth.centre).norm();
+            assert!(
+                err < 1.0,
+                "scene {k}, offset {offset_px} px: centre {err:.2} px off"
+            );
+            let height_err = (shape.height_px - vertical.norm()).abs();
+            assert!(
+                height_err < 1.5,
+                "scene {k}, offset {offset_px} px: height {height_err:.2} px off"
+            );
+            errs.push(err);
+        }
+    }
+    eprintln!(
+        "held block along its axis: centre RMS {:.3} max {:.3} px",
+        rms(&errs),
+        max(&errs)
+    );
+}
+
+#[test]
 fn images_without_blocks_are_errors() {
     let mut ex = BlockExtractor::new(BlockParams::default());
     let flat = GrayImage::from_pixel(100, 80, image::Luma([25]));
