@@ -92,3 +92,72 @@ pub fn clamp_counts(step: &DVector<f64>, bounds: &StepBounds) -> Vec<i32> {
         .map(|(s, (lo, hi))| s.round().clamp(*lo, *hi) as i32)
         .collect()
 }
+
+/// Step damping for a servo on an estimated J: a step that overshoots the
+/// goal and lands at least half as far past it as it started (J too small
+/// along that motion, or a feature's measurement that flips between two
+/// states) halves the gain of the next step, down to `MIN_GAIN`; a step that
+/// does not doubles it again, up to 1. On a J that is half the true one the
+/// servo would otherwise swing about the goal at the same distance, move
+/// after move.
+#[derive(Debug, Clone)]
+pub struct Damping<K> {
+    gain: f64,
+    last: Option<(K, DVector<f64>)>,
+}
+
+/// The smallest gain [`Damping`] comes down to.
+pub const MIN_GAIN: f64 = 0.25;
+
+impl<K: PartialEq> Default for Damping<K> {
+    fn default() -> Self {
+        Self {
+            gain: 1.0,
+            last: None,
+        }
+    }
+}
+
+impl<K: PartialEq> Damping<K> {
+    /// The gain for the step from `error` toward the goal named `goal`, given
+    /// the error the last step toward it started from.
+    pub fn gain(&mut self, goal: K, error: &DVector<f64>) -> f64 {
+        match &self.last {
+            Some((g, last)) if *g == goal => {
+                self.gain = if error.dot(last) < 0.0 && error.norm() > 0.5 * last.norm() {
+                    (self.gain / 2.0).max(MIN_GAIN)
+                } else {
+                    (self.gain * 2.0).min(1.0)
+                };
+            }
+            _ => self.gain = 1.0,
+        }
+        self.last = Some((goal, error.clone()));
+        self.gain
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn damping_halves_the_gain_after_an_overshoot_and_restores_it_after() {
+        let mut d = Damping::default();
+        let e = |x: f64| DVector::from_vec(vec![x, 0.1, 0.0]);
+        assert_eq!(d.gain(1, &e(4.0)), 1.0);
+        // Past the goal but contracting (less than half as far): no damping.
+        assert_eq!(d.gain(1, &e(-1.5)), 1.0);
+        // Swinging about the goal at the same distance: halved, then again.
+        assert_eq!(d.gain(1, &e(1.6)), 0.5);
+        assert_eq!(d.gain(1, &e(-1.6)), 0.25);
+        assert_eq!(d.gain(1, &e(1.6)), MIN_GAIN, "never below MIN_GAIN");
+        // Approaching from one side doubles it back.
+        assert_eq!(d.gain(1, &e(1.0)), 0.5);
+        assert_eq!(d.gain(1, &e(0.5)), 1.0);
+        assert_eq!(d.gain(1, &e(0.2)), 1.0, "never above 1");
+        assert_eq!(d.gain(1, &e(-0.2)), 0.5, "overshot again");
+        // A new goal starts at full gain.
+        assert_eq!(d.gain(2, &e(-1.0)), 1.0);
+    }
+}

@@ -471,6 +471,9 @@ pub struct StackBlocks {
     /// The length of the last coasted move as J predicts it, pixels.
     coasted_px: f64,
     held_last: Option<Views>,
+    /// Only the wrist has turned since the held block was last seen (the
+    /// turn over the tower): it is still about where `held_last` has it.
+    turned_in_place: bool,
     /// The empty hand where the approach ended: the turn to the block's
     /// edge is about the hand point, so it is still there when the turned
     /// fingertips merge with a block in an image.
@@ -481,6 +484,8 @@ pub struct StackBlocks {
     pads_seen: [Option<[Point2<f64>; 3]>; 2],
     /// The next servo step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
+    /// Step damping per servo goal: (holding, the plan's step).
+    damping: servo::Damping<(bool, usize)>,
     error: Option<DVector<f64>>,
     limit_violations: usize,
 }
@@ -527,9 +532,11 @@ impl StackBlocks {
             coasted: 0,
             coasted_px: 0.0,
             held_last: None,
+            turned_in_place: false,
             approached: None,
             pads_seen: [None; 2],
             step_limit_px: None,
+            damping: servo::Damping::default(),
             error: None,
             limit_violations: 0,
         }
@@ -598,12 +605,23 @@ impl StackBlocks {
     }
 
     /// The hand feature now, or the empty hand where the approach left it
-    /// (only turned since then) when the turn has hidden a fingertip.
+    /// (only turned since then) when the turn has hidden a fingertip, or the
+    /// held block where it was last seen when the turn over the tower has
+    /// merged a pad flat with one of its faces.
     fn hand_over_block(&self, observation: &StereoObservation) -> Result<Hand, String> {
         self.hand(observation).or_else(|e| match self.approached {
             Some(hand) if !self.holding => Ok(hand),
-            _ => Err(e),
+            _ => self.held_as_last_seen(observation).ok_or(e),
         })
+    }
+
+    /// The held block as last seen, while only the wrist has turned since.
+    fn held_as_last_seen(&self, observation: &StereoObservation) -> Option<Hand> {
+        let (l, r) = self
+            .held_last
+            .filter(|_| self.holding && self.turned_in_place)?;
+        let bottom = stereo_point(&l.bottom(), &r.bottom(), observation.image_height);
+        Some((HandFeature::HeldBottom, bottom))
     }
 
     /// The empty hand's point when an image sees one fingertip only (the
@@ -666,6 +684,20 @@ impl StackBlocks {
     /// A p-space vector from an image vector in each camera (v down -> y_L up).
     fn p_vector(left: Vector2<f64>, right: Vector2<f64>) -> Vector3<f64> {
         Vector3::new(left.x, right.x, -left.y)
+    }
+
+    /// One held block's height straight up over the tower, in p: the
+    /// direction of the tower's vertical (a block standing still, its sides
+    /// fitted along their whole length) with the length of the held block's.
+    /// The held block's own direction comes from sides the fingers cut short
+    /// and swings by degrees from frame to frame; the goal above the tower,
+    /// a block and a half up it, would swing by pixels with it.
+    fn block_up(held: Views, tower: Views) -> Vector3<f64> {
+        let along = |h: BlockView, t: BlockView| match t.vertical.try_normalize(1e-9) {
+            Some(dir) => dir * h.vertical.norm(),
+            None => h.vertical,
+        };
+        Self::p_vector(along(held.0, tower.0), along(held.1, tower.1))
     }
 
     /// The held block's vertical in one image as last measured in the hand,
@@ -1105,6 +1137,7 @@ impl StackBlocks {
         let arrived = size < tolerance || self.settled > self.params.settle_moves;
         if arrived && (feature != HandFeature::Predicted || self.coasted_px < tolerance) {
             self.settled = 0;
+            self.damping = servo::Damping::default();
             return None;
         }
         let budget = self.params.max_moves_per_block;
@@ -1134,8 +1167,8 @@ impl StackBlocks {
         // A step toward a far goal goes at most `step_limit_px` of the way.
         let step_error = match self.step_limit_px.take() {
             Some(limit) if error.norm() > limit => &error * (limit / error.norm()),
-            _ => error,
-        };
+            _ => error.clone(),
+        } * self.damping.gain((self.holding, self.step), &error);
         let Step { counts, violated } = match servo::law_step(
             self.law.as_mut(),
             &step_error,
@@ -1166,13 +1199,19 @@ impl StackBlocks {
     }
 
     /// Learn J from the last position move, if its effect was measured on the
-    /// same hand feature.
+    /// same hand feature. With the hand unseen (`None`) the move is kept: the
+    /// next phase may coast on J's prediction of where it went (the first
+    /// carry move after the blind lift, when a pad merged flat with a face
+    /// hides the held block in an image).
     fn learn(&mut self, now: Option<(HandFeature, Vector3<f64>)>) {
+        let Some((f, after)) = now else {
+            return;
+        };
         // A motion unlike J's prediction is a mismeasured feature (the held
         // block merged with another in an image), not news about J: an
         // update from it can leave J near singular.
-        let outlier = now.is_some_and(|(_, after)| self.unlike_prediction(after));
-        if let (Some((feature, before, dm)), Some((f, after))) = (self.last.take(), now)
+        let outlier = self.unlike_prediction(after);
+        if let Some((feature, before, dm)) = self.last.take()
             && feature == f
         {
             let dp = DVector::from_column_slice((after - before).as_slice());
@@ -1207,7 +1246,7 @@ impl StackBlocks {
     ) -> Result<Decision, (Outcome, String)> {
         match self.zed_check_move(observation, rig, Phase::Lower)? {
             Some(d) => Ok(d),
-            None => self.lower(observation, rig),
+            None => self.lower(observation, rig, None),
         }
     }
 
@@ -1241,17 +1280,27 @@ impl StackBlocks {
     /// Lower the held block blind to `release_gap` above the tower's top,
     /// then release: near the tower the held block and the tower touch in
     /// the images and are one blob, so there is nothing left to servo on.
-    /// Nothing is learnt from these moves either.
+    /// Nothing is learnt from these moves either. `predicted`: where the
+    /// zed check move took the held block by J, for when it is not made out
+    /// at the top of the check (a pad merged flat with one of its faces
+    /// makes the block and the pad one box that is not the block).
     fn lower(
         &mut self,
         observation: &StereoObservation,
         rig: RigState<'_>,
+        predicted: Option<Hand>,
     ) -> Result<Decision, (Outcome, String)> {
         let lost = |why: String| (Outcome::LostFeatures, why);
-        let hand = self.hand(observation).map_err(lost)?;
-        let (hl, hr) = self.held_views(observation).map_err(lost)?;
+        let seen = self
+            .hand(observation)
+            .and_then(|hand| Ok((hand, self.held_views(observation)?)));
+        let (hand, (hl, hr)) = match (seen, predicted, self.held_last) {
+            (Ok(seen), _, _) => seen,
+            (Err(_), Some(hand), Some(views)) => (hand, views),
+            (Err(e), _, _) => return Err(lost(e)),
+        };
         let (tl, tr) = self.tower(observation).map_err(lost)?;
-        let up = Self::p_vector(hl.vertical, hr.vertical);
+        let up = Self::block_up((hl, hr), (tl, tr));
         let top = stereo_point(&tl.top(), &tr.top(), observation.image_height);
         let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
         let goal = top + up * self.params.release_gap + sideways;
@@ -1552,10 +1601,14 @@ impl StackBlocks {
                     // Turning moves the block a little if it was not
                     // grasped at its centre: servo over the tower again.
                     None if self.yaw_moves > self.turn_from => {
+                        self.turned_in_place = true;
                         self.phase = Phase::Carry;
                         self.decide_inner(observation, rig)
                     }
-                    None => self.check_then_lower(observation, rig),
+                    None => {
+                        self.turned_in_place = true;
+                        self.check_then_lower(observation, rig)
+                    }
                 }
             }
             Phase::Blind(queue, next) => {
@@ -1572,7 +1625,8 @@ impl StackBlocks {
             }
             Phase::Lower => {
                 self.read_zed_check(observation);
-                self.lower(observation, rig)
+                let predicted = self.approached.take();
+                self.lower(observation, rig, predicted)
             }
             Phase::Close => {
                 self.phase = Phase::Closed;
@@ -1588,6 +1642,7 @@ impl StackBlocks {
                     ));
                 }
                 self.holding = true;
+                self.turned_in_place = false;
                 self.yaw_moves = 0;
                 // Clear the tower (step + 1 blocks) by lift_height: the
                 // carry moves sideways, and a held block lower than its
@@ -1627,18 +1682,25 @@ impl StackBlocks {
                             measured(true).or(self.held_vertical_seen.1),
                         );
                         self.held_last = Some(views);
+                        self.turned_in_place = false;
                         (hand, views)
                     }
                     // Passing another block the held one may merge with it
                     // in an image for a move or two: go on from where the
-                    // last move should have taken it (by J), a few moves.
+                    // last move should have taken it (by J), a few moves;
+                    // after the turn over the tower, from where it was.
                     Err(e) => match (self.held_last, self.coast()) {
                         (Some(views), Some(hand)) => (hand, views),
+                        (Some(views), None) if self.turned_in_place => {
+                            let hand = self.held_as_last_seen(observation);
+                            self.turned_in_place = false;
+                            (hand.ok_or_else(|| lost(e))?, views)
+                        }
                         _ => return Err(lost(e)),
                     },
                 };
                 let (l, r) = self.tower(observation).map_err(lost)?;
-                let up = Self::p_vector(hl.vertical, hr.vertical);
+                let up = Self::block_up((hl, hr), (l, r));
                 let top = stereo_point(&l.top(), &r.top(), observation.image_height);
                 let sideways = Vector3::new(up.norm(), up.norm(), 0.0) * self.params.place_offset;
                 let over = top + up * self.params.carry_height + sideways;
