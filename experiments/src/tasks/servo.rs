@@ -1,6 +1,7 @@
 //! What every image-guided task does the same way: reading a named point from
-//! both images, the step bounds from the encoder counts, the image limits, and
-//! one law step turned into whole, checked counts.
+//! both images, the step bounds from the encoder counts, the image limits,
+//! one law step turned into whole, checked counts, and the step damping that
+//! a servo on an estimated J can use against swinging about its goal.
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};

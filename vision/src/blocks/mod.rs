@@ -527,7 +527,7 @@ impl BlockExtractor {
                     // off); else the pads' midpoint.
                     let area =
                         moments::weighted_area(image, &split.block, lv.threshold, lv.background);
-                    let centre = match area {
+                    let on_axis = match area {
                         Some(w)
                             if (held::notch_area(&split.block).0 as f64) < p.min_notch_area_px =>
                         {
@@ -544,7 +544,7 @@ impl BlockExtractor {
                         occluded: true,
                         background: lv.background,
                     };
-                    silhouette::column_box(&sampler, centre, up, &s)
+                    silhouette::column_box(&sampler, on_axis, up, &s)
                         .map_err(|e2| format!("{e}; between the pads: {e2}"))
                         .and_then(held_report)
                 }
