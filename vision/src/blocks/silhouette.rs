@@ -12,7 +12,9 @@
 //! 2. the longest near-vertical side going up is the left vertical, the
 //!    longest going down the right one; the chains between them over the
 //!    top and under the bottom are each one side, or two when they bend by
-//!    more than `min_corner_depth_px`;
+//!    more than `min_corner_depth_px`; where that is not a box, one chain
+//!    may be three when the other is one (near a face-on view in
+//!    perspective, the top face's depth edges flank its far edge);
 //! 3. sub-pixel edge points across every side ([`edge_crossing`]) and a
 //!    consensus line through each ([`fit_line_consensus`]), which keeps the
 //!    longer straight part when a side carries on into a shallow neighbour;
@@ -259,36 +261,55 @@ fn signed_area2(poly: &[Point2<f64>]) -> f64 {
         .sum()
 }
 
-/// One side, or two split at the chain's farthest vertex from its chord.
-fn split_chain(chain: &[Point2<f64>], kind: SideKind, min_depth: f64) -> Vec<Segment> {
-    let (first, last) = (chain[0], chain[chain.len() - 1]);
-    let mut far = (0usize, 0.0f64);
-    for (k, p) in chain.iter().enumerate().take(chain.len() - 1).skip(1) {
-        let d = distance_to_segment(*p, first, last);
-        if d > far.1 {
-            far = (k, d);
+/// The sides of the chains over the top and under the bottom between the
+/// vertical sides. Each chain is one side, or two split at its farthest
+/// vertex from its chord when that is at least `min_depth` off (a box's
+/// hexagon: the top face's two far edges, the bottom face's two near ones).
+/// With `three`, where the other chain is one side, a chain may split once
+/// more, into three: near a face-on view in perspective the top face's
+/// depth edges flank its far edge, nearly in line with the vertical sides.
+fn split_chains(
+    chains: [(&[Point2<f64>], SideKind); 2],
+    min_depth: f64,
+    three: bool,
+) -> [Vec<Segment>; 2] {
+    // Each chain's parts, as its vertex indices where they meet.
+    let mut cuts: [Vec<usize>; 2] = chains.map(|(chain, _)| vec![0, chain.len() - 1]);
+    // The deepest vertex of a chain's part (the first of equals), if it is a bend.
+    let bend = |c: usize, a: usize, b: usize| {
+        let chain = chains[c].0;
+        (a + 1..b)
+            .map(|k| (k, distance_to_segment(chain[k], chain[a], chain[b])))
+            .min_by(|x, y| y.1.total_cmp(&x.1))
+            .filter(|&(_, d)| d >= min_depth)
+    };
+    for (c, cut) in cuts.iter_mut().enumerate() {
+        if let Some((k, _)) = bend(c, cut[0], cut[1]) {
+            cut.insert(1, k);
         }
     }
-    if far.1 >= min_depth {
-        vec![
-            Segment {
-                kind,
-                a: first,
-                b: chain[far.0],
-            },
-            Segment {
-                kind,
-                a: chain[far.0],
-                b: last,
-            },
-        ]
-    } else {
-        vec![Segment {
-            kind,
-            a: first,
-            b: last,
-        }]
+    let split_twice = (0..2).find(|&c| cuts[c].len() == 3 && cuts[1 - c].len() == 2);
+    if let Some(c) = split_twice.filter(|_| three) {
+        let cut = &cuts[c];
+        let deeper = [(cut[0], cut[1]), (cut[1], cut[2])]
+            .into_iter()
+            .filter_map(|(a, b)| bend(c, a, b))
+            .min_by(|x, y| y.1.total_cmp(&x.1));
+        if let Some((k, _)) = deeper {
+            let at = cuts[c].partition_point(|&v| v < k);
+            cuts[c].insert(at, k);
+        }
     }
+    [0, 1].map(|c| {
+        let (chain, kind) = chains[c];
+        (cuts[c].windows(2))
+            .map(|w| Segment {
+                kind,
+                a: chain[w[0]],
+                b: chain[w[1]],
+            })
+            .collect()
+    })
 }
 
 /// Removes the outline's corners that turn by less than [`MERGE_TURN_DEG`].
@@ -314,10 +335,11 @@ fn merge_collinear(poly: &mut Vec<Point2<f64>>) {
     }
 }
 
-/// The sides of the simplified hull, classified.
+/// The sides of the simplified hull, classified; `three`: see [`split_chains`].
 fn outline_segments(
     runs: &[Run],
     p: &BlockParams,
+    three: bool,
 ) -> Result<(Vec<Segment>, Vec<Point2<f64>>), String> {
     let boundary = outer_boundary(runs);
     if boundary.len() < 8 {
@@ -379,13 +401,18 @@ fn outline_segments(
         a: poly[il],
         b: poly[(il + 1) % n],
     }];
-    segs.extend(split_chain(&upper, SideKind::Upper, p.min_corner_depth_px));
+    let [over, under] = split_chains(
+        [(&upper, SideKind::Upper), (&lower, SideKind::Lower)],
+        p.min_corner_depth_px,
+        three,
+    );
+    segs.extend(over);
     segs.push(Segment {
         kind: SideKind::RightVertical,
         a: poly[ir],
         b: poly[(ir + 1) % n],
     });
-    segs.extend(split_chain(&lower, SideKind::Lower, p.min_corner_depth_px));
+    segs.extend(under);
     Ok((segs, poly))
 }
 
@@ -881,9 +908,26 @@ struct Outline {
 }
 
 /// Steps 1-4: the sides of the silhouette `runs` as sub-pixel lines.
+/// The fitted sides of a hexagon with two sides over the top and two under;
+/// where that is not a box, with three in one chain (a face-on view in
+/// perspective), else the first error. Not for a partly hidden silhouette:
+/// a finger or a pad on it bends a chain too, and [`analyse_partial`]
+/// measures it.
 fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Result<Outline, String> {
+    fit_outline_split(s, runs, search, false).or_else(|e| match search.occluded {
+        true => Err(e),
+        false => fit_outline_split(s, runs, search, true).map_err(|_| e),
+    })
+}
+
+fn fit_outline_split(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+    three: bool,
+) -> Result<Outline, String> {
     let p = search.params;
-    let (segs, outline) = outline_segments(runs, p)?;
+    let (segs, outline) = outline_segments(runs, p, three)?;
     let mut groups: Vec<Vec<Fit>> = Vec::with_capacity(segs.len());
     for k in 0..segs.len() {
         let r = fit_segment(s, &segs, k, search);
@@ -951,7 +995,7 @@ pub fn cube_centre(
     search: &ShapeSearch<'_>,
 ) -> Result<(Point2<f64>, f64), String> {
     let p = search.params;
-    let (segs, _) = outline_segments(runs, p)?;
+    let (segs, _) = outline_segments(runs, p, false)?;
     let mut fits: Vec<Fit> = Vec::new();
     for k in 0..segs.len() {
         if segs[k].kind == SideKind::Upper {
@@ -1163,7 +1207,7 @@ fn analyse_partial(
     search: &ShapeSearch<'_>,
 ) -> Result<BoxShape, String> {
     let p = search.params;
-    let (segs, outline) = outline_segments(runs, p)?;
+    let (segs, outline) = outline_segments(runs, p, false)?;
     let mut fits: Vec<Fit> = Vec::new();
     for k in 0..segs.len() {
         if let Ok(f) = fit_segment(s, &segs, k, search) {

@@ -69,33 +69,32 @@ struct BoxTruth {
     centre: Point2<f64>,
     top: Point2<f64>,
     bottom: Point2<f64>,
-    /// Image directions of the top face's two horizontal edges.
-    edge_dirs: [Vector2<f64>; 2],
+    /// Image directions of the top face's edges on the silhouette: those
+    /// over the side faces turned away from the camera (two, or three in a
+    /// face-on view in perspective).
+    edge_dirs: Vec<Vector2<f64>>,
 }
 
 fn box_truth(cam: &Cam, b: &Cuboid) -> BoxTruth {
     let c = b.centre();
     let up = Vector3::new(0.0, 0.0, b.height / 2.0);
     let top = c + up;
-    let axes = b.axes();
-    // The top face's far edges (those on the silhouette): the edge along
-    // each axis on the side away from the camera.
-    let away = top - cam.eye();
-    let dir = |ax: Vector3<f64>, other: Vector3<f64>| {
-        let side = if other.dot(&away) > 0.0 {
-            other
-        } else {
-            -other
-        } * (b.size / 2.0);
-        let d = cam.project(&(top + side + ax * (b.size / 2.0)))
-            - cam.project(&(top + side - ax * (b.size / 2.0)));
-        d / d.norm()
-    };
+    let half = b.size / 2.0;
+    let [a0, a1] = b.axes();
+    let mut edge_dirs = Vec::new();
+    for (normal, along) in [(a0, a1), (-a0, a1), (a1, a0), (-a1, a0)] {
+        let face = c + normal * half;
+        if normal.dot(&(face - cam.eye())) > 0.0 {
+            let mid = top + normal * half;
+            let d = cam.project(&(mid + along * half)) - cam.project(&(mid - along * half));
+            edge_dirs.push(d / d.norm());
+        }
+    }
     BoxTruth {
         centre: cam.project(&c),
         top: cam.project(&top),
         bottom: cam.project(&(c - up)),
-        edge_dirs: [dir(axes[0], axes[1]), dir(axes[1], axes[0])],
+        edge_dirs,
     }
 }
 
@@ -157,7 +156,9 @@ impl Errors {
         for k in 0..2 {
             if let Some(e) = obs.line(&name(&format!("edge_{k}"))) {
                 let d = e.end - e.start;
-                let err = line_angle_deg(d, t.edge_dirs[0]).min(line_angle_deg(d, t.edge_dirs[1]));
+                let err = (t.edge_dirs.iter())
+                    .map(|&t| line_angle_deg(d, t))
+                    .fold(f64::INFINITY, f64::min);
                 self.edge_deg.push(err);
             }
         }
@@ -331,6 +332,53 @@ fn face_on_and_corner_on_views() {
         errs.print(&format!("yaw {rel} deg from face-on"));
         errs.check(0.3, 0.8, 0.45, 1.2, 0.6, 1.4, 0.6, 2.5);
     }
+}
+
+/// Face-on boxes low in the view, where the camera looks down on them most
+/// steeply. In perspective the top face's depth edges then flank its far
+/// edge on the outline, nearly in line with the front face's vertical edges
+/// (three sides over the top, one under): such boxes used to be rejected.
+#[test]
+fn face_on_views_low_in_the_image() {
+    let mut errs = Errors::default();
+    let mut three_in_a_chain = 0;
+    for seed in 300..320 {
+        let mut rng = Rng::new(seed);
+        let az = rng.uniform(-45.0, 45.0);
+        let cam = camera_at(0.7, az, rng.uniform(-3.0, 3.0));
+        let (s, c) = az.to_radians().sin_cos();
+        // Toward the camera (down the image) and across the view.
+        let (toward, across) = (Vector2::new(-s, -c), Vector2::new(c, -s));
+        let boxes: Vec<Cuboid> = [-1.0, 0.0, 1.0]
+            .iter()
+            .map(|k| {
+                let p = toward * rng.uniform(120.0, 160.0)
+                    + across * (k * 110.0 + rng.uniform(-10.0, 10.0));
+                Cuboid::cube(p.x, p.y, CUBE, -az + rng.uniform(-1.0, 1.0))
+            })
+            .collect();
+        let groups: Vec<Vec<Cuboid>> = boxes.iter().map(|b| vec![b.clone()]).collect();
+        let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, 2.0, &mut rng);
+        let (r, report) = extract(&img);
+        let obs = r.unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(block_count(&obs), 3, "seed {seed}: {:?}", report.rejected);
+        let mut truths: Vec<BoxTruth> = boxes.iter().map(|b| box_truth(&cam, b)).collect();
+        truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
+        for (i, t) in truths.iter().enumerate() {
+            errs.add(&obs, i, t, None);
+            let sides = &report.blocks[i].shape.sides;
+            let count = |kind| sides.iter().filter(|s| s.kind == kind).count();
+            if count(SideKind::Upper) == 3 || count(SideKind::Lower) == 3 {
+                three_in_a_chain += 1;
+            }
+        }
+    }
+    errs.print("face-on, low in the view");
+    eprintln!("   {three_in_a_chain} of 60 with three sides over the top or under");
+    assert!(three_in_a_chain >= 10, "the scenes must hold the case");
+    // The camera is closer than in the other tests (0.84 m, a shorter
+    // lens): the vertical's image is a little longer than the box's.
+    errs.check(0.3, 0.8, 0.5, 1.3, 0.9, 1.4, 0.3, 2.0);
 }
 
 #[test]
