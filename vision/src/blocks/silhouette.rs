@@ -907,12 +907,11 @@ struct Outline {
     corners: Vec<Point2<f64>>,
 }
 
-/// Steps 1-4: the sides of the silhouette `runs` as sub-pixel lines.
-/// The fitted sides of a hexagon with two sides over the top and two under;
-/// where that is not a box, with three in one chain (a face-on view in
-/// perspective), else the first error. Not for a partly hidden silhouette:
-/// a finger or a pad on it bends a chain too, and [`analyse_partial`]
-/// measures it.
+/// Steps 1-4: the sides of the silhouette `runs` as sub-pixel lines, as a
+/// hexagon with two sides over the top and two under; where that is not a
+/// box, with three in one chain (a face-on view in perspective), else the
+/// first error. Not for a partly hidden silhouette: a finger or a pad on it
+/// bends a chain too, and [`analyse_partial`] measures it.
 fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Result<Outline, String> {
     fit_outline_split(s, runs, search, false).or_else(|e| match search.occluded {
         true => Err(e),
@@ -920,6 +919,7 @@ fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Resul
     })
 }
 
+/// [`fit_outline`] with the chains split as `three` says ([`split_chains`]).
 fn fit_outline_split(
     s: &Sampler<'_>,
     runs: &[Run],
