@@ -309,6 +309,31 @@ struct ZedCheck {
     counts: i32,
     /// Each image's fingertips before the move (none while holding).
     pads: [PadsSeen; 2],
+    /// The image of the vertical beside the empty hand, in p: the vertical
+    /// extent of the block below it, to grasp.
+    vertical: Option<Vector3<f64>>,
+}
+
+/// The column is vertical (the RTX's, and the sim's), so a zed move's image
+/// motion runs along the image of the vertical, which the block below the
+/// hand shows. Measured on the empty hand's 395 checks over the second 200
+/// layouts, its motion runs within 1.5 degrees of the block's vertical in
+/// 95 % of them (perspective: the hand is above the block; and the fits).
+/// A few run 4-9 degrees off: a fingertip mismeasured at one end. Two
+/// descents planned on such a column hit the block.
+const OFF_VERTICAL_DEG: f64 = 3.0;
+
+/// `motion`, a zed move's image motion in p; or, where it runs more than
+/// `OFF_VERTICAL_DEG` off `vertical` (the image of the vertical, in p),
+/// its part along it.
+fn along_vertical(motion: Vector3<f64>, vertical: Vector3<f64>) -> Vector3<f64> {
+    let along = vertical * (motion.dot(&vertical) / vertical.norm_squared().max(1e-9));
+    let off = (motion - along).norm();
+    if off > along.norm() * OFF_VERTICAL_DEG.to_radians().tan() {
+        along
+    } else {
+        motion
+    }
 }
 
 /// One image's cleanly fitted fingertips (see `CLEAN_PAD_PX`) and the
@@ -384,6 +409,9 @@ enum Phase {
     Approach,
     /// Turn the hand to the block's edge.
     Align,
+    /// The zed check was sent from the turn, where neither camera saw the
+    /// fingertip line over the block: read it, and turn up there.
+    AlignAbove,
     /// Blind moves still to send (nothing is servoed), then `next`.
     Blind(Vec<Vec<i32>>, Box<Phase>),
     /// Plan the blind descent onto the block from here.
@@ -431,6 +459,9 @@ pub struct StackBlocks {
     holding: bool,
     /// The zed check under way, if any.
     zed_check: Option<ZedCheck>,
+    /// The zed check before this block's descent is done: the hand turned
+    /// above it, where the fingertips stand clear of the block.
+    checked_above: bool,
     /// The grasped block's vertical extent in p, seen before the descent
     /// (the lift does not need to see it in the fingers).
     block_height: Vector3<f64>,
@@ -513,6 +544,7 @@ impl StackBlocks {
             last: None,
             holding: false,
             zed_check: None,
+            checked_above: false,
             block_height: Vector3::zeros(),
             grasped_vertical: (Vector2::zeros(), Vector2::zeros()),
             held_vertical_seen: (None, None),
@@ -1048,6 +1080,14 @@ impl StackBlocks {
         } else {
             [false, true].map(|right| clean_pads(Self::side(observation, right).ok()))
         };
+        // The block to grasp is seen whole below the empty hand. The
+        // tower's top, below the held block, is partly hidden by it, and
+        // its vertical is no surer than the held block's motion.
+        let below = if self.holding {
+            None
+        } else {
+            self.last_seen[self.plan[self.step]]
+        };
         let mut step = vec![0; self.position_motors.len()];
         step[column] = counts;
         self.zed_check = Some(ZedCheck {
@@ -1055,6 +1095,7 @@ impl StackBlocks {
             column,
             counts,
             pads,
+            vertical: below.map(|(l, r)| Self::p_vector(l.vertical, r.vertical)),
         });
         // Where the check move takes the empty hand, should it not be seen there.
         self.approached = self.estimator.jacobian().map(|j| {
@@ -1105,6 +1146,9 @@ impl StackBlocks {
                     }
                 }
             }
+        }
+        if let Some(vertical) = check.vertical {
+            motion = along_vertical(motion, vertical);
         }
         let mut j = j.clone();
         j.set_column(
@@ -1495,6 +1539,7 @@ impl StackBlocks {
                 }
                 self.yaw_moves = 0;
                 self.turned_since_grasp = 0;
+                self.checked_above = false;
                 self.approached = Some(hand);
                 if self.params.align_yaw && self.yaw_motor.is_some() {
                     self.phase = Phase::Align;
@@ -1546,18 +1591,39 @@ impl StackBlocks {
                     (counts * self.yaw_gain[0]).abs()
                         <= SMALL_TURN_TOLERANCES * self.params.yaw_tolerance_deg
                 };
-                match seen {
+                let aligned = match seen {
                     Some((camera, errors)) => {
                         match self.yaw_step(&errors, self.yaw_gain[camera], now, rig) {
-                            Some(d) => Ok(d),
-                            None => self.check_then_descend(observation, rig),
+                            Some(d) => return Ok(d),
+                            None => true,
                         }
                     }
-                    None if last.is_some_and(small) => self.check_then_descend(observation, rig),
-                    None => Err(lost(format!(
-                        "neither camera sees the fingertip line and an edge of block {block}"
-                    ))),
+                    None => last.is_some_and(small),
+                };
+                if aligned && self.checked_above {
+                    self.start_descent(observation, rig)
+                } else if aligned {
+                    self.check_then_descend(observation, rig)
+                } else {
+                    // Both fingertips merge with the block in both images:
+                    // make the zed check now, and turn from up there.
+                    let above = if self.checked_above {
+                        None
+                    } else {
+                        self.zed_check_move(observation, rig, Phase::AlignAbove)?
+                    };
+                    above.ok_or_else(|| {
+                        lost(format!(
+                            "neither camera sees the fingertip line and an edge of block {block}"
+                        ))
+                    })
                 }
+            }
+            Phase::AlignAbove => {
+                self.read_zed_check(observation);
+                self.checked_above = true;
+                self.phase = Phase::Align;
+                self.decide_inner(observation, rig)
             }
             Phase::Turn => {
                 // The held block's edge: its own top edges when they are
@@ -1808,6 +1874,20 @@ mod tests {
         let far = pad_motion(&before, &now[1..], Vector2::new(1.0, -47.0));
         assert!(far.is_none(), "{far:?}");
         assert!(pad_motion(&[], &now, Vector2::zeros()).is_none());
+    }
+
+    #[test]
+    fn a_zed_motion_off_the_vertical_keeps_only_its_part_along_it() {
+        let vertical = Vector3::new(2.0, -1.0, 50.0);
+        // 1 px off over 57: within the tolerance, kept as measured.
+        let near = Vector3::new(3.28, -1.14, 57.0);
+        assert_eq!(along_vertical(near, vertical), near);
+        // 8 px sideways in the left image (x), as a mismeasured fingertip
+        // gives: only the part along the vertical is kept.
+        let off = Vector3::new(10.28, -1.14, 57.0);
+        let kept = along_vertical(off, vertical);
+        assert!(kept.cross(&vertical).norm() < 1e-9, "{kept:?}");
+        assert!((kept.dot(&vertical) - off.dot(&vertical)).abs() < 1e-9);
     }
 
     #[test]
