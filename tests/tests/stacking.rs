@@ -63,7 +63,7 @@ fn most_layouts_end_in_a_tower_of_three() {
     let s = common::run_shipped("paper-stacking.toml", &["trials=20"]);
     let g = &s.groups[0];
     let towers = g.succeeded;
-    // Measured: 19 of these 20 (96 of the first 100) with RLS; the issue's
+    // Measured: 20 of these 20 (100 of the first 100) with RLS; the issue's
     // aim is 95 %.
     assert!(towers >= 17, "{towers} towers of 20: {:?}", g.outcomes);
     // A tower is scored on the simulator's truth: all three blocks, resting
