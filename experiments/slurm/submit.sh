@@ -73,7 +73,7 @@ elif command -v uvs >/dev/null; then
 elif [[ -x $here/../../target/release/uvs ]]; then
   uvs=$here/../../target/release/uvs
 else
-  die "no uvs binary: set UVS=/path/to/uvs, put uvs on PATH, or cargo build --release -p uvs-experiments"
+  die "no uvs binary: set UVS=/path/to/uvs, put uvs on PATH, or cargo build --release -p uvs-cli"
 fi
 # Absolute paths: the jobs may start in another directory.
 uvs=$(cd "$(dirname "$uvs")" && pwd)/$(basename "$uvs")

@@ -1,11 +1,9 @@
 //! Config -> components. Estimators and laws are plugins: each registers a
 //! `kind`, a serde parameter type (its defaults and its validation) and a
 //! constructor. The built-in ones are registered by [`Registry::builtin`]; a
-//! crate adds its own with one line:
-//!
-//! ```ignore
-//! r.add_law("trust-region", |p, _| Ok(Box::new(uvs_law_trust_region::TrustRegion::new(p)?)));
-//! ```
+//! plugin crate depends on this library and exports a `register(&mut
+//! Registry)` that adds its own (see `examples/trust-region-law`), which the
+//! `uvs` binary calls after `builtin()`.
 
 use crate::config::{Component, ExperimentConfig, GroupConfig, TaskConfig, VisionConfig};
 use crate::tasks::{AlignTriangles, StackBlocks, Task};
@@ -111,10 +109,6 @@ impl Registry {
         r.add_law("qp", |p: QpParams, c| {
             p.validate(c.features)?;
             Ok(Box::new(QpLaw::new(p)))
-        });
-        // A law from its own crate (examples/trust-region-law): one line.
-        r.add_law("trust-region", |p, _| {
-            Ok(Box::new(uvs_law_trust_region::TrustRegion::new(p)?))
         });
         r
     }

@@ -100,7 +100,8 @@ pub struct TruthSnapshot {
     pub hand_mm: Point3<f64>,
     /// The target point, mm.
     pub target_mm: Point3<f64>,
-    /// The true image Jacobian at the current pose (pixels per count).
+    /// The true J of the hand point in picture coordinates p = (x_L, x_R, y_L)
+    /// at the current pose (pixels per count).
     pub true_jacobian: DMatrix<f64>,
     /// The cameras' true poses and intrinsics (left, right), if the rig has them.
     pub cameras: Option<[Camera; 2]>,
@@ -118,7 +119,7 @@ impl TruthSnapshot {
         Self {
             hand_mm: truth.hand_point_mm(),
             target_mm: truth.target_point_mm(),
-            true_jacobian: truth.true_jacobian(),
+            true_jacobian: crate::trial::true_jacobian(truth),
             cameras: cameras.cloned(),
             collision: truth.collision(),
             blocks: truth.blocks(),

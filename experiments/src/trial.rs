@@ -546,7 +546,7 @@ fn run_loop<R: TrialRig>(
                 {
                     record
                         .jacobian_error
-                        .push(relative_error(&j, &truth.true_jacobian()));
+                        .push(relative_error(&j, &true_jacobian(truth)));
                 }
                 if let Err(e) = rig.move_by(&delta) {
                     record.outcome = Outcome::RigFailed;
@@ -586,6 +586,11 @@ fn run_loop<R: TrialRig>(
         }
         step += 1;
     }
+}
+
+/// The true J in the tasks' picture coordinates p = (x_L, x_R, y_L).
+pub fn true_jacobian(truth: &dyn GroundTruth) -> DMatrix<f64> {
+    crate::tasks::picture_jacobian(&truth.true_image_jacobian())
 }
 
 fn relative_error(estimate: &DMatrix<f64>, truth: &DMatrix<f64>) -> f64 {

@@ -197,8 +197,8 @@ fn yaw_turns_the_fingers_about_the_hand_point() {
     let mut rig = rig(16);
     let before = rig.hand_point_mm();
     let dir0 = rig.blocks_state().expect("blocks").hand.finger_dir;
-    let j = rig.true_jacobian();
-    assert_eq!(j.shape(), (3, 4));
+    let j = rig.true_image_jacobian();
+    assert_eq!(j.shape(), (4, 4));
     assert!(j.column(3).norm() < 1e-9, "yaw column {}", j.column(3));
     assert!(j.column(2).norm() > 0.1, "zed moves the hand point");
     rig.move_by(&[0, 0, 0, 200]).expect("a yaw move");
@@ -214,7 +214,7 @@ fn yaw_turns_the_fingers_about_the_hand_point() {
     let held = rig.hand_point_mm();
     rig.move_by(&[0, 0, 0, -150]).expect("a yaw move");
     assert!((rig.hand_point_mm() - held).norm() < 1e-9);
-    assert!(rig.true_jacobian().column(3).norm() < 1e-9);
+    assert!(rig.true_image_jacobian().column(3).norm() < 1e-9);
 }
 
 #[test]

@@ -1,58 +1,135 @@
-//! The control path cannot see ground truth: the crates that decide moves
-//! (controllers, estimators, vision) do not depend on the rigs crate, where the
-//! simulator's truth lives, and the task interface receives no rig.
+//! The crate graph is the ground-truth wall. The crates that decide moves
+//! (vision, estimators, controllers, and the tasks that hold them) cannot
+//! name the simulator, where the truth lives: they do not depend on
+//! `uvs-rigs`, and the tasks see a rig only through `uvs-rig-api`. The graph
+//! is read with `cargo metadata`, so this is what cargo builds, not a guess
+//! from the text of the manifests.
 
-use std::path::Path;
+use std::collections::{BTreeMap, BTreeSet};
+use std::process::Command;
 
-fn dependencies(krate: &str) -> String {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join(krate)
-        .join("Cargo.toml");
-    let text = std::fs::read_to_string(&manifest)
-        .unwrap_or_else(|e| panic!("{}: {e}", manifest.display()));
-    // Everything from [dependencies] to the next table.
-    let start = text.find("[dependencies]").unwrap_or(text.len());
-    let rest = &text[start..];
-    let end = rest[1..].find("\n[").map_or(rest.len(), |i| i + 1);
-    rest[..end].to_string()
+/// Each workspace crate and the workspace crates it may depend on (normal
+/// and build dependencies; dev-dependencies only reach tests). A new crate
+/// must be placed here.
+const ALLOWED: &[(&str, &[&str])] = &[
+    ("uvs-vision", &[]),
+    ("uvs-estimators", &[]),
+    ("uvs-controllers", &[]),
+    ("uvs-rig-api", &[]),
+    ("uvs-rigs", &["uvs-rig-api"]),
+    (
+        "uvs-tasks",
+        &["uvs-rig-api", "uvs-vision", "uvs-estimators", "uvs-controllers"],
+    ),
+    (
+        "uvs-experiments",
+        &[
+            "uvs-vision",
+            "uvs-estimators",
+            "uvs-controllers",
+            "uvs-rigs",
+            "uvs-tasks",
+        ],
+    ),
+    ("uvs-recording", &["uvs-experiments", "uvs-tasks"]),
+    ("uvs-law-trust-region", &["uvs-experiments", "uvs-controllers"]),
+    (
+        "uvs-cli",
+        &[
+            "uvs-experiments",
+            "uvs-rigs",
+            "uvs-law-trust-region",
+            "uvs-recording",
+        ],
+    ),
+    ("uvs-tests", &[]),
+];
+
+/// Every workspace crate and its workspace dependencies (not dev), from `cargo metadata`.
+fn workspace_graph() -> BTreeMap<String, BTreeSet<String>> {
+    let out = Command::new(env!("CARGO"))
+        .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo metadata runs");
+    assert!(
+        out.status.success(),
+        "cargo metadata: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
+    let packages = meta["packages"].as_array().expect("packages");
+    let members: BTreeSet<String> = packages
+        .iter()
+        .filter_map(|p| p["name"].as_str().map(String::from))
+        .collect();
+    packages
+        .iter()
+        .map(|p| {
+            let deps = p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .filter(|d| d["kind"].as_str() != Some("dev"))
+                .filter_map(|d| d["name"].as_str())
+                .filter(|name| members.contains(*name))
+                .map(String::from)
+                .collect();
+            (p["name"].as_str().expect("name").to_string(), deps)
+        })
+        .collect()
 }
 
 #[test]
-fn control_crates_do_not_depend_on_rigs_or_experiments() {
-    for krate in ["controllers", "estimators", "vision"] {
-        let deps = dependencies(krate);
-        assert!(
-            deps.contains("nalgebra"),
-            "{krate}: could not read its dependencies: {deps}"
-        );
-        for forbidden in ["uvs-rigs", "uvs-experiments"] {
-            assert!(
-                !deps.contains(forbidden),
-                "{krate} depends on {forbidden}: it could reach ground truth"
-            );
-        }
+fn every_crate_depends_only_on_the_crates_its_layer_allows() {
+    let graph = workspace_graph();
+    let allowed: BTreeMap<&str, BTreeSet<String>> = ALLOWED
+        .iter()
+        .map(|(k, deps)| (*k, deps.iter().map(|d| d.to_string()).collect()))
+        .collect();
+    assert!(graph.len() >= 10, "cargo metadata saw {graph:?}");
+    for (krate, deps) in &graph {
+        let Some(ok) = allowed.get(krate.as_str()) else {
+            panic!("{krate} is not in ALLOWED: place it in the layering first");
+        };
+        assert_eq!(deps, ok, "{krate}'s workspace dependencies");
     }
 }
 
+/// Everything `krate` reaches through normal dependencies.
+fn reachable(graph: &BTreeMap<String, BTreeSet<String>>, krate: &str) -> BTreeSet<String> {
+    let mut seen = BTreeSet::new();
+    let mut todo = vec![krate.to_string()];
+    while let Some(k) = todo.pop() {
+        for d in graph.get(&k).into_iter().flatten() {
+            if seen.insert(d.clone()) {
+                todo.push(d.clone());
+            }
+        }
+    }
+    seen
+}
+
 #[test]
-fn the_task_interface_takes_observations_and_counts_only() {
-    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/src/tasks");
-    for entry in std::fs::read_dir(&source).expect("tasks folder") {
-        let path = entry.expect("entry").path();
-        let text = std::fs::read_to_string(&path).expect("readable");
-        for forbidden in [
-            "GroundTruth",
-            "SimRig",
-            "true_jacobian",
-            "hand_point_mm",
-            "target_point_mm",
-        ] {
+fn nothing_in_the_control_path_reaches_the_simulator() {
+    let graph = workspace_graph();
+    for krate in [
+        "uvs-vision",
+        "uvs-estimators",
+        "uvs-controllers",
+        "uvs-rig-api",
+        "uvs-tasks",
+    ] {
+        let reach = reachable(&graph, krate);
+        for forbidden in ["uvs-rigs", "uvs-experiments"] {
             assert!(
-                !text.contains(forbidden),
-                "{} mentions {forbidden}",
-                path.display()
+                !reach.contains(forbidden),
+                "{krate} reaches {forbidden}: it could see ground truth ({reach:?})"
             );
         }
+    }
+    // The leaf crates do not know each other.
+    for leaf in ["uvs-vision", "uvs-estimators", "uvs-controllers", "uvs-rig-api"] {
+        assert!(reachable(&graph, leaf).is_empty(), "{leaf} depends on a uvs crate");
     }
 }

@@ -3,20 +3,44 @@
 //! when it did not. It shows everything a new law needs: a parameter type
 //! (serde, defaults, validation) and an implementation of [`ServoLaw`].
 //!
-//! Register it with one line (in `experiments/src/registry.rs`):
+//! The crate depends on the library it plugs into (`uvs-experiments`, for
+//! the [`Registry`]) and exports [`register`]; the `uvs` binary calls it
+//! after `Registry::builtin()` (one line in `experiments/cli/src/plugins.rs`),
+//! and a config chooses the law with `law = { kind = "trust-region" }`:
 //!
-//! ```ignore
-//! r.add_law("trust-region", |p: TrustRegionParams, _| Ok(Box::new(TrustRegion::new(p?))));
 //! ```
-//! and choose it in a config with `law = { kind = "trust-region" }`.
+//! use uvs_experiments::registry::{Context, Registry};
+//! use uvs_experiments::config::Component;
+//!
+//! let mut registry = Registry::builtin();
+//! uvs_law_trust_region::register(&mut registry);
+//! assert!(registry.law_kinds().contains(&"trust-region"));
+//! // Its parameters are checked when a config names it: defaults filled in...
+//! let law = Component { kind: "trust-region".into(), params: toml::Table::new() };
+//! let context = Context { features: 3, motors: 3 };
+//! let (_, resolved) = registry.law(&law, context).expect("defaults are valid");
+//! assert_eq!(resolved["initial_radius_px"].as_float(), Some(80.0));
+//! // ...and a value it cannot run with refused, naming the key.
+//! let bad: toml::Table = toml::from_str("shrink = 2.0").unwrap();
+//! let law = Component { kind: "trust-region".into(), params: bad };
+//! let Err((key, _)) = registry.law(&law, context) else { panic!("accepted") };
+//! assert_eq!(key, "shrink");
+//! ```
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 use uvs_controllers::{LawError, ServoInput, ServoLaw, check_shapes};
+use uvs_experiments::registry::Registry;
+
+/// Add the `trust-region` law to `registry`.
+pub fn register(registry: &mut Registry) {
+    registry.add_law("trust-region", |p: TrustRegionParams, _| {
+        Ok(Box::new(TrustRegion::new(p)?))
+    });
+}
 
 /// Parameters of the trust-region law.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrustRegionParams {
     /// Largest predicted image motion of the first move, pixels.

@@ -12,7 +12,7 @@ use super::pty::EmulatorHandle;
 use super::rig::{RtxRig, RtxRigConfig};
 use crate::sim::SimRig;
 use crate::sim::arm::{ELBOW, SHOULDER, YAW, ZED};
-use crate::{Collision, GroundTruth, MotorSpec, Rig, RigError, StereoFrame};
+use crate::{CheckedMove, Collision, GroundTruth, MotorSpec, Rig, RigError, StereoFrame};
 use nalgebra::{DMatrix, Point3};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -141,8 +141,8 @@ impl Rig for EmulatedRtx {
     /// Checked and sent over the serial line (the [`RtxRig`] stops the arm on any
     /// error); then the simulator's joints follow where the emulated joints went,
     /// through the simulator's own path and collision check.
-    fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
-        self.rtx.move_to(target)?;
+    fn execute(&mut self, checked: CheckedMove) -> Result<(), RigError> {
+        self.rtx.execute(checked)?;
         self.sim.set_joint_counts(self.emulator.arm_counts())
     }
 }
@@ -160,8 +160,8 @@ impl GroundTruth for EmulatedRtx {
         self.sim.collision()
     }
 
-    fn true_jacobian(&self) -> DMatrix<f64> {
-        self.sim.true_jacobian()
+    fn true_image_jacobian(&self) -> DMatrix<f64> {
+        self.sim.true_image_jacobian()
     }
 }
 

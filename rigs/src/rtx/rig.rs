@@ -4,7 +4,7 @@ use super::camera::CameraSource;
 use super::codec::{Command, Ctl, Ip, Mode, Param};
 use super::driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
 use crate::sim::arm::{ArmConfig, ELBOW, JOINT_NAMES, SHOULDER, YAW, ZED};
-use crate::{MotorSpec, Rig, RigError, StereoFrame, check_move};
+use crate::{CheckedMove, MotorSpec, Rig, RigError, StereoFrame};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -201,9 +201,9 @@ impl Rig for RtxRig {
         self.camera.capture()
     }
 
-    fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
-        // Checked before a single byte goes out.
-        check_move(&self.specs, &self.positions, target)?;
+    /// Checked (by [`Rig::move_to`]) before a single byte goes out.
+    fn execute(&mut self, checked: CheckedMove) -> Result<(), RigError> {
+        let target = checked.target();
         let mut targets = Vec::with_capacity(target.len());
         for ((&t, &ctl), spec) in target.iter().zip(&self.ctls).zip(&self.specs) {
             let counts = i16::try_from(t).map_err(|_| RigError::OutOfRange {

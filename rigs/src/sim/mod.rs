@@ -9,8 +9,7 @@ pub mod scene;
 mod stacking;
 
 use crate::{
-    Collision, GripperCommand, GroundTruth, MotorSpec, Rig, RigError, StereoFrame, check_move,
-    stereo_point,
+    CheckedMove, Collision, GripperCommand, GroundTruth, MotorSpec, Rig, RigError, StereoFrame,
 };
 use arm::{Arm, ArmConfig, ArmErrorConfig, ArmErrors, JOINT_NAMES};
 use blocks::{BlockState, BlockWorld, BlocksConfig, HandFrame};
@@ -442,11 +441,11 @@ impl SimRig {
         );
     }
 
-    /// The noise-free picture coordinates p = (x_L, x_R, y_L) of a world point.
-    pub fn true_picture_point(&self, p: &Point3<f64>) -> Option<nalgebra::Vector3<f64>> {
+    /// The noise-free pixel coordinates (u_L, v_L, u_R, v_R) of a world point.
+    pub fn true_image_point(&self, p: &Point3<f64>) -> Option<nalgebra::Vector4<f64>> {
         let l = self.cameras[0].project(p)?;
         let r = self.cameras[1].project(p)?;
-        Some(stereo_point(&l, &r, self.cameras[0].height))
+        Some(nalgebra::Vector4::new(l.x, l.y, r.x, r.y))
     }
 
     /// The true tips in each image, (left, right) of (hand, target), noise
@@ -532,10 +531,9 @@ impl Rig for SimRig {
         Ok(StereoFrame { left, right })
     }
 
-    fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
-        check_move(&self.specs, &self.positions(), target)?;
+    fn execute(&mut self, checked: CheckedMove) -> Result<(), RigError> {
         let mut to = self.q;
-        for (&j, &t) in self.commanded.iter().zip(target) {
+        for (&j, &t) in self.commanded.iter().zip(checked.target()) {
             to[j] = t;
         }
         self.follow_path(to);
@@ -658,15 +656,15 @@ impl GroundTruth for SimRig {
         self.collision.clone()
     }
 
-    fn true_jacobian(&self) -> DMatrix<f64> {
+    fn true_image_jacobian(&self) -> DMatrix<f64> {
         let q = self.q_real();
-        let mut jac = DMatrix::zeros(3, self.commanded.len());
+        let mut jac = DMatrix::zeros(4, self.commanded.len());
         for (col, &j) in self.commanded.iter().enumerate() {
             let at = |delta: f64| {
                 let mut qq = q;
                 qq[j] += delta;
                 let tip = self.hand_point_at(&qq);
-                self.true_picture_point(&tip)
+                self.true_image_point(&tip)
             };
             if let (Some(plus), Some(minus)) = (at(1.0), at(-1.0)) {
                 jac.set_column(col, &((plus - minus) / 2.0));
@@ -772,10 +770,12 @@ mod tests {
     fn true_jacobian_is_invertible_at_the_start() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let rig = SimRig::new(SimConfig::default(), &mut rng, 9).expect("sets up");
-        let j = rig.true_jacobian();
+        let image = rig.true_image_jacobian();
+        // p = (u_L, u_R, v_L): three of the four image rows span the motors.
+        let j = image.select_rows(&[0, 2, 1]);
         let det = j.determinant();
         assert!(det.abs() > 1e-3, "J = {j}");
-        // zed moves the hand vertically: y_L rises with zed counts.
-        assert!(j[(2, 2)] > 0.0);
+        // zed moves the hand up: v_L (down the image) falls with zed counts.
+        assert!(image[(1, 2)] < 0.0);
     }
 }

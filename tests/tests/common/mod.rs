@@ -5,6 +5,14 @@ use uvs_experiments::config;
 use uvs_experiments::registry::Registry;
 use uvs_experiments::{summary, sweep};
 
+/// The registry the `uvs` binary uses: the built-in components and the
+/// plugin crates' (registered from outside the library, as the binary does).
+pub fn registry() -> Registry {
+    let mut r = Registry::builtin();
+    uvs_law_trust_region::register(&mut r);
+    r
+}
+
 /// Run `experiments/configs/<file>` with `--set`-style overrides; print and
 /// return its summary.
 pub fn run_shipped(file: &str, overrides: &[&str]) -> summary::Summary {
@@ -12,8 +20,9 @@ pub fn run_shipped(file: &str, overrides: &[&str]) -> summary::Summary {
         .join("../experiments/configs")
         .join(file);
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let config = config::load_file(&path, &overrides).expect("shipped config is valid");
-    let records = sweep::run(&Registry::builtin(), &config, false);
+    let registry = registry();
+    let config = config::load_file_with(&registry, &path, &overrides).expect("shipped config is valid");
+    let records = sweep::run(&registry, &config, false);
     let s = summary::summarize(&config, &records);
     eprintln!("{}", summary::table(&s));
     s

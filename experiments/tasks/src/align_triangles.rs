@@ -10,7 +10,7 @@ use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
-use uvs_rigs::stereo_point;
+use crate::stereo_point;
 use uvs_vision::{HAND_TIP, TARGET_TIP};
 
 /// Parameters of the triangle-alignment task.

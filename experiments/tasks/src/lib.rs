@@ -1,17 +1,22 @@
 //! Tasks: the paper's "task control". A task sees what the cameras found and
 //! the encoder counts, and decides the next move or that the trial is over. It
-//! holds the estimator and the law; it never sees the rig or ground truth.
+//! holds the estimator and the law; it never sees the rig or ground truth:
+//! this crate depends on the rig API (`uvs-rig-api`) and not on the
+//! simulator, so no truth helper is in reach.
 
 mod align_triangles;
 pub mod servo;
 mod stack_blocks;
+pub mod stereo;
 
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 pub use stack_blocks::{StackBlocks, StackBlocksParams};
+pub use stereo::{picture_jacobian, stereo_point};
+pub use uvs_rig_api::RigState;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use uvs_rigs::{GripperCommand, MotorSpec};
+use uvs_rig_api::GripperCommand;
 use uvs_vision::{Observation, VisionError};
 
 /// What the extractors found in one stereo frame.
@@ -25,17 +30,6 @@ pub struct StereoObservation {
     pub image_width: u32,
     /// Image height in pixels (for y-up picture coordinates).
     pub image_height: u32,
-}
-
-/// The rig's state as a task may know it: encoder counts and limits.
-#[derive(Debug, Clone, Copy)]
-pub struct RigState<'a> {
-    /// Current encoder counts of the commanded motors.
-    pub positions: &'a [i32],
-    /// The commanded motors and their limits.
-    pub motors: &'a [MotorSpec],
-    /// The gripper's encoder counts, if the rig has a gripper.
-    pub gripper: Option<i32>,
 }
 
 /// Whether a move probes the Jacobian or is guided by the images.

@@ -30,7 +30,8 @@ use nalgebra::{DVector, Point2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
-use uvs_rigs::{GripperCommand, stereo_point};
+use crate::stereo_point;
+use uvs_rig_api::GripperCommand;
 use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
 
 /// Parameters of the stacking task.

@@ -1,5 +1,5 @@
-//! Rerun recordings of trials (cargo feature `rerun`): `uvs replay --rerun`
-//! and `uvs run --rerun` write `.rrd` files to open with the rerun viewer
+//! Rerun recordings of trials (the `uvs` binary's cargo feature `rerun`):
+//! `uvs replay --rerun` and `uvs run --rerun` write `.rrd` files to open with the rerun viewer
 //! (`rerun FILE.rrd`, viewer 0.36).
 //!
 //! A [`TrialRecorder`] is a [`TrialObserver`]. Each trial lives under its own
@@ -25,9 +25,9 @@
 //! | `decision`, `outcome` | what the task decided each step; how the trial ended |
 //! | `blocks` | block events of a stacking scene |
 
-use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
-use crate::tasks::{Decision, MoveKind};
-use crate::trial::TrialRecord;
+use uvs_experiments::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
+use uvs_experiments::trial::TrialRecord;
+use uvs_tasks::{Decision, MoveKind};
 use nalgebra::{DMatrix, Point3, UnitQuaternion};
 use rerun::{EntityPath, EntityPathPart, RecordingStream};
 use std::collections::{BTreeMap, BTreeSet};

@@ -43,7 +43,7 @@ const SWEEP: &str =
 
 #[test]
 fn a_sweep_shards_merges_and_resumes_to_the_result_of_one_run() {
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sweep-noise.toml");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweep-noise.toml");
     let config = utf8(&config);
     let common = ["--set", "trials=3", "--set", SWEEP];
     let whole = scratch("whole");

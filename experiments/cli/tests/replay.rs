@@ -134,7 +134,7 @@ fn a_tampered_record_is_reported_field_by_field_and_fails() {
 #[test]
 fn every_arm_of_a_sweep_replays_with_its_cells_config() {
     let dir = scratch("sweep");
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/sweep-noise.toml");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/sweep-noise.toml");
     let out = uvs(&[
         "run",
         config,
@@ -323,7 +323,7 @@ fn run_recorded(
 #[cfg(feature = "rerun")]
 #[test]
 fn a_sweep_run_records_its_first_arm_under_the_summarys_name() {
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/sweep-noise.toml");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/sweep-noise.toml");
     let (stdout, dir, contents) = run_recorded("sweep-rerun", config, &["trials=1"]);
     // The first arm is the first cell's first group, named as in summary.json.
     let summary: Value = serde_json::from_str(
@@ -358,7 +358,7 @@ fn a_sweep_run_records_its_first_arm_under_the_summarys_name() {
 #[cfg(feature = "rerun")]
 #[test]
 fn a_stacking_recording_draws_the_blocks_and_the_gripper() {
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-stacking.toml");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/paper-stacking.toml");
     let (stdout, _, contents) = run_recorded("stacking-rerun", config, &["trials=1"]);
     assert!(stdout.contains("recorded 1 trials"), "{stdout}");
     let rows = |name: &str| {

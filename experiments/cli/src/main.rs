@@ -10,6 +10,8 @@ use uvs_experiments::output::RunDir;
 use uvs_experiments::registry::Registry;
 use uvs_experiments::{output, replay, summary, sweep};
 
+mod plugins;
+
 /// uvs: uncalibrated stereo visual servoing experiments.
 #[derive(Parser)]
 #[command(version, about)]
@@ -141,7 +143,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    let registry = Registry::builtin();
+    let registry = plugins::registry();
     match cli.command {
         Command::Run {
             config,
@@ -290,9 +292,8 @@ fn run(cli: Cli) -> Result<()> {
 fn check_rerun(path: Option<&PathBuf>) -> Result<()> {
     if path.is_some() && !cfg!(feature = "rerun") {
         anyhow::bail!(
-            "--rerun: this uvs binary was built without rerun support (cargo feature `rerun`, \
-             dropped by --no-default-features); rebuild it with the default features: \
-             `cargo build --release -p uvs-experiments`"
+            "--rerun: this uvs binary was built without rerun support (cargo feature `rerun`); \
+             rebuild it with the feature: `cargo build --release -p uvs-cli --features rerun`"
         );
     }
     Ok(())
@@ -309,13 +310,13 @@ fn replay(
 ) -> Result<()> {
     let plan = replay::ReplayPlan::load(registry, dir, trial, group)?;
     #[cfg(feature = "rerun")]
-    let stream = rerun.map(uvs_experiments::recording::create).transpose()?;
+    let stream = rerun.map(uvs_recording::create).transpose()?;
     let mut differing = 0;
     for job in &plan.jobs {
         #[cfg(feature = "rerun")]
         let mut recorder = stream
             .as_ref()
-            .map(|s| uvs_experiments::recording::TrialRecorder::new(s, &job.stored.group, trial));
+            .map(|s| uvs_recording::TrialRecorder::new(s, &job.stored.group, trial));
         #[cfg(feature = "rerun")]
         let observer = recorder
             .as_mut()
@@ -349,7 +350,7 @@ fn replay(
     }
     #[cfg(feature = "rerun")]
     if let (Some(stream), Some(path)) = (&stream, rerun) {
-        uvs_experiments::recording::finish(stream, path)?;
+        uvs_recording::finish(stream, path)?;
         println!("wrote {}", path.display());
     }
     #[cfg(not(feature = "rerun"))]
@@ -375,7 +376,7 @@ fn record_first_trials(
     path: &std::path::Path,
     count: usize,
 ) -> Result<()> {
-    use uvs_experiments::recording;
+    use uvs_recording as recording;
     let Some((name, group_config, group)) = replay::first_group(config) else {
         return Ok(());
     };

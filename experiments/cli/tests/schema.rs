@@ -7,8 +7,15 @@ use std::process::Command;
 use uvs_experiments::config;
 use uvs_experiments::registry::Registry;
 
+/// The `uvs` binary's registry: the built-in kinds and the plugin crates'.
+fn registry() -> Registry {
+    let mut r = Registry::builtin();
+    uvs_law_trust_region::register(&mut r);
+    r
+}
+
 fn schema() -> Value {
-    config::schema(&Registry::builtin())
+    config::schema(&registry())
 }
 
 /// Every `properties` entry anywhere in the schema, as (JSON pointer, schema).
@@ -73,7 +80,7 @@ fn every_key_has_a_doc_line() {
 #[test]
 fn estimators_and_laws_are_one_of_the_registered_kinds() {
     let schema = schema();
-    let registry = Registry::builtin();
+    let registry = registry();
     for (def, kinds) in [
         ("Estimator", registry.estimator_kinds()),
         ("Law", registry.law_kinds()),
@@ -118,7 +125,7 @@ fn json(toml_text: &str) -> Value {
 #[test]
 fn the_shipped_configs_satisfy_the_schema_and_typos_do_not() {
     let (schemas, index) = compile(schema());
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .expect("configs/")
         .map(|e| e.expect("entry").path())
@@ -132,7 +139,7 @@ fn the_shipped_configs_satisfy_the_schema_and_typos_do_not() {
             panic!("{}: {e}", file.display());
         }
         // So does the resolved config (`uvs config show`, a run's config.toml).
-        let resolved = config::load_file(file, &[]).expect("loads");
+        let resolved = config::load_file_with(&registry(), file, &[]).expect("loads");
         let resolved = toml::to_string_pretty(&resolved).expect("TOML");
         if let Err(e) = schemas.validate(&json(&resolved), index) {
             panic!("{} resolved: {e}\n{resolved}", file.display());

@@ -87,7 +87,7 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
 fn shards_merge_into_the_summary_of_one_run() {
     let whole = scratch("one");
     let config = "experiments/configs/compare-estimators.toml";
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let config = root.join(config);
     let config = config.to_str().expect("utf-8 path");
     run_to_end(&[

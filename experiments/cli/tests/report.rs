@@ -38,7 +38,7 @@ fn compare_estimators() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("ce");
-        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/compare-estimators.toml");
+        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/compare-estimators.toml");
         ok(&[
             "run".as_ref(),
             config.as_os_str(),
@@ -306,7 +306,7 @@ fn a_swept_folder_gets_a_success_plot_per_key() {
 #[test]
 fn a_real_sweep_gets_a_success_plot_per_swept_key() {
     let dir = scratch("sweep-noise");
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sweep-noise.toml");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sweep-noise.toml");
     ok(&[
         "run".as_ref(),
         config.as_os_str(),
