@@ -16,11 +16,11 @@ pub mod sim;
 use nalgebra::{DMatrix, Point3};
 
 pub use rtx::{EmulatedRtx, RtxRig, RtxRigConfig};
+pub use sim::{SimConfig, SimRig};
 pub use uvs_rig_api::{
     CheckedMove, DummyRig, GripperCommand, MotorSpec, Rig, RigCall, RigError, RigState,
     StereoFrame, check_move,
 };
-pub use sim::{SimConfig, SimRig};
 
 /// A collision the simulator detected.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

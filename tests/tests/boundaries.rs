@@ -19,7 +19,12 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("uvs-rigs", &["uvs-rig-api"]),
     (
         "uvs-tasks",
-        &["uvs-rig-api", "uvs-vision", "uvs-estimators", "uvs-controllers"],
+        &[
+            "uvs-rig-api",
+            "uvs-vision",
+            "uvs-estimators",
+            "uvs-controllers",
+        ],
     ),
     (
         "uvs-experiments",
@@ -32,7 +37,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
         ],
     ),
     ("uvs-recording", &["uvs-experiments", "uvs-tasks"]),
-    ("uvs-law-trust-region", &["uvs-experiments", "uvs-controllers"]),
+    (
+        "uvs-law-trust-region",
+        &["uvs-experiments", "uvs-controllers"],
+    ),
     (
         "uvs-cli",
         &[
@@ -48,7 +56,13 @@ const ALLOWED: &[(&str, &[&str])] = &[
 /// Every workspace crate and its workspace dependencies (not dev), from `cargo metadata`.
 fn workspace_graph() -> BTreeMap<String, BTreeSet<String>> {
     let out = Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--no-deps",
+            "--offline",
+        ])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .expect("cargo metadata runs");
@@ -129,7 +143,15 @@ fn nothing_in_the_control_path_reaches_the_simulator() {
         }
     }
     // The leaf crates do not know each other.
-    for leaf in ["uvs-vision", "uvs-estimators", "uvs-controllers", "uvs-rig-api"] {
-        assert!(reachable(&graph, leaf).is_empty(), "{leaf} depends on a uvs crate");
+    for leaf in [
+        "uvs-vision",
+        "uvs-estimators",
+        "uvs-controllers",
+        "uvs-rig-api",
+    ] {
+        assert!(
+            reachable(&graph, leaf).is_empty(),
+            "{leaf} depends on a uvs crate"
+        );
     }
 }

@@ -206,7 +206,7 @@ fn rerun_without_the_feature_says_so() {
 #[cfg(feature = "rerun")]
 #[test]
 fn a_replay_writes_a_recording_of_the_trial() {
-    use uvs_experiments::recording;
+    use uvs_recording as recording;
     let dir = run_dir();
     let stored = record_of(dir, 2);
     let file = scratch("replay.rrd");
@@ -275,7 +275,7 @@ fn a_replay_writes_a_recording_of_the_trial() {
 #[cfg(feature = "rerun")]
 #[test]
 fn a_run_records_its_first_trials() {
-    use uvs_experiments::recording;
+    use uvs_recording as recording;
     let dir = scratch("run-rerun");
     let file = scratch("run.rrd");
     let out = uvs(&[
@@ -306,7 +306,7 @@ fn run_recorded(
     name: &str,
     config: &str,
     set: &[&str],
-) -> (String, PathBuf, uvs_experiments::recording::Contents) {
+) -> (String, PathBuf, uvs_recording::Contents) {
     let dir = scratch(name);
     let file = scratch(&format!("{name}.rrd"));
     let mut args = vec!["run", config, "--quiet", "--out", s(&dir)];
@@ -316,7 +316,7 @@ fn run_recorded(
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}{stderr}");
     assert!(!stderr.contains("warning"), "{stderr}");
-    let contents = uvs_experiments::recording::contents(&file).expect("the recording reads back");
+    let contents = uvs_recording::contents(&file).expect("the recording reads back");
     (stdout, dir, contents)
 }
 
@@ -339,7 +339,7 @@ fn a_sweep_run_records_its_first_arm_under_the_summarys_name() {
     // Recorded under that name (beside rerun's own `/__properties`), re-run
     // with that cell's config (another config would differ from the sweep's
     // record and warn).
-    let root = uvs_experiments::recording::trial_root(first, 0).to_string();
+    let root = uvs_recording::trial_root(first, 0).to_string();
     assert!(
         contents
             .rows
@@ -358,7 +358,10 @@ fn a_sweep_run_records_its_first_arm_under_the_summarys_name() {
 #[cfg(feature = "rerun")]
 #[test]
 fn a_stacking_recording_draws_the_blocks_and_the_gripper() {
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/paper-stacking.toml");
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/paper-stacking.toml"
+    );
     let (stdout, _, contents) = run_recorded("stacking-rerun", config, &["trials=1"]);
     assert!(stdout.contains("recorded 1 trials"), "{stdout}");
     let rows = |name: &str| {

@@ -38,7 +38,8 @@ fn compare_estimators() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("ce");
-        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/compare-estimators.toml");
+        let config =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/compare-estimators.toml");
         ok(&[
             "run".as_ref(),
             config.as_os_str(),

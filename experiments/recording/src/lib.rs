@@ -25,13 +25,13 @@
 //! | `decision`, `outcome` | what the task decided each step; how the trial ended |
 //! | `blocks` | block events of a stacking scene |
 
-use uvs_experiments::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
-use uvs_experiments::trial::TrialRecord;
-use uvs_tasks::{Decision, MoveKind};
 use nalgebra::{DMatrix, Point3, UnitQuaternion};
 use rerun::{EntityPath, EntityPathPart, RecordingStream};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+use uvs_experiments::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
+use uvs_experiments::trial::TrialRecord;
+use uvs_tasks::{Decision, MoveKind};
 
 /// The rerun application id of every uvs recording.
 pub const APPLICATION_ID: &str = "uvs";

@@ -6,11 +6,11 @@
 
 use super::servo;
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use crate::stereo_point;
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
-use crate::stereo_point;
 use uvs_vision::{HAND_TIP, TARGET_TIP};
 
 /// Parameters of the triangle-alignment task.

@@ -26,11 +26,11 @@
 
 use super::servo::{self, Step};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use crate::stereo_point;
 use nalgebra::{DVector, Point2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::{JacobianEstimator, probe_jacobian};
-use crate::stereo_point;
 use uvs_rig_api::GripperCommand;
 use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
 

@@ -254,7 +254,10 @@ mod tests {
             rig.move_by(&[-11]),
             Err(RigError::StepTooLarge { .. })
         ));
-        assert!(matches!(rig.move_to(&[5]), Err(RigError::OutOfRange { .. })));
+        assert!(matches!(
+            rig.move_to(&[5]),
+            Err(RigError::OutOfRange { .. })
+        ));
         assert_eq!(rig.positions(), vec![-50], "nothing moved");
         rig.move_by(&[-10]).expect("within the bound");
         assert_eq!(rig.positions(), vec![-60]);

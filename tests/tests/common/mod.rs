@@ -21,7 +21,8 @@ pub fn run_shipped(file: &str, overrides: &[&str]) -> summary::Summary {
         .join(file);
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let registry = registry();
-    let config = config::load_file_with(&registry, &path, &overrides).expect("shipped config is valid");
+    let config =
+        config::load_file_with(&registry, &path, &overrides).expect("shipped config is valid");
     let records = sweep::run(&registry, &config, false);
     let s = summary::summarize(&config, &records);
     eprintln!("{}", summary::table(&s));
