@@ -5,9 +5,12 @@
 //! components (x_L, x_R) are asked to vanish in one step, the "descend"
 //! components (y_L) to shrink by `descend_fraction`. One solve of J dm = e'
 //! with the scaled error e' gives the move that does both at once.
+//!
+//! The move is shrunk uniformly into the step bounds; its status is
+//! [`StepStatus::Clamped`](crate::StepStatus::Clamped) when it had to be,
+//! else [`StepStatus::Optimal`](crate::StepStatus::Optimal).
 
-use crate::{LawError, ServoInput, ServoLaw, check_shapes};
-use nalgebra::DVector;
+use crate::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the decoupled law.
@@ -76,7 +79,7 @@ impl ServoLaw for Decoupled {
         "decoupled"
     }
 
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         check_shapes(input)?;
         let mut wanted = input.error * self.params.align_gain;
         for &i in &self.params.descend_components {
@@ -89,15 +92,15 @@ impl ServoLaw for Decoupled {
             .solve(&wanted)
             .filter(|dm| dm.iter().all(|v| v.is_finite()))
             .ok_or(LawError::SingularJacobian)?;
-        Ok(input.bounds.scale_into(&dm))
+        Ok(LawStep::scaled_into(&dm, input.bounds))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::StepBounds;
-    use nalgebra::DMatrix;
+    use crate::{StepBounds, StepStatus};
+    use nalgebra::{DMatrix, DVector};
 
     fn wide() -> StepBounds {
         StepBounds {
@@ -120,7 +123,8 @@ mod tests {
                 limits: None,
             })
             .expect("invertible");
-        let moved = &j * dm;
+        assert_eq!(dm.status, StepStatus::Optimal);
+        let moved = &j * dm.step;
         assert!((moved[0] - 30.0).abs() < 1e-9);
         assert!((moved[1] + 12.0).abs() < 1e-9);
         assert!((moved[2] + 100.0).abs() < 1e-9);
@@ -142,8 +146,39 @@ mod tests {
                 bounds: &wide(),
                 limits: None,
             })
-            .expect("invertible");
+            .expect("invertible")
+            .step;
         assert!((&j * dm)[2] > 0.0);
+    }
+
+    #[test]
+    fn a_step_past_the_bounds_is_shrunk_and_reported_clamped() {
+        let j = DMatrix::identity(3, 3) * 0.5;
+        let e = DVector::from_vec(vec![30.0, -12.0, -200.0]);
+        let tight = StepBounds {
+            lower: DVector::from_element(3, -50.0),
+            upper: DVector::from_element(3, 50.0),
+        };
+        let mut law = Decoupled::default();
+        let input = ServoInput {
+            error: &e,
+            features: &e,
+            jacobian: &j,
+            bounds: &tight,
+            limits: None,
+        };
+        let clamped = law.step(&input).expect("invertible");
+        assert_eq!(clamped.status, StepStatus::Clamped);
+        assert!(tight.contains(&clamped.step));
+        // The unbounded step is (60, -24, -200): shrunk by 1/4 to (15, -6, -50).
+        assert!((clamped.step[2] + 50.0).abs() < 1e-12 && (clamped.step[0] - 15.0).abs() < 1e-12);
+        let free = law
+            .step(&ServoInput {
+                bounds: &wide(),
+                ..input
+            })
+            .expect("invertible");
+        assert_eq!(free.status, StepStatus::Optimal);
     }
 
     #[test]

@@ -4,12 +4,14 @@
 //!
 //! dm = (J^T W J + lambda I)^-1 J^T W (gain e),
 //!
-//! then shrunk uniformly into the step bounds. Unlike the decoupled law it needs
-//! no square J and stays finite when J is near singular: the damping shortens
-//! the step along directions J barely sees, where an estimated J is least
-//! trustworthy.
+//! then shrunk uniformly into the step bounds (status
+//! [`StepStatus::Clamped`](crate::StepStatus::Clamped) when it had to be,
+//! else [`StepStatus::Optimal`](crate::StepStatus::Optimal)). Unlike the
+//! decoupled law it needs no square J and stays finite when J is near
+//! singular: the damping shortens the step along directions J barely sees,
+//! where an estimated J is least trustworthy.
 
-use crate::{LawError, ServoInput, ServoLaw, check_shapes};
+use crate::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -133,7 +135,7 @@ impl ServoLaw for DampedLeastSquares {
         "dls"
     }
 
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         check_shapes(input)?;
         self.params
             .validate(input.error.len())
@@ -146,14 +148,14 @@ impl ServoLaw for DampedLeastSquares {
             &wanted,
         )
         .ok_or(LawError::SingularJacobian)?;
-        Ok(input.bounds.scale_into(&dm))
+        Ok(LawStep::scaled_into(&dm, input.bounds))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::StepBounds;
+    use crate::{StepBounds, StepStatus};
 
     fn wide(k: usize) -> StepBounds {
         StepBounds {
@@ -179,6 +181,7 @@ mod tests {
             limits: None,
         })
         .expect("a step")
+        .step
     }
 
     #[test]
@@ -251,8 +254,19 @@ mod tests {
                 limits: None,
             })
             .expect("a step");
-        assert!(tight.contains(&clipped));
-        assert!((clipped.normalize() - dm.normalize()).norm() < 1e-12);
+        assert_eq!(clipped.status, StepStatus::Clamped);
+        assert!(tight.contains(&clipped.step));
+        assert!((clipped.step.normalize() - dm.normalize()).norm() < 1e-12);
+        let free = law
+            .step(&ServoInput {
+                error: &e,
+                features: &e,
+                jacobian: &j,
+                bounds: &wide(3),
+                limits: None,
+            })
+            .expect("a step");
+        assert_eq!(free.status, StepStatus::Optimal);
     }
 
     #[test]

@@ -8,6 +8,9 @@
 //! [`DampedLeastSquares`] (`"dls"`) and [`QpLaw`] (the largest safe step under
 //! step, image and collision constraints, `"qp"`).
 //!
+//! Every step comes with its [`StepStatus`] (in a [`LawStep`]), so that the
+//! caller can record how often a law was limited or fell back.
+//!
 //! Adding a law: implement [`ServoLaw`] in one file (or one crate) and register
 //! its config in the experiments crate's registry.
 
@@ -41,6 +44,12 @@ impl StepBounds {
 
     /// Shrink `dm` uniformly (keeping its direction) until it keeps to the bounds.
     pub fn scale_into(&self, dm: &DVector<f64>) -> DVector<f64> {
+        dm * self.scale_factor(dm)
+    }
+
+    /// The factor [`scale_into`](Self::scale_into) shrinks `dm` by: 1 when it
+    /// keeps to the bounds, else in [0, 1).
+    pub fn scale_factor(&self, dm: &DVector<f64>) -> f64 {
         let mut scale: f64 = 1.0;
         for (d, (lo, hi)) in dm.iter().zip(self.lower.iter().zip(self.upper.iter())) {
             if *d > *hi {
@@ -49,7 +58,7 @@ impl StepBounds {
                 scale = scale.min(lo.min(0.0) / d);
             }
         }
-        dm * scale
+        scale
     }
 }
 
@@ -109,13 +118,79 @@ pub enum LawError {
     InvalidInput(String),
 }
 
+/// How a law found its step: one vocabulary for every law, recorded per move
+/// and counted per kind (serialised, and in [`as_str`](Self::as_str), in
+/// kebab-case: `"optimal"`, `"clamped"`, `"relaxed"`, `"fallback"`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum StepStatus {
+    /// The law's own step: nothing outside its design limited it (for the QP
+    /// law, the optimum of its QP, whatever constraints are active in it).
+    Optimal,
+    /// The law's step had to be scaled or clipped into the step bounds.
+    Clamped,
+    /// The law's constraints could not all be met, and it found its step with
+    /// some of them relaxed (the QP law's [`QpFallback::Relaxed`]).
+    Relaxed,
+    /// The law's solver gave no usable answer and it took its fallback step
+    /// instead (the QP law's [`QpFallback::ShrunkDls`]).
+    Fallback,
+}
+
+impl StepStatus {
+    /// Every variant, in order.
+    pub const ALL: [StepStatus; 4] = [
+        StepStatus::Optimal,
+        StepStatus::Clamped,
+        StepStatus::Relaxed,
+        StepStatus::Fallback,
+    ];
+
+    /// The kebab-case name (as serialised), e.g. `"fallback"`: a key in summaries.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StepStatus::Optimal => "optimal",
+            StepStatus::Clamped => "clamped",
+            StepStatus::Relaxed => "relaxed",
+            StepStatus::Fallback => "fallback",
+        }
+    }
+}
+
+/// One step of a law and how it was found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LawStep {
+    /// The motor step, counts (real-valued; the caller rounds and checks limits).
+    pub step: DVector<f64>,
+    /// How the law found it.
+    pub status: StepStatus,
+}
+
+impl LawStep {
+    /// `dm` shrunk uniformly into `bounds` ([`StepBounds::scale_into`]):
+    /// [`StepStatus::Clamped`] if it had to be, else [`StepStatus::Optimal`].
+    pub fn scaled_into(dm: &DVector<f64>, bounds: &StepBounds) -> Self {
+        let scale = bounds.scale_factor(dm);
+        Self {
+            step: dm * scale,
+            status: if scale < 1.0 {
+                StepStatus::Clamped
+            } else {
+                StepStatus::Optimal
+            },
+        }
+    }
+}
+
 /// A servo law.
 pub trait ServoLaw: Send {
     /// The law's registry name, e.g. `"decoupled"`.
     fn name(&self) -> &str;
-    /// One motor step (counts, real-valued; the caller rounds and checks limits).
-    /// The returned step must keep to `input.bounds`.
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError>;
+    /// One motor step and its status. The step (counts, real-valued; the
+    /// caller rounds and checks limits) must keep to `input.bounds`.
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError>;
 }
 
 /// Check that error, J and bounds agree in size.
@@ -151,5 +226,32 @@ mod tests {
         assert!((s[0] - 5.0).abs() < 1e-12 && (s[1] - 5.0).abs() < 1e-12);
         let inside = DVector::from_vec(vec![1.0, -2.0]);
         assert_eq!(b.scale_into(&inside), inside);
+        assert_eq!(
+            LawStep::scaled_into(&dm, &b),
+            LawStep {
+                step: s,
+                status: StepStatus::Clamped
+            }
+        );
+        assert_eq!(
+            LawStep::scaled_into(&inside, &b),
+            LawStep {
+                step: inside,
+                status: StepStatus::Optimal
+            }
+        );
+    }
+
+    #[test]
+    fn step_status_names_are_its_serde_names() {
+        let mut names: Vec<&str> = StepStatus::ALL.iter().map(StepStatus::as_str).collect();
+        for s in StepStatus::ALL {
+            let as_toml = toml::Value::try_from(s).expect("a unit variant serialises");
+            assert_eq!(as_toml.as_str(), Some(s.as_str()));
+            assert_eq!(as_toml.try_into::<StepStatus>().ok(), Some(s));
+        }
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), StepStatus::ALL.len());
     }
 }

@@ -23,11 +23,15 @@
 //! was off by up to 3.6 counts in the oracle test, the polished step by < 1e-8.
 //!
 //! If the constraints cannot all be met, or Clarabel gives no answer, the step
-//! falls back (see [`QpFallback`]) and [`QpLaw::last_status`] says why: the
-//! law returns a step, not an error, so the servo loop can go on.
+//! falls back (see [`QpFallback`]): the law returns a step, not an error, so
+//! the servo loop can go on. The step's [`StepStatus`] says which:
+//! [`StepStatus::Optimal`] for the QP's optimum (whatever constraints, step
+//! bounds included, are active in it), [`StepStatus::Relaxed`] for the relaxed
+//! QP's optimum, [`StepStatus::Fallback`] for the shrunk DLS step;
+//! [`QpLaw::last_status`] gives the details ([`QpStatus`]).
 
 use crate::dls::{dls_step, normal_equations, validate_weights};
-use crate::{LawError, ServoInput, ServoLaw, check_shapes};
+use crate::{LawError, LawStep, ServoInput, ServoLaw, StepStatus, check_shapes};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 use nalgebra::{DMatrix, DVector};
@@ -182,6 +186,24 @@ impl QpStatus {
     /// Whether the last step is the QP's optimum.
     pub fn is_optimal(&self) -> bool {
         matches!(self, Self::Solved { .. })
+    }
+
+    /// The shared status of the step this describes: [`StepStatus::Optimal`]
+    /// when solved (also `almost`), [`StepStatus::Relaxed`] for the
+    /// [`QpFallback::Relaxed`] step, [`StepStatus::Fallback`] for the
+    /// [`QpFallback::ShrunkDls`] step (infeasible or solver failed); `None` for
+    /// [`QpStatus::NoStep`].
+    pub fn step_status(&self) -> Option<StepStatus> {
+        match self {
+            Self::NoStep => None,
+            Self::Solved { .. } => Some(StepStatus::Optimal),
+            Self::Infeasible { fallback } | Self::SolverFailed { fallback, .. } => {
+                Some(match fallback {
+                    QpFallback::Relaxed => StepStatus::Relaxed,
+                    QpFallback::ShrunkDls { .. } => StepStatus::Fallback,
+                })
+            }
+        }
     }
 }
 
@@ -638,18 +660,24 @@ impl ServoLaw for QpLaw {
         "qp"
     }
 
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+    /// The status is [`QpStatus::step_status`] of [`QpLaw::last_status`]; the
+    /// final clip into the bounds only removes rounding and is not reported
+    /// as [`StepStatus::Clamped`].
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         self.status = QpStatus::NoStep;
         self.aligned = None;
         self.check(input)?;
         let (dm, status) = self.step_checked(input);
+        // `step_checked` always finds some step: never `NoStep` here.
+        let step_status = status.step_status().unwrap_or(StepStatus::Fallback);
         self.status = status;
         // An interior-point answer may overshoot a bound by rounding.
-        Ok(
-            dm.zip_zip_map(&input.bounds.lower, &input.bounds.upper, |d, lo, hi| {
+        Ok(LawStep {
+            step: dm.zip_zip_map(&input.bounds.lower, &input.bounds.upper, |d, lo, hi| {
                 d.clamp(lo, hi)
             }),
-        )
+            status: step_status,
+        })
     }
 }
 
@@ -888,7 +916,8 @@ mod tests {
                     let qp = independent(&params, &input);
                     let oracle = brute_force(&qp);
                     for law in [&mut reused, &mut rebuilt, &mut raw] {
-                        let dm = law.step(&input).expect("valid input");
+                        let LawStep { step: dm, status } = law.step(&input).expect("valid input");
+                        assert_eq!(law.last_status().step_status(), Some(status));
                         assert!(case.bounds.contains(&dm));
                         match &oracle {
                             Some((x, _)) => {
@@ -897,6 +926,7 @@ mod tests {
                                     "feasible problem, status {:?}",
                                     law.last_status()
                                 );
+                                assert_eq!(status, StepStatus::Optimal);
                                 let dev = (&dm - x).amax();
                                 if law.params().polish {
                                     max_dev = max_dev.max(dev);
@@ -917,6 +947,7 @@ mod tests {
                                     "infeasible problem, status {:?}",
                                     law.last_status()
                                 );
+                                assert_ne!(status, StepStatus::Optimal);
                                 assert!(no_worse(&qp, &dm));
                             }
                         }
@@ -1004,9 +1035,10 @@ mod tests {
             bounds: &wide(3),
             limits: Some(&image()),
         };
-        let dm = law.step(&input).expect("a step");
+        let LawStep { step: dm, status } = law.step(&input).expect("a step");
         assert_eq!(law.last_aligned(), Some(false));
         assert!(law.last_status().is_optimal(), "{:?}", law.last_status());
+        assert_eq!(status, StepStatus::Optimal);
         let predicted = &f + &j * &dm;
         // Held at the clearance height, and aligned in the same move.
         assert!(
@@ -1023,7 +1055,8 @@ mod tests {
                 features: &f2,
                 ..input
             })
-            .expect("a step");
+            .expect("a step")
+            .step;
         assert_eq!(law.last_aligned(), Some(true));
         let p2 = &f2 + &j * dm2;
         assert!((&p2 - &target).amax() < 0.01, "{p2} vs {target}");
@@ -1046,7 +1079,8 @@ mod tests {
                 bounds: &wide(3),
                 limits: Some(&limits),
             })
-            .expect("a step");
+            .expect("a step")
+            .step;
         assert!(law.last_status().is_optimal());
         let predicted = &f + &j * &dm;
         for i in 0..3 {
@@ -1082,7 +1116,7 @@ mod tests {
         };
         for (bounds, limits) in [(&bounds, image()), (&wide(3), low_ceiling)] {
             let mut law = QpLaw::default();
-            let dm = law
+            let LawStep { step: dm, status } = law
                 .step(&ServoInput {
                     error: &e,
                     features: &f,
@@ -1097,6 +1131,7 @@ mod tests {
                     fallback: QpFallback::Relaxed
                 }
             );
+            assert_eq!(status, StepStatus::Relaxed);
             assert!(bounds.contains(&dm));
             let predicted = &f + &j * &dm;
             assert!(
@@ -1105,6 +1140,49 @@ mod tests {
             );
             assert!(predicted[2] <= limits.upper[2] + 1e-6);
             assert!((&f + &e - &predicted).rows(0, 2).norm() < e.rows(0, 2).norm() - 1.0);
+        }
+    }
+
+    #[test]
+    fn every_qp_status_maps_onto_the_shared_step_status() {
+        let shrunk = QpFallback::ShrunkDls { scale: 0.5 };
+        for (qp, step) in [
+            (QpStatus::NoStep, None),
+            (
+                QpStatus::Solved {
+                    almost: false,
+                    polished: true,
+                },
+                Some(StepStatus::Optimal),
+            ),
+            (
+                QpStatus::Solved {
+                    almost: true,
+                    polished: false,
+                },
+                Some(StepStatus::Optimal),
+            ),
+            (
+                QpStatus::Infeasible {
+                    fallback: QpFallback::Relaxed,
+                },
+                Some(StepStatus::Relaxed),
+            ),
+            (
+                QpStatus::Infeasible {
+                    fallback: shrunk.clone(),
+                },
+                Some(StepStatus::Fallback),
+            ),
+            (
+                QpStatus::SolverFailed {
+                    reason: "MaxIterations".into(),
+                    fallback: shrunk,
+                },
+                Some(StepStatus::Fallback),
+            ),
+        ] {
+            assert_eq!(qp.step_status(), step, "{qp:?}");
         }
     }
 
@@ -1194,13 +1272,14 @@ mod tests {
         for i in 0..24 {
             let k = 3 + i % 2;
             let case = random_case(&mut rng, &params, 3, k, i % 3 == 0);
-            let dm = kept.step(&case.input()).expect("a step");
+            let dm = kept.step(&case.input()).expect("a step").step;
             let fresh = QpLaw::new(QpParams {
                 reuse_solver: false,
                 ..params.clone()
             })
             .step(&case.input())
-            .expect("a step");
+            .expect("a step")
+            .step;
             assert!((&dm - &fresh).amax() < 1e-7, "{dm} vs {fresh}");
         }
     }
@@ -1230,6 +1309,7 @@ mod tests {
                     limits: Some(&image()),
                 })
                 .expect("a step")
+                .step
                 .map(f64::round);
             f += truth * dm;
             let beside = (f[0] - target[0]).abs().max((f[1] - target[1]).abs()) > 2.0;

@@ -2,7 +2,7 @@
 //! J <- J + alpha (dp - J dm) dm^T / (dm^T dm). With alpha = 1 the new J maps
 //! the last move exactly onto the observed feature change (the secant condition).
 
-use crate::{Guards, JacobianEstimator, Update};
+use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -40,51 +40,36 @@ impl BroydenParams {
     }
 }
 
-/// The Broyden estimator.
-#[derive(Debug, Clone)]
-pub struct Broyden {
-    params: BroydenParams,
-    jacobian: Option<DMatrix<f64>>,
+/// Broyden's update rule (J and the guards are held by [`Adaptive`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BroydenRule {
+    /// The step factor alpha, see [`BroydenParams::step`].
+    pub step: f64,
 }
 
-impl Broyden {
-    /// A Broyden estimator, empty until initialised.
-    pub fn new(params: BroydenParams) -> Self {
-        Self {
-            params,
-            jacobian: None,
-        }
-    }
-}
-
-impl JacobianEstimator for Broyden {
+impl UpdateRule for BroydenRule {
     fn name(&self) -> &str {
         "broyden"
     }
 
-    fn initialize(&mut self, jacobian: DMatrix<f64>) {
-        self.jacobian = Some(jacobian);
-    }
-
-    fn observe(&mut self, dm: &DVector<f64>, dp: &DVector<f64>) -> Update {
-        let Some(j) = self.jacobian.as_mut() else {
-            return Update::SkippedSmallMove;
-        };
-        if let Some(skip) = self.params.guards.screen(j, dm, dp) {
-            return skip;
-        }
-        let innovation = dp - &*j * dm;
-        *j += innovation * dm.transpose() * (self.params.step / dm.norm_squared());
+    fn update(
+        &mut self,
+        jacobian: &mut DMatrix<f64>,
+        dm: &DVector<f64>,
+        dp: &DVector<f64>,
+    ) -> Update {
+        let innovation = dp - &*jacobian * dm;
+        *jacobian += innovation * dm.transpose() * (self.step / dm.norm_squared());
         Update::Updated
     }
+}
 
-    fn jacobian(&self) -> Option<&DMatrix<f64>> {
-        self.jacobian.as_ref()
-    }
+/// The Broyden estimator: [`BroydenRule`] behind the shared [`Adaptive`] wrapper.
+pub type Broyden = Adaptive<BroydenRule>;
 
-    fn ill_conditioned(&self) -> bool {
-        self.jacobian
-            .as_ref()
-            .is_some_and(|j| self.params.guards.ill_conditioned(j))
+impl Broyden {
+    /// A Broyden estimator, empty until initialised.
+    pub fn new(params: BroydenParams) -> Self {
+        Adaptive::from_rule(BroydenRule { step: params.step }, params.guards)
     }
 }

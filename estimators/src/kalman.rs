@@ -5,7 +5,7 @@
 //! Mahalanobis distance as well as by the common guards.
 
 use crate::rls::clamp_spd;
-use crate::{Guards, JacobianEstimator, Update};
+use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -68,20 +68,28 @@ impl KalmanParams {
     }
 }
 
-/// The Kalman estimator.
-#[derive(Debug, Clone)]
-pub struct Kalman {
-    params: KalmanParams,
-    jacobian: Option<DMatrix<f64>>,
+/// The Kalman update rule and its state covariance (J and the guards are held
+/// by [`Adaptive`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct KalmanRule {
+    process_noise: f64,
+    measurement_noise: f64,
+    initial_variance: f64,
+    gate_chi2: f64,
+    max_variance: f64,
     covariance: DMatrix<f64>,
 }
 
-impl Kalman {
-    /// A Kalman estimator, empty until initialised.
-    pub fn new(params: KalmanParams) -> Self {
+impl KalmanRule {
+    /// The rule with the noise, gate and variance settings of `params` (its
+    /// guards belong to the [`Adaptive`] wrapper); P is empty until reset.
+    pub fn new(params: &KalmanParams) -> Self {
         Self {
-            params,
-            jacobian: None,
+            process_noise: params.process_noise,
+            measurement_noise: params.measurement_noise,
+            initial_variance: params.initial_variance,
+            gate_chi2: params.gate_chi2,
+            max_variance: params.max_variance,
             covariance: DMatrix::zeros(0, 0),
         }
     }
@@ -92,28 +100,46 @@ impl Kalman {
     }
 }
 
-impl JacobianEstimator for Kalman {
+/// The Kalman estimator: [`KalmanRule`] behind the shared [`Adaptive`] wrapper.
+pub type Kalman = Adaptive<KalmanRule>;
+
+impl Kalman {
+    /// A Kalman estimator, empty until initialised.
+    pub fn new(params: KalmanParams) -> Self {
+        Adaptive::from_rule(KalmanRule::new(&params), params.guards)
+    }
+
+    /// The state covariance (nk x nk, over vec(J) in column-major order).
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        self.rule().covariance()
+    }
+}
+
+impl UpdateRule for KalmanRule {
     fn name(&self) -> &str {
         "kalman"
     }
 
-    fn initialize(&mut self, jacobian: DMatrix<f64>) {
+    fn reset(&mut self, jacobian: &DMatrix<f64>) {
         let nk = jacobian.len();
-        self.covariance = DMatrix::identity(nk, nk) * self.params.initial_variance;
-        self.jacobian = Some(jacobian);
+        self.covariance = DMatrix::identity(nk, nk) * self.initial_variance;
     }
 
-    fn observe(&mut self, dm: &DVector<f64>, dp: &DVector<f64>) -> Update {
-        let Some(j) = self.jacobian.as_mut() else {
-            return Update::SkippedSmallMove;
-        };
-        if let Some(skip) = self.params.guards.screen(j, dm, dp) {
-            return skip;
-        }
+    /// Besides [`Update::Updated`]: [`Update::RejectedOutlier`] when the
+    /// Mahalanobis gate rejects the move (the prediction step's covariance is
+    /// kept, J is not changed), [`Update::SkippedSmallMove`] when the
+    /// innovation covariance cannot be factored.
+    fn update(
+        &mut self,
+        jacobian: &mut DMatrix<f64>,
+        dm: &DVector<f64>,
+        dp: &DVector<f64>,
+    ) -> Update {
+        let j = jacobian;
         let (n, k) = j.shape();
         // Predict: J drifts as a random walk.
         let nk = n * k;
-        let p = &self.covariance + DMatrix::identity(nk, nk) * self.params.process_noise;
+        let p = &self.covariance + DMatrix::identity(nk, nk) * self.process_noise;
         // H = dm^T kron I_n, so H x = J dm for x = vec(J).
         let mut h = DMatrix::zeros(n, nk);
         for c in 0..k {
@@ -122,13 +148,11 @@ impl JacobianEstimator for Kalman {
             }
         }
         let innovation = dp - &*j * dm;
-        let s = &h * &p * h.transpose() + DMatrix::identity(n, n) * self.params.measurement_noise;
+        let s = &h * &p * h.transpose() + DMatrix::identity(n, n) * self.measurement_noise;
         let Some(s_inv) = s.clone().cholesky().map(|c| c.inverse()) else {
             return Update::SkippedSmallMove;
         };
-        if self.params.gate_chi2 > 0.0
-            && innovation.dot(&(&s_inv * &innovation)) > self.params.gate_chi2
-        {
+        if self.gate_chi2 > 0.0 && innovation.dot(&(&s_inv * &innovation)) > self.gate_chi2 {
             self.covariance = p;
             return Update::RejectedOutlier;
         }
@@ -138,18 +162,8 @@ impl JacobianEstimator for Kalman {
         // Joseph form keeps P symmetric positive definite under rounding.
         let i_kh = DMatrix::identity(nk, nk) - &gain * &h;
         let updated =
-            &i_kh * p * i_kh.transpose() + &gain * gain.transpose() * self.params.measurement_noise;
-        self.covariance = clamp_spd(&updated, 1e-15, self.params.max_variance);
+            &i_kh * p * i_kh.transpose() + &gain * gain.transpose() * self.measurement_noise;
+        self.covariance = clamp_spd(&updated, 1e-15, self.max_variance);
         Update::Updated
-    }
-
-    fn jacobian(&self) -> Option<&DMatrix<f64>> {
-        self.jacobian.as_ref()
-    }
-
-    fn ill_conditioned(&self) -> bool {
-        self.jacobian
-            .as_ref()
-            .is_some_and(|j| self.params.guards.ill_conditioned(j))
     }
 }

@@ -5,19 +5,26 @@
 //! eq. 6) and may then refine J from each observed pair (dm, dp). Estimators are
 //! dimension-generic: n features by k motors.
 //!
-//! Adding an estimator: implement [`JacobianEstimator`] in one file and register
-//! its config in the experiments crate's registry.
+//! The adaptive ones ([`Broyden`], [`Rls`], [`Kalman`]) are each an
+//! [`UpdateRule`] inside the shared [`Adaptive`] wrapper, which owns J, the
+//! [`Guards`] every move is screened by, and the ill-conditioning check.
+//!
+//! Adding an estimator: implement [`UpdateRule`] (an adaptive one) or
+//! [`JacobianEstimator`] in one file and register its config in the
+//! experiments crate's registry.
 
+mod adaptive;
 mod broyden;
 mod guards;
 mod kalman;
 mod rls;
 mod three_probe;
 
-pub use broyden::{Broyden, BroydenParams};
+pub use adaptive::{Adaptive, UpdateRule};
+pub use broyden::{Broyden, BroydenParams, BroydenRule};
 pub use guards::Guards;
-pub use kalman::{Kalman, KalmanParams};
-pub use rls::{Rls, RlsParams};
+pub use kalman::{Kalman, KalmanParams, KalmanRule};
+pub use rls::{Rls, RlsParams, RlsRule};
 pub use three_probe::ThreeProbe;
 
 use nalgebra::{DMatrix, DVector};
@@ -45,17 +52,48 @@ pub enum EstimatorError {
     Singular(f64),
 }
 
-/// What an estimator did with one observed move.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+/// What an estimator did with one observed move, as a value the caller can
+/// record (serialised, and in [`as_str`](Self::as_str), in kebab-case:
+/// `"updated"`, `"fixed"`, `"skipped-small-move"`, `"rejected-outlier"`,
+/// `"no-estimate"`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum Update {
     /// J was updated.
     Updated,
     /// This estimator never updates (the paper's fixed J).
     Fixed,
-    /// The move was too small to carry information.
+    /// The move was too small to carry information, held a non-finite value,
+    /// or could not be used numerically (a singular innovation covariance).
     SkippedSmallMove,
     /// The observation disagreed grossly with the prediction (an outlier).
     RejectedOutlier,
+    /// There is no J to update yet: the estimator was not initialised.
+    NoEstimate,
+}
+
+impl Update {
+    /// Every variant, in order.
+    pub const ALL: [Update; 5] = [
+        Update::Updated,
+        Update::Fixed,
+        Update::SkippedSmallMove,
+        Update::RejectedOutlier,
+        Update::NoEstimate,
+    ];
+
+    /// The kebab-case name (as serialised), e.g. `"rejected-outlier"`: a key in summaries.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Update::Updated => "updated",
+            Update::Fixed => "fixed",
+            Update::SkippedSmallMove => "skipped-small-move",
+            Update::RejectedOutlier => "rejected-outlier",
+            Update::NoEstimate => "no-estimate",
+        }
+    }
 }
 
 /// An estimator of the image Jacobian.
@@ -65,7 +103,9 @@ pub trait JacobianEstimator: Send {
     /// Start from a Jacobian (usually from the probe moves).
     fn initialize(&mut self, jacobian: DMatrix<f64>);
     /// Learn from one move: the motor change `dm` (counts) produced the feature
-    /// change `dp` (pixels).
+    /// change `dp` (pixels). Returns what was done with it; before
+    /// [`initialize`](Self::initialize) an adaptive estimator returns
+    /// [`Update::NoEstimate`] (a fixed one [`Update::Fixed`]).
     fn observe(&mut self, dm: &DVector<f64>, dp: &DVector<f64>) -> Update;
     /// The current estimate, `None` before [`JacobianEstimator::initialize`].
     fn jacobian(&self) -> Option<&DMatrix<f64>>;
@@ -145,6 +185,21 @@ mod tests {
         for (i, (m, p)) in dms.iter().zip(&dps).enumerate() {
             assert!((truth.column(i) - p / m[i]).norm() < 1e-12);
         }
+    }
+
+    #[test]
+    fn update_names_are_its_serde_names() {
+        use serde::Deserialize;
+        use serde::de::IntoDeserializer;
+        use serde::de::value::{Error, StrDeserializer};
+        let mut names: Vec<&str> = Update::ALL.iter().map(Update::as_str).collect();
+        for u in Update::ALL {
+            let de: StrDeserializer<'_, Error> = u.as_str().into_deserializer();
+            assert_eq!(Update::deserialize(de), Ok(u));
+        }
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), Update::ALL.len());
     }
 
     #[test]

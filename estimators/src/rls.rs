@@ -4,7 +4,7 @@
 //! see the same regressor dm). Its eigenvalues are kept within bounds, so P
 //! cannot wind up when the moves stop exciting some direction.
 
-use crate::{Guards, JacobianEstimator, Update};
+use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -68,20 +68,26 @@ impl RlsParams {
     }
 }
 
-/// The RLS estimator.
-#[derive(Debug, Clone)]
-pub struct Rls {
-    params: RlsParams,
-    jacobian: Option<DMatrix<f64>>,
+/// The RLS update rule and its covariance P (J and the guards are held by
+/// [`Adaptive`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RlsRule {
+    forgetting: f64,
+    initial_covariance: f64,
+    min_covariance: f64,
+    max_covariance: f64,
     covariance: DMatrix<f64>,
 }
 
-impl Rls {
-    /// An RLS estimator, empty until initialised.
-    pub fn new(params: RlsParams) -> Self {
+impl RlsRule {
+    /// The rule with the forgetting and covariance settings of `params` (its
+    /// guards belong to the [`Adaptive`] wrapper); P is empty until reset.
+    pub fn new(params: &RlsParams) -> Self {
         Self {
-            params,
-            jacobian: None,
+            forgetting: params.forgetting,
+            initial_covariance: params.initial_covariance,
+            min_covariance: params.min_covariance,
+            max_covariance: params.max_covariance,
             covariance: DMatrix::zeros(0, 0),
         }
     }
@@ -89,6 +95,21 @@ impl Rls {
     /// The current covariance P (k x k).
     pub fn covariance(&self) -> &DMatrix<f64> {
         &self.covariance
+    }
+}
+
+/// The RLS estimator: [`RlsRule`] behind the shared [`Adaptive`] wrapper.
+pub type Rls = Adaptive<RlsRule>;
+
+impl Rls {
+    /// An RLS estimator, empty until initialised.
+    pub fn new(params: RlsParams) -> Self {
+        Adaptive::from_rule(RlsRule::new(&params), params.guards)
+    }
+
+    /// The current covariance P (k x k).
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        self.rule().covariance()
     }
 }
 
@@ -102,46 +123,30 @@ pub(crate) fn clamp_spd(p: &DMatrix<f64>, lo: f64, hi: f64) -> DMatrix<f64> {
     (&out + out.transpose()) * 0.5
 }
 
-impl JacobianEstimator for Rls {
+impl UpdateRule for RlsRule {
     fn name(&self) -> &str {
         "rls"
     }
 
-    fn initialize(&mut self, jacobian: DMatrix<f64>) {
+    fn reset(&mut self, jacobian: &DMatrix<f64>) {
         let k = jacobian.ncols();
-        self.covariance = DMatrix::identity(k, k) * self.params.initial_covariance;
-        self.jacobian = Some(jacobian);
+        self.covariance = DMatrix::identity(k, k) * self.initial_covariance;
     }
 
-    fn observe(&mut self, dm: &DVector<f64>, dp: &DVector<f64>) -> Update {
-        let Some(j) = self.jacobian.as_mut() else {
-            return Update::SkippedSmallMove;
-        };
-        if let Some(skip) = self.params.guards.screen(j, dm, dp) {
-            return skip;
-        }
-        let lambda = self.params.forgetting;
+    fn update(
+        &mut self,
+        jacobian: &mut DMatrix<f64>,
+        dm: &DVector<f64>,
+        dp: &DVector<f64>,
+    ) -> Update {
+        let lambda = self.forgetting;
         let p = &self.covariance;
         let pd = p * dm;
         let gain = &pd / (lambda + dm.dot(&pd));
-        let innovation = dp - &*j * dm;
-        *j += &innovation * gain.transpose();
+        let innovation = dp - &*jacobian * dm;
+        *jacobian += &innovation * gain.transpose();
         let updated = (p - &gain * pd.transpose()) / lambda;
-        self.covariance = clamp_spd(
-            &updated,
-            self.params.min_covariance,
-            self.params.max_covariance,
-        );
+        self.covariance = clamp_spd(&updated, self.min_covariance, self.max_covariance);
         Update::Updated
-    }
-
-    fn jacobian(&self) -> Option<&DMatrix<f64>> {
-        self.jacobian.as_ref()
-    }
-
-    fn ill_conditioned(&self) -> bool {
-        self.jacobian
-            .as_ref()
-            .is_some_and(|j| self.params.guards.ill_conditioned(j))
     }
 }

@@ -7,7 +7,10 @@ use crate::params::TriangleTipParams;
 use crate::threshold::{Levels, levels};
 use crate::tip::{TipFit, TipSearch, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
-use crate::{FeatureExtractor, HAND_TIP, Observation, PointFeature, TARGET_TIP, VisionError};
+use crate::{
+    ExtractorReport, FeatureExtractor, HAND_TIP, Observation, PointFeature, SearchKind, TARGET_TIP,
+    VisionError,
+};
 use image::GrayImage;
 use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -89,7 +92,9 @@ pub struct ExtractionReport {
 ///
 /// When `roi_margin_px > 0` the next frame is first searched only around the
 /// previous detections (plus the margin); if that fails the whole frame is
-/// searched.
+/// searched. [`FeatureExtractor::report`] says which ([`SearchKind`]), with
+/// the blob counts, the worst tip residual and how many triangles were cut
+/// out of a merged blob.
 ///
 /// ```no_run
 /// use uvs_vision::{FeatureExtractor, HAND_TIP, TriangleTipExtractor, TriangleTipParams};
@@ -108,6 +113,7 @@ pub struct TriangleTipExtractor {
     params: TriangleTipParams,
     roi: Option<Rect>,
     last: Option<ExtractionReport>,
+    summary: ExtractorReport,
 }
 
 impl TriangleTipExtractor {
@@ -117,6 +123,7 @@ impl TriangleTipExtractor {
             params,
             roi: None,
             last: None,
+            summary: ExtractorReport::default(),
         }
     }
 
@@ -142,6 +149,8 @@ impl TriangleTipExtractor {
     }
 
     fn search(&mut self, image: &GrayImage, rect: Rect) -> Result<Observation, VisionError> {
+        // No report from an earlier search may stand for this one.
+        self.last = None;
         let p = &self.params;
         let rect_arr = [rect.x0, rect.y0, rect.x1, rect.y1];
         let lv: Levels =
@@ -401,8 +410,31 @@ fn roi_around(report: &ExtractionReport, margin: f64, width: u32, height: u32) -
     })
 }
 
+/// The summary of a search that ended in `result`, with `last` its report.
+fn summarise(
+    last: Option<&ExtractionReport>,
+    search: SearchKind,
+    result: &Result<Observation, VisionError>,
+) -> ExtractorReport {
+    ExtractorReport {
+        search: Some(search),
+        blobs: last.map_or(0, |r| r.blobs),
+        rejected_blobs: last.map_or(0, |r| r.rejected.len()),
+        max_residual_px: result.as_ref().ok().and_then(ExtractorReport::max_residual),
+        split_merged: last.map_or(0, |r| {
+            [&r.hand, &r.target]
+                .into_iter()
+                .flatten()
+                .filter(|t| t.merged)
+                .count()
+        }),
+        centre_fallbacks: 0,
+    }
+}
+
 impl FeatureExtractor for TriangleTipExtractor {
     fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        self.summary = ExtractorReport::default();
         self.params.validate()?;
         let (w, h) = image.dimensions();
         if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
@@ -413,12 +445,12 @@ impl FeatureExtractor for TriangleTipExtractor {
         }
         let full = Rect::full(w, h);
         let use_roi = self.params.roi_margin_px > 0.0;
-        let result = match self.roi.take() {
+        let (result, search) = match self.roi.take() {
             Some(roi) if use_roi && roi != full => match self.search(image, roi) {
-                Ok(obs) => Ok(obs),
-                Err(_) => self.search(image, full),
+                Ok(obs) => (Ok(obs), SearchKind::Roi),
+                Err(_) => (self.search(image, full), SearchKind::RoiThenFull),
             },
-            _ => self.search(image, full),
+            _ => (self.search(image, full), SearchKind::Full),
         };
         if use_roi && result.is_ok() {
             self.roi = self
@@ -426,6 +458,118 @@ impl FeatureExtractor for TriangleTipExtractor {
                 .as_ref()
                 .and_then(|r| roi_around(r, self.params.roi_margin_px, w, h));
         }
+        self.summary = summarise(self.last.as_ref(), search, &result);
         result
+    }
+
+    /// How the frame was searched (the region of interest, the whole frame,
+    /// or the region then the whole frame), the blobs found and rejected in
+    /// the area searched last, the worst tip residual and the triangles split
+    /// out of a merged blob.
+    fn report(&self) -> ExtractorReport {
+        self.summary.clone()
+    }
+}
+
+#[cfg(test)]
+mod report_tests {
+    use super::*;
+    use crate::synth::{Rng, render, triangle};
+
+    const SIZE: (u32, u32) = (768, 576);
+
+    fn scene(hand_tip: (f64, f64), target_tip: (f64, f64), rng: &mut Rng) -> GrayImage {
+        let hand = triangle(
+            Point2::new(hand_tip.0, hand_tip.1),
+            48.0,
+            55.0,
+            8.0,
+            0.05,
+            2.0,
+            true,
+        );
+        let target = triangle(
+            Point2::new(target_tip.0, target_tip.1),
+            62.0,
+            66.0,
+            -12.0,
+            -0.04,
+            -1.0,
+            false,
+        );
+        render(SIZE, &[hand, target], &[], (25.0, 230.0), 0.7, 2.0, rng)
+    }
+
+    #[test]
+    fn the_report_says_how_each_frame_was_searched() {
+        let mut rng = Rng::new(12);
+        let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+        assert!(ex.params().roi_margin_px > 0.0);
+        assert_eq!(ex.report(), ExtractorReport::default());
+        let img = scene((350.3, 300.6), (380.7, 380.2), &mut rng);
+        let mut kinds = Vec::new();
+        for frame in [&img, &img, &scene((600.0, 150.0), (120.0, 450.0), &mut rng)] {
+            let obs = ex.extract(frame).expect("both tips");
+            let (r, last) = (ex.report(), ex.last_report().expect("report"));
+            assert_eq!(r.blobs, last.blobs);
+            assert_eq!(r.rejected_blobs, last.rejected.len());
+            assert_eq!(r.split_merged, 0);
+            assert_eq!(r.centre_fallbacks, 0);
+            let worst = [HAND_TIP, TARGET_TIP]
+                .map(|n| obs.point(n).expect("tip").residual_px)
+                .into_iter()
+                .reduce(f64::max);
+            assert_eq!(r.max_residual_px, worst);
+            kinds.push(r.search);
+        }
+        // First the whole frame, then the region of interest; the triangles
+        // jump away and the region fails: the whole frame again.
+        assert_eq!(
+            kinds,
+            [SearchKind::Full, SearchKind::Roi, SearchKind::RoiThenFull].map(Some)
+        );
+        // Nothing bright: both searches fail, and the error has a kind.
+        let flat = GrayImage::from_pixel(SIZE.0, SIZE.1, image::Luma([25]));
+        let err = ex.extract(&flat).expect_err("no triangles");
+        assert_eq!(err.kind(), "not-found");
+        let r = ex.report();
+        assert_eq!(r.search, Some(SearchKind::RoiThenFull));
+        assert_eq!((r.blobs, r.max_residual_px), (0, None));
+        assert!(ex.last_report().is_none(), "no stale report");
+        // Not searched at all: nothing known.
+        let err = ex.extract(&GrayImage::new(8, 8)).expect_err("too small");
+        assert_eq!(err.kind(), "invalid-image");
+        assert_eq!(ex.report(), ExtractorReport::default());
+    }
+
+    #[test]
+    fn every_error_has_its_kind() {
+        let errors = [
+            VisionError::NotFound {
+                feature: HAND_TIP,
+                reason: String::new(),
+            },
+            VisionError::Ambiguous {
+                feature: HAND_TIP,
+                candidates: 2,
+                reason: String::new(),
+            },
+            VisionError::InvalidImage {
+                reason: String::new(),
+            },
+            VisionError::InvalidParams {
+                field: "min_area_px",
+                reason: String::new(),
+            },
+        ];
+        assert_eq!(errors.map(|e| e.kind()), VisionError::KINDS);
+        // as_str is the serde name.
+        for k in [SearchKind::Full, SearchKind::Roi, SearchKind::RoiThenFull] {
+            use serde::de::IntoDeserializer;
+            use serde::de::value::{Error, StrDeserializer};
+            let de: StrDeserializer<'_, Error> = k.as_str().into_deserializer();
+            assert_eq!(SearchKind::deserialize(de), Ok(k));
+        }
+        assert_eq!(SearchKind::RoiThenFull.as_str(), "roi-then-full");
     }
 }

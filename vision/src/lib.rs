@@ -159,12 +159,99 @@ pub enum VisionError {
     },
 }
 
+impl VisionError {
+    /// Every [`kind`](Self::kind) name, in the order of the variants.
+    pub const KINDS: [&'static str; 4] =
+        ["not-found", "ambiguous", "invalid-image", "invalid-params"];
+
+    /// The variant's kebab-case name, without its details: `"not-found"`,
+    /// `"ambiguous"`, `"invalid-image"` or `"invalid-params"`; a key for
+    /// counting failed frames by kind.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            VisionError::NotFound { .. } => "not-found",
+            VisionError::Ambiguous { .. } => "ambiguous",
+            VisionError::InvalidImage { .. } => "invalid-image",
+            VisionError::InvalidParams { .. } => "invalid-params",
+        }
+    }
+}
+
 impl From<ParamError> for VisionError {
     fn from(e: ParamError) -> Self {
         VisionError::InvalidParams {
             field: e.field,
             reason: e.reason,
         }
+    }
+}
+
+/// How an extractor searched its last image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SearchKind {
+    /// The whole image was searched (no region of interest to try).
+    Full,
+    /// Only the region of interest around the previous detections was
+    /// searched, and that was enough.
+    Roi,
+    /// The region of interest was searched and failed, then the whole image
+    /// (the fallback path; the outcome is the whole image's).
+    RoiThenFull,
+}
+
+impl SearchKind {
+    /// The kebab-case name (as serialised), e.g. `"roi-then-full"`: a key in summaries.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            SearchKind::Full => "full",
+            SearchKind::Roi => "roi",
+            SearchKind::RoiThenFull => "roi-then-full",
+        }
+    }
+}
+
+/// A small summary of an extractor's last [`extract`](FeatureExtractor::extract),
+/// for the trial record to count per frame; success or failure and its kind
+/// come with the result itself ([`VisionError::kind`]). Only what the
+/// extractors compute anyway: the full details are in their own reports
+/// ([`TriangleTipExtractor::last_report`], [`BlockExtractor::last_report`]).
+///
+/// The [`Default`] (`search: None`, all counts 0) means nothing is known: no
+/// image yet, an image or parameters that could not be used, or an
+/// extractor that does not report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ExtractorReport {
+    /// How the image was searched; `None` when it was not searched.
+    pub search: Option<SearchKind>,
+    /// Foreground blobs within the area limits (in the area searched last).
+    pub blobs: usize,
+    /// Of those, the blobs not used: not a triangle (or tilted too far), not
+    /// a box or pad.
+    pub rejected_blobs: usize,
+    /// The largest quality figure ([`PointFeature::residual_px`],
+    /// [`LineFeature::residual_px`]) among the features delivered, px;
+    /// `None` when the extraction failed or delivered none.
+    pub max_residual_px: Option<f64>,
+    /// Triangles cut out of a merged "hourglass" blob (the hand's tip touching
+    /// the target's); always 0 from the block extractor.
+    pub split_merged: usize,
+    /// Boxes (blocks, towers, the held block) whose centre could not be found
+    /// from the diagonals and came from a fallback construction
+    /// ([`blocks::CentreSource`] other than `Diagonals`); always 0 from the
+    /// triangle extractor.
+    pub centre_fallbacks: usize,
+}
+
+impl ExtractorReport {
+    /// The largest residual among the points and lines of `observation`, if any.
+    pub fn max_residual(observation: &Observation) -> Option<f64> {
+        observation
+            .points
+            .iter()
+            .map(|p| p.residual_px)
+            .chain(observation.lines.iter().map(|l| l.residual_px))
+            .reduce(f64::max)
     }
 }
 
@@ -175,4 +262,11 @@ impl From<ParamError> for VisionError {
 pub trait FeatureExtractor: Send {
     /// Finds the features in `image`.
     fn extract(&mut self, image: &image::GrayImage) -> Result<Observation, VisionError>;
+
+    /// A summary of the last [`extract`](Self::extract) (also after a
+    /// failure). The default, for extractors that keep none, is
+    /// [`ExtractorReport::default`]: nothing known.
+    fn report(&self) -> ExtractorReport {
+        ExtractorReport::default()
+    }
 }

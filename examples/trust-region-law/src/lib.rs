@@ -1,7 +1,12 @@
 //! A servo law as its own crate: a Gauss-Newton step inside a trust region in
 //! image space, which grows when the last move did what J predicted and shrinks
 //! when it did not. It shows everything a new law needs: a parameter type
-//! (serde, defaults, validation) and an implementation of [`ServoLaw`].
+//! (serde, defaults, validation) and an implementation of [`ServoLaw`], whose
+//! step comes with its [`StepStatus`](uvs_controllers::StepStatus):
+//! [`Clamped`](uvs_controllers::StepStatus::Clamped) when the step had to be
+//! shrunk into the step bounds, else
+//! [`Optimal`](uvs_controllers::StepStatus::Optimal) (a step shortened to the
+//! trust region's radius is the law's own step).
 //!
 //! Register it with one line (in `experiments/src/registry.rs`):
 //!
@@ -12,7 +17,7 @@
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
-use uvs_controllers::{LawError, ServoInput, ServoLaw, check_shapes};
+use uvs_controllers::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 
 /// Parameters of the trust-region law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,7 +117,7 @@ impl ServoLaw for TrustRegion {
         "trust-region"
     }
 
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         check_shapes(input)?;
         let e = input.error;
         // Judge the last move: did the error fall as much as J said it would?
@@ -140,17 +145,17 @@ impl ServoLaw for TrustRegion {
             .svd(true, true)
             .solve(e, 1e-12)
             .map_err(|_| LawError::SingularJacobian)?;
-        let mut dm = if e.norm() > self.radius {
+        let dm = if e.norm() > self.radius {
             full * (self.radius / e.norm())
         } else {
             full
         };
-        dm = input.bounds.scale_into(&dm);
-        if dm.iter().any(|v| !v.is_finite()) {
+        let step = LawStep::scaled_into(&dm, input.bounds);
+        if step.step.iter().any(|v| !v.is_finite()) {
             return Err(LawError::SingularJacobian);
         }
-        self.last = Some((e.clone(), e - input.jacobian * &dm));
-        Ok(dm)
+        self.last = Some((e.clone(), e - input.jacobian * &step.step));
+        Ok(step)
     }
 }
 
@@ -159,6 +164,7 @@ mod tests {
     use super::*;
     use nalgebra::DMatrix;
     use uvs_controllers::StepBounds;
+    use uvs_controllers::StepStatus;
 
     #[test]
     fn radius_limits_the_first_step_and_grows_when_j_is_right() {
@@ -179,7 +185,8 @@ mod tests {
                 limits: None,
             };
             let dm = law.step(&input).expect("invertible J");
-            let moved = &j * dm;
+            assert_eq!(dm.status, StepStatus::Optimal, "wide bounds never clamp");
+            let moved = &j * dm.step;
             assert!(
                 moved.norm() <= law.radius() + 1e-9,
                 "step larger than the radius"
@@ -216,11 +223,20 @@ mod tests {
                 limits: None,
             }
         }
-        law.step(&input(&e, &j, &bounds)).expect("step");
+        let first = law.step(&input(&e, &j, &bounds)).expect("step");
+        assert_eq!(first.status, StepStatus::Optimal);
         // The world moved the other way: the error grew.
         let worse = DVector::from_vec(vec![150.0, 0.0, 0.0]);
         law.step(&input(&worse, &j, &bounds)).expect("step");
         assert!(law.radius() < TrustRegionParams::default().initial_radius_px);
+        // Bounds tighter than the radius's step: shrunk into them, and reported.
+        let tight = StepBounds {
+            lower: DVector::from_element(3, -5.0),
+            upper: DVector::from_element(3, 5.0),
+        };
+        let clamped = law.step(&input(&worse, &j, &tight)).expect("step");
+        assert_eq!(clamped.status, StepStatus::Clamped);
+        assert!(tight.contains(&clamped.step));
         let bad = TrustRegionParams {
             shrink: 1.5,
             ..Default::default()

@@ -63,7 +63,10 @@ use crate::blobs::{Blob, Rect, Run, find_blobs};
 use crate::contour::outer_boundary;
 use crate::edges::Sampler;
 use crate::threshold::levels;
-use crate::{FeatureExtractor, LineFeature, Observation, PointFeature, VisionError};
+use crate::{
+    ExtractorReport, FeatureExtractor, LineFeature, Observation, PointFeature, SearchKind,
+    VisionError,
+};
 use image::GrayImage;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
@@ -264,6 +267,7 @@ pub struct BlockReport {
 pub struct BlockExtractor {
     params: BlockParams,
     last: Option<BlockReport>,
+    summary: ExtractorReport,
 }
 
 /// A fingertip pad this much smaller than the other counts as partly hidden.
@@ -275,7 +279,11 @@ const MIN_IMAGE_SIDE: u32 = 16;
 impl BlockExtractor {
     /// An extractor with `params` (checked on every [`extract`](FeatureExtractor::extract)).
     pub fn new(params: BlockParams) -> Self {
-        Self { params, last: None }
+        Self {
+            params,
+            last: None,
+            summary: ExtractorReport::default(),
+        }
     }
 
     /// Like [`new`](Self::new), but rejects invalid parameters at once.
@@ -295,6 +303,8 @@ impl BlockExtractor {
     }
 
     fn search(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        // No report from an earlier frame may stand for this one.
+        self.last = None;
         let p = self.params.clone();
         let (w, h) = image.dimensions();
         let full = Rect::full(w, h);
@@ -817,6 +827,7 @@ fn push_box(obs: &mut Observation, r: &BoxReport, names: &[String; 6]) {
 
 impl FeatureExtractor for BlockExtractor {
     fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
+        self.summary = ExtractorReport::default();
         self.params.validate()?;
         let (w, h) = image.dimensions();
         if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
@@ -825,6 +836,95 @@ impl FeatureExtractor for BlockExtractor {
                 reason: format!("{w} x {h} px is smaller than {MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE}"),
             });
         }
-        self.search(image)
+        let result = self.search(image);
+        let last = self.last.as_ref();
+        self.summary = ExtractorReport {
+            search: Some(SearchKind::Full),
+            blobs: last.map_or(0, |r| r.blobs),
+            rejected_blobs: last.map_or(0, |r| r.rejected.len()),
+            max_residual_px: result.as_ref().ok().and_then(ExtractorReport::max_residual),
+            split_merged: 0,
+            centre_fallbacks: last.map_or(0, |r| {
+                r.blocks
+                    .iter()
+                    .chain(&r.held)
+                    .filter(|b| b.shape.centre_source != CentreSource::Diagonals)
+                    .count()
+            }),
+        };
+        result
+    }
+
+    /// The whole image is always searched; the blobs found and rejected, the
+    /// worst residual among the features delivered, and the boxes whose
+    /// centre came from a fallback construction rather than the diagonals.
+    fn report(&self) -> ExtractorReport {
+        self.summary.clone()
+    }
+}
+
+#[cfg(test)]
+mod report_tests {
+    use super::*;
+    use crate::synth::{Cam, Cuboid, Rng, render_faces, scene_faces};
+    use nalgebra::Point3;
+
+    #[test]
+    fn the_report_summarises_the_last_extraction() {
+        let cam = Cam::looking_at(
+            Point3::new(0.0, 0.0, 20.0),
+            1200.0,
+            30.0,
+            10.0,
+            0.0,
+            1930.0,
+            (384.0, 288.0),
+        );
+        let groups: Vec<Vec<Cuboid>> = [-90.0, 0.0, 90.0]
+            .iter()
+            .map(|&x| vec![Cuboid::cube(x, 0.0, 40.0, 20.0)])
+            .collect();
+        let mut rng = Rng::new(3);
+        let img = render_faces(
+            (768, 576),
+            &scene_faces(&cam, &groups),
+            25.0,
+            0.7,
+            2.0,
+            &mut rng,
+        );
+        let mut ex = BlockExtractor::new(BlockParams::default());
+        assert_eq!(ex.report(), ExtractorReport::default());
+        let obs = ex.extract(&img).expect("three blocks");
+        assert_eq!(block_count(&obs), 3);
+        let (r, last) = (ex.report(), ex.last_report().expect("report"));
+        assert_eq!(r.search, Some(SearchKind::Full));
+        assert!(r.blobs >= 3 && r.blobs == last.blobs);
+        assert_eq!(r.rejected_blobs, last.rejected.len());
+        assert_eq!(r.max_residual_px, ExtractorReport::max_residual(&obs));
+        assert!(r.max_residual_px.is_some());
+        let fallbacks = last
+            .blocks
+            .iter()
+            .filter(|b| b.shape.centre_source != CentreSource::Diagonals)
+            .count();
+        assert_eq!(r.centre_fallbacks, fallbacks);
+        assert_eq!(r.split_merged, 0);
+        // Nothing bright: searched, nothing found, no stale report.
+        let flat = GrayImage::from_pixel(64, 48, image::Luma([25]));
+        assert_eq!(ex.extract(&flat).map_err(|e| e.kind()), Err("not-found"));
+        let r = ex.report();
+        assert_eq!(
+            (r.search, r.blobs, r.max_residual_px),
+            (Some(SearchKind::Full), 0, None)
+        );
+        assert!(ex.last_report().is_none());
+        // Not searched at all: nothing known.
+        let tiny = GrayImage::new(8, 8);
+        assert_eq!(
+            ex.extract(&tiny).map_err(|e| e.kind()),
+            Err("invalid-image")
+        );
+        assert_eq!(ex.report(), ExtractorReport::default());
     }
 }
