@@ -162,6 +162,15 @@ pub struct GroupView {
     pub outcomes: BTreeMap<String, usize>,
     /// Trials that ended in a collision.
     pub collisions: usize,
+    /// Law steps by status (absent in runs older than the field: empty).
+    #[serde(default)]
+    pub law_statuses: BTreeMap<String, usize>,
+    /// Observed moves by the estimator's update kind.
+    #[serde(default)]
+    pub estimator_updates: BTreeMap<String, usize>,
+    /// Images by what the extractors made of them.
+    #[serde(default)]
+    pub vision: BTreeMap<String, usize>,
     /// Relative J error at the first image-guided move (median).
     #[serde(deserialize_with = "null_as_nan")]
     pub jacobian_error_first: f64,
@@ -576,6 +585,37 @@ fn cell(s: &str) -> String {
     s.replace('|', "\\|").replace('\n', " ")
 }
 
+/// A table of counts by kind, one row per group (nothing when no group has any).
+fn counts_table(
+    w: &mut String,
+    title: &str,
+    about: &str,
+    s: &SummaryView,
+    counts: impl Fn(&GroupView) -> &BTreeMap<String, usize>,
+) {
+    let mut kinds: Vec<&String> = s.groups.iter().flat_map(|g| counts(g).keys()).collect();
+    kinds.sort();
+    kinds.dedup();
+    if kinds.is_empty() {
+        return;
+    }
+    let _ = writeln!(w, "### {title}\n");
+    if !about.is_empty() {
+        let _ = writeln!(w, "{about}\n");
+    }
+    let header: Vec<String> = kinds.iter().map(|k| cell(k)).collect();
+    let _ = writeln!(w, "| group | {} |", header.join(" | "));
+    let _ = writeln!(w, "|---|{}", "---:|".repeat(kinds.len()));
+    for g in &s.groups {
+        let row: Vec<String> = kinds
+            .iter()
+            .map(|k| counts(g).get(*k).copied().unwrap_or(0).to_string())
+            .collect();
+        let _ = writeln!(w, "| {} | {} |", cell(&g.name), row.join(" | "));
+    }
+    let _ = writeln!(w);
+}
+
 fn markdown(
     data: &RunData,
     layout: &Layout,
@@ -649,28 +689,31 @@ fn markdown(
          and at the last image-guided move, against the true local Jacobian.\n"
     );
 
-    let mut kinds: Vec<&String> = s.groups.iter().flat_map(|g| g.outcomes.keys()).collect();
-    kinds.sort();
-    kinds.dedup();
-    let _ = writeln!(w, "### Outcomes\n");
-    let _ = writeln!(
+    counts_table(w, "Outcomes", "", s, |g| &g.outcomes);
+    counts_table(
         w,
-        "| group | {} |",
-        kinds
-            .iter()
-            .map(|k| cell(k))
-            .collect::<Vec<_>>()
-            .join(" | ")
+        "Law step statuses",
+        "Each law step as its law reported it: `optimal` (its own step), \
+         `clamped` (shrunk into the step bounds), `relaxed` (the QP dropped \
+         constraints to find a step), `fallback` (the QP's solver failed; \
+         its fallback step).",
+        s,
+        |g| &g.law_statuses,
     );
-    let _ = writeln!(w, "|---|{}", "---:|".repeat(kinds.len()));
-    for g in &s.groups {
-        let counts: Vec<String> = kinds
-            .iter()
-            .map(|k| g.outcomes.get(*k).copied().unwrap_or(0).to_string())
-            .collect();
-        let _ = writeln!(w, "| {} | {} |", cell(&g.name), counts.join(" | "));
-    }
-    let _ = writeln!(w);
+    counts_table(
+        w,
+        "Estimator updates",
+        "What the estimator did with each observed move.",
+        s,
+        |g| &g.estimator_updates,
+    );
+    counts_table(
+        w,
+        "Vision",
+        "Each image the extractors read: found (and how it was searched), or why not.",
+        s,
+        |g| &g.vision,
+    );
 
     if s.groups.iter().any(|g| g.paired.is_some()) {
         let _ = writeln!(w, "### Against the baseline, trial by trial\n");

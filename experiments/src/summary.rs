@@ -97,6 +97,13 @@ pub struct GroupSummary {
     pub jacobian_error_first: f64,
     /// Relative Jacobian error at the last image-guided move (median over trials).
     pub jacobian_error_last: f64,
+    /// Law steps by status, summed over trials (`optimal`, `clamped`,
+    /// `relaxed`, `fallback`; see the trial record).
+    pub law_statuses: BTreeMap<String, usize>,
+    /// Observed moves by what the estimator did with them, summed over trials.
+    pub estimator_updates: BTreeMap<String, usize>,
+    /// Images by what the extractors made of them, summed over trials.
+    pub vision: BTreeMap<String, usize>,
     /// Stacking: image-guided moves spent on each block, over every block of
     /// every trial (absent for other tasks).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -245,6 +252,9 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 probe_moves: Spread::of(rs.iter().map(|r| r.probe_moves as f64)).median,
                 collisions: rs.iter().filter(|r| r.outcome == Outcome::Collided).count(),
                 limit_violations: rs.iter().map(|r| r.limit_violations).sum(),
+                law_statuses: totals(rs.iter().map(|r| &r.law_statuses)),
+                estimator_updates: totals(rs.iter().map(|r| &r.estimator_updates)),
+                vision: totals(rs.iter().map(|r| &r.vision)),
                 outcomes,
                 jacobian_error_first: Spread::of(
                     rs.iter().filter_map(|r| r.jacobian_error.first().copied()),
@@ -277,6 +287,28 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
             .collect(),
         groups,
     }
+}
+
+/// Counts by key, summed.
+fn totals<'a>(
+    counts: impl Iterator<Item = &'a BTreeMap<String, usize>>,
+) -> BTreeMap<String, usize> {
+    let mut out = BTreeMap::new();
+    for c in counts {
+        for (k, v) in c {
+            *out.entry(k.clone()).or_default() += v;
+        }
+    }
+    out
+}
+
+/// `a 3, b 1`, or `none`.
+fn listed(counts: &BTreeMap<String, usize>) -> String {
+    if counts.is_empty() {
+        return "none".into();
+    }
+    let items: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    items.join(", ")
 }
 
 /// The summary as a plain-text table.
@@ -319,8 +351,13 @@ pub fn table(summary: &Summary) -> String {
             g.jacobian_error_first,
             g.jacobian_error_last,
         ));
-        let ends: Vec<String> = g.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
-        out.push_str(&format!("{:<28} outcomes: {}\n", "", ends.join(", ")));
+        out.push_str(&format!("{:<28} outcomes: {}\n", "", listed(&g.outcomes)));
+        out.push_str(&format!(
+            "{:<28} law steps: {}; J updates: {}\n",
+            "",
+            listed(&g.law_statuses),
+            listed(&g.estimator_updates)
+        ));
         if let Some(m) = &g.moves_per_block {
             out.push_str(&format!(
                 "{:<28} moves per block: median {:.1}, p95 {:.1}, max {:.0}\n",

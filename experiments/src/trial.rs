@@ -18,6 +18,7 @@ use nalgebra::DMatrix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::time::Duration;
 use uvs_rigs::rtx::{
     CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
@@ -69,6 +70,21 @@ pub struct TrialRecord {
     /// Stacking: image-guided moves spent on each block (absent for other tasks).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub moves_per_block: Vec<usize>,
+    /// Law steps by the status the law gave them (`optimal`, `clamped`,
+    /// `relaxed`: the QP dropped a constraint to find a step, `fallback`:
+    /// its solver failed and it took its fallback step).
+    #[serde(default)]
+    pub law_statuses: BTreeMap<String, usize>,
+    /// Observed moves by what the estimator did with them (`updated`,
+    /// `fixed`, `skipped-small-move`, `rejected-outlier`, `no-estimate`).
+    #[serde(default)]
+    pub estimator_updates: BTreeMap<String, usize>,
+    /// Images the extractors read, by what came of them: `found-<search>`
+    /// (`found-full`, `found-roi`, `found-roi-then-full`: the region of
+    /// interest failed and the whole image was searched) or the error's
+    /// kind (`not-found`, `ambiguous`, `invalid-image`, `invalid-params`).
+    #[serde(default)]
+    pub vision: BTreeMap<String, usize>,
 }
 
 /// JSON has no NaN: serde_json writes it as null; read null back as NaN.
@@ -101,6 +117,9 @@ impl TrialRecord {
             setup_redraws: 0,
             limit_violations: 0,
             moves_per_block: Vec::new(),
+            law_statuses: BTreeMap::new(),
+            estimator_updates: BTreeMap::new(),
+            vision: BTreeMap::new(),
         }
     }
 }
@@ -390,6 +409,8 @@ fn run_on<R: TrialRig>(
     let probe = task.snapshot();
     record.limit_violations = probe.limit_violations;
     record.moves_per_block = probe.moves_per_block;
+    record.law_statuses = probe.statuses.law;
+    record.estimator_updates = probe.statuses.estimator;
     let converged = record.outcome == Outcome::Converged;
     match rig.ground_truth() {
         Some(truth) => match truth.blocks() {
@@ -488,6 +509,15 @@ fn run_loop<R: TrialRig>(
             image_width: frame.left.width(),
             image_height: frame.left.height(),
         };
+        for (result, extractor) in [&observation.left, &observation.right]
+            .into_iter()
+            .zip(extractors.iter())
+        {
+            *record
+                .vision
+                .entry(vision_kind(result, extractor.as_ref()))
+                .or_default() += 1;
+        }
         let positions = rig.positions();
         let decision = task.decide(
             &observation,
@@ -585,6 +615,20 @@ fn run_loop<R: TrialRig>(
             }
         }
         step += 1;
+    }
+}
+
+/// How one extraction went, as counted in [`TrialRecord::vision`].
+fn vision_kind(
+    result: &Result<uvs_vision::Observation, uvs_vision::VisionError>,
+    extractor: &dyn FeatureExtractor,
+) -> String {
+    match result {
+        Ok(_) => match extractor.report().search {
+            Some(search) => format!("found-{}", search.as_str()),
+            None => "found".into(),
+        },
+        Err(e) => e.kind().into(),
     }
 }
 

@@ -1,7 +1,7 @@
 //! A trial that panics is recorded as failed with its seed; the sweep goes on.
 
 use nalgebra::DVector;
-use uvs_controllers::{LawError, ServoInput, ServoLaw};
+use uvs_controllers::{LawError, LawStep, ServoInput, ServoLaw, StepStatus};
 use uvs_experiments::config::{self, DEFAULT_CONFIG};
 use uvs_experiments::registry::{NoParams, Registry};
 use uvs_experiments::sweep;
@@ -14,10 +14,13 @@ impl ServoLaw for Buggy {
     fn name(&self) -> &str {
         "buggy"
     }
-    fn step(&mut self, input: &ServoInput<'_>) -> Result<DVector<f64>, LawError> {
+    fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         self.0 += 1;
         assert!(self.0 < 3, "buggy law: step {}", self.0);
-        Ok(DVector::zeros(input.jacobian.ncols()))
+        Ok(LawStep {
+            step: DVector::zeros(input.jacobian.ncols()),
+            status: StepStatus::Optimal,
+        })
     }
 }
 

@@ -353,3 +353,75 @@ fn a_real_sweep_gets_a_success_plot_per_swept_key() {
         "{table}"
     );
 }
+
+#[test]
+fn a_qp_that_has_to_relax_its_constraints_says_so_in_the_summary_and_the_report() {
+    // A clearance far above anything the image can show: every step's
+    // collision constraint conflicts with keeping the hand in view, so the
+    // QP must drop to its relaxed problem.
+    let dir = scratch("qp-relaxed");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/compare-laws.toml");
+    let text = read(&config).replace(
+        "estimator = { kind = \"three-probe\" }\nlaw = { kind = \"qp\" }",
+        "estimator = { kind = \"three-probe\" }\nlaw = { kind = \"qp\", clearance_px = 3000.0 }",
+    );
+    assert!(
+        text.contains("clearance_px = 3000.0"),
+        "the QP group is in the config"
+    );
+    std::fs::create_dir_all(&dir).expect("scratch folder");
+    let edited = dir.join("qp-relaxed.toml");
+    std::fs::write(&edited, text).expect("write the config");
+    let out = dir.join("run");
+    ok(&[
+        "run".as_ref(),
+        edited.as_os_str(),
+        "--set".as_ref(),
+        "trials=1".as_ref(),
+        "--quiet".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let summary: serde_json::Value =
+        serde_json::from_str(&read(&out.join("summary.json"))).expect("summary.json");
+    let groups = summary["groups"].as_array().expect("groups");
+    let statuses = |name: &str| {
+        groups
+            .iter()
+            .find(|g| g["name"] == name)
+            .map(|g| g["law_statuses"].clone())
+            .unwrap_or_else(|| panic!("no group {name}"))
+    };
+    let relaxed = statuses("three-probe+qp")["relaxed"].as_u64().unwrap_or(0);
+    assert!(relaxed > 0, "{}", statuses("three-probe+qp"));
+    // The other QP groups keep the default clearance and stay optimal.
+    assert!(
+        statuses("broyden+qp")["relaxed"].is_null(),
+        "{}",
+        statuses("broyden+qp")
+    );
+    ok(&["report".as_ref(), out.as_os_str()]);
+    let md = read(&out.join("report.md"));
+    let table = md
+        .split("### Law step statuses")
+        .nth(1)
+        .expect("report.md has the law step statuses table");
+    let header = table
+        .lines()
+        .find(|l| l.starts_with("| group"))
+        .expect("header");
+    let column = header
+        .split('|')
+        .map(str::trim)
+        .position(|c| c == "relaxed")
+        .expect("a relaxed column");
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("| three-probe+qp |"))
+        .expect("the QP group's row");
+    assert_eq!(
+        row.split('|').map(str::trim).nth(column),
+        Some(relaxed.to_string().as_str()),
+        "{row}"
+    );
+}

@@ -5,7 +5,9 @@
 //! each observed move.
 
 use super::servo;
-use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use super::{
+    Decision, MoveKind, Outcome, RigState, StatusCounts, StereoObservation, Task, TaskProbe,
+};
 use crate::stereo_point;
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
@@ -104,6 +106,7 @@ pub struct AlignTriangles {
     first_error: Option<f64>,
     error: Option<DVector<f64>>,
     limit_violations: usize,
+    statuses: StatusCounts,
 }
 
 impl AlignTriangles {
@@ -126,6 +129,7 @@ impl AlignTriangles {
             first_error: None,
             error: None,
             limit_violations: 0,
+            statuses: StatusCounts::default(),
         }
     }
 
@@ -167,7 +171,7 @@ impl Task for AlignTriangles {
                 self.probes.0.push(dm);
                 self.probes.1.push(dp);
             } else {
-                self.estimator.observe(&dm, &dp);
+                self.statuses.update(self.estimator.observe(&dm, &dp));
                 if self.estimator.ill_conditioned() && self.reprobes < self.params.max_reprobes {
                     self.reprobes += 1;
                     self.probing = true;
@@ -236,6 +240,7 @@ impl Task for AlignTriangles {
             Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),
         };
         self.limit_violations += usize::from(step.violated);
+        self.statuses.law_step(step.status);
         let delta = step.counts;
         if delta.iter().all(|&d| d == 0) {
             self.stalled += 1;
@@ -263,6 +268,7 @@ impl Task for AlignTriangles {
             jacobian: self.estimator.jacobian().cloned(),
             limit_violations: self.limit_violations,
             moves_per_block: Vec::new(),
+            statuses: self.statuses.clone(),
         }
     }
 }

@@ -16,6 +16,9 @@ pub use uvs_rig_api::RigState;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use uvs_controllers::StepStatus;
+use uvs_estimators::Update;
 use uvs_rig_api::GripperCommand;
 use uvs_vision::{Observation, VisionError};
 
@@ -98,6 +101,32 @@ pub enum Decision {
     },
 }
 
+/// How often a trial's law returned each step status and its estimator each
+/// kind of update, keyed by their kebab-case names (`"optimal"`,
+/// `"relaxed"`, `"updated"`, `"rejected-outlier"`, ...).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StatusCounts {
+    /// Law steps by [`StepStatus`].
+    pub law: BTreeMap<String, usize>,
+    /// Observed moves by the estimator's [`Update`].
+    pub estimator: BTreeMap<String, usize>,
+}
+
+impl StatusCounts {
+    /// Count one law step.
+    pub fn law_step(&mut self, status: StepStatus) {
+        *self.law.entry(status.as_str().to_string()).or_default() += 1;
+    }
+
+    /// Count one estimator update.
+    pub fn update(&mut self, update: Update) {
+        *self
+            .estimator
+            .entry(update.as_str().to_string())
+            .or_default() += 1;
+    }
+}
+
 /// What a task reports about itself after each decision, for the recorder.
 #[derive(Debug, Clone, Default)]
 pub struct TaskProbe {
@@ -109,6 +138,8 @@ pub struct TaskProbe {
     pub limit_violations: usize,
     /// Image-guided moves spent on each block so far (stacking; empty otherwise).
     pub moves_per_block: Vec<usize>,
+    /// The law's step statuses and the estimator's updates so far.
+    pub statuses: StatusCounts,
 }
 
 /// A task.

@@ -5,7 +5,7 @@
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};
-use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds};
+use uvs_controllers::{FeatureLimits, LawStep, ServoInput, ServoLaw, StepBounds, StepStatus};
 use uvs_vision::{Observation, VisionError};
 
 /// The point `name` in one camera's observation, or why it is missing.
@@ -62,6 +62,8 @@ pub struct Step {
     pub counts: Vec<i32>,
     /// The law's step was outside the bounds (and was clamped).
     pub violated: bool,
+    /// What the law said of its step (optimal, clamped, relaxed, fallback).
+    pub status: StepStatus,
 }
 
 /// One law step from `error` at `features`, rounded and clamped into `bounds`.
@@ -73,7 +75,7 @@ pub fn law_step(
     bounds: &StepBounds,
     limits: &FeatureLimits,
 ) -> Result<Step, uvs_controllers::LawError> {
-    let step = law.step(&ServoInput {
+    let LawStep { step, status } = law.step(&ServoInput {
         error,
         features,
         jacobian,
@@ -83,6 +85,7 @@ pub fn law_step(
     Ok(Step {
         violated: !bounds.contains(&step),
         counts: clamp_counts(&step, bounds),
+        status,
     })
 }
 

@@ -25,7 +25,9 @@
 //! images), so nothing needs the cameras' scale.
 
 use super::servo::{self, Step};
-use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use super::{
+    Decision, MoveKind, Outcome, RigState, StatusCounts, StereoObservation, Task, TaskProbe,
+};
 use crate::stereo_point;
 use nalgebra::{DVector, Point2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -520,6 +522,7 @@ pub struct StackBlocks {
     damping: servo::Damping<(bool, usize)>,
     error: Option<DVector<f64>>,
     limit_violations: usize,
+    statuses: StatusCounts,
 }
 
 impl StackBlocks {
@@ -572,6 +575,7 @@ impl StackBlocks {
             damping: servo::Damping::default(),
             error: None,
             limit_violations: 0,
+            statuses: StatusCounts::default(),
         }
     }
 
@@ -1214,7 +1218,11 @@ impl StackBlocks {
             Some(limit) if error.norm() > limit => &error * (limit / error.norm()),
             _ => error.clone(),
         } * self.damping.gain((self.holding, self.step), &error);
-        let Step { counts, violated } = match servo::law_step(
+        let Step {
+            counts,
+            violated,
+            status,
+        } = match servo::law_step(
             self.law.as_mut(),
             &step_error,
             &features,
@@ -1226,6 +1234,7 @@ impl StackBlocks {
             Err(e) => return Some(Self::finish(Outcome::LawFailed, e.to_string())),
         };
         self.limit_violations += usize::from(violated);
+        self.statuses.law_step(status);
         if counts.iter().all(|&c| c == 0) {
             self.stalled += 1;
             if self.stalled >= self.params.max_stalled_moves {
@@ -1264,7 +1273,7 @@ impl StackBlocks {
                 self.probes.0.push(dm);
                 self.probes.1.push(dp);
             } else if !outlier && self.estimator.jacobian().is_some() {
-                self.estimator.observe(&dm, &dp);
+                self.statuses.update(self.estimator.observe(&dm, &dp));
             }
         }
     }
@@ -1851,6 +1860,7 @@ impl Task for StackBlocks {
             jacobian: self.estimator.jacobian().cloned(),
             limit_violations: self.limit_violations,
             moves_per_block: self.moves_per_block.clone(),
+            statuses: self.statuses.clone(),
         }
     }
 }
