@@ -33,12 +33,14 @@ fn read(dir: &Path, file: &str) -> String {
 #[test]
 fn a_killed_run_resumes_to_the_uninterrupted_result() {
     let (whole, killed) = (scratch("whole"), scratch("killed"));
-    let trials = "trials=1000";
+    // Long enough that the kill below lands mid-run (about 8 trials a
+    // second on two cores), short enough for CI.
+    let trials = "trials=400";
     // A moment somewhere in the run, different each time the test runs.
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.subsec_nanos());
-    let delay = Duration::from_millis(1500 + u64::from(nanos % 20_000));
+    let delay = Duration::from_millis(1500 + u64::from(nanos % 15_000));
     let mut child = uvs()
         .args(["run", "--set", trials, "--quiet", "--out"])
         .arg(&killed)
@@ -77,7 +79,7 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
             "duplicate: {line}"
         );
     }
-    assert_eq!(seen.len(), 1000, "no trial lost");
+    assert_eq!(seen.len(), 400, "no trial lost");
     for d in [whole, killed] {
         let _ = std::fs::remove_dir_all(d);
     }
