@@ -70,24 +70,3 @@ fn most_layouts_end_in_a_tower_of_three() {
     // on each other within the sim's tolerance.
     assert!(g.final_error_mm.median < 12.0, "{:?}", g.final_error_mm);
 }
-
-#[test]
-fn a_hand_whose_fingertips_merge_with_the_block_in_both_images_turns_from_above() {
-    // Two layouts of the third set of 200 where, over the block, both
-    // fingertips merge with it in both images: no camera shows the line to
-    // turn by. The zed check lifts the hand first, and the turn is measured
-    // up there. Without it both ended "neither camera sees the fingertip line".
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../experiments/configs/paper-stacking.toml");
-    let config = uvs_experiments::config::load_file(&path, &["seed=3".to_string()])
-        .expect("shipped config is valid");
-    let registry = uvs_experiments::registry::Registry::builtin();
-    for trial in [111, 189] {
-        let record = uvs_experiments::trial::run(&registry, &config, &config.groups[0], trial);
-        assert!(
-            record.success,
-            "trial {trial}: {:?}: {}",
-            record.outcome, record.detail
-        );
-    }
-}

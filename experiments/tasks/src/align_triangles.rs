@@ -2,15 +2,16 @@
 //! the target triangle's tip (tip up), in three stages: probe moves give J
 //! (eq. 6), then the servo law moves the hand until the image error in
 //! p = (x_L, x_R, y_L) is below a tolerance, while the estimator updates J from
-//! each observed move.
+//! each observed move. All of it is the shared [`ServoLoop`]; the task only
+//! names the hand and target points and the stopping tolerances.
 
-use super::servo;
+use super::servo::{self, LoopRules, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use crate::stereo_point;
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
-use uvs_estimators::{JacobianEstimator, probe_jacobian};
-use crate::stereo_point;
+use uvs_estimators::JacobianEstimator;
 use uvs_vision::{HAND_TIP, TARGET_TIP};
 
 /// Parameters of the triangle-alignment task.
@@ -87,23 +88,11 @@ struct Measured {
     target: Vector3<f64>,
 }
 
-/// The triangle-alignment task, holding its estimator and law.
+/// The triangle-alignment task, holding its servo loop (estimator and law).
 pub struct AlignTriangles {
     params: AlignTrianglesParams,
-    estimator: Box<dyn JacobianEstimator>,
-    law: Box<dyn ServoLaw>,
-    /// Whether the task is probing J (at the start, or again after J went bad).
-    probing: bool,
-    /// Probe moves made so far and the feature change each produced.
-    probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
-    reprobes: usize,
-    /// The hand's features before the last move, and that move.
-    last: Option<(Vector3<f64>, DVector<f64>)>,
+    servo: ServoLoop,
     moves: usize,
-    stalled: usize,
-    first_error: Option<f64>,
-    error: Option<DVector<f64>>,
-    limit_violations: usize,
 }
 
 impl AlignTriangles {
@@ -113,19 +102,17 @@ impl AlignTriangles {
         estimator: Box<dyn JacobianEstimator>,
         law: Box<dyn ServoLaw>,
     ) -> Self {
+        let rules = LoopRules {
+            max_stalled_moves: params.max_stalled_moves,
+            max_reprobes: params.max_reprobes,
+            divergence_factor: Some(params.divergence_factor),
+            settle: None,
+            outlier_px: None,
+        };
         Self {
+            servo: ServoLoop::new(estimator, law, rules),
             params,
-            estimator,
-            law,
-            probing: true,
-            probes: (Vec::new(), Vec::new()),
-            reprobes: 0,
-            last: None,
             moves: 0,
-            stalled: 0,
-            first_error: None,
-            error: None,
-            limit_violations: 0,
         }
     }
 
@@ -160,109 +147,61 @@ impl Task for AlignTriangles {
             Ok(m) => m,
             Err(why) => return Self::finish(Outcome::LostFeatures, why),
         };
+        let hand = DVector::from_column_slice(m.hand.as_slice());
         // Learn from the move that brought us here.
-        if let Some((before, dm)) = self.last.take() {
-            let dp = DVector::from_column_slice((m.hand - before).as_slice());
-            if self.probing {
-                self.probes.0.push(dm);
-                self.probes.1.push(dp);
-            } else {
-                self.estimator.observe(&dm, &dp);
-                if self.estimator.ill_conditioned() && self.reprobes < self.params.max_reprobes {
-                    self.reprobes += 1;
-                    self.probing = true;
-                    self.probes = (Vec::new(), Vec::new());
-                }
-            }
-        }
-        let k = rig.motors.len();
+        self.servo.learn((), &hand);
         // Probe stage: one motor at a time (eq. 6).
-        if self.probing {
-            let i = self.probes.0.len();
-            if i < k {
-                let mut delta = vec![0i32; k];
-                delta[i] = self.params.probe_counts[i];
-                let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
-                self.last = Some((m.hand, dm));
+        match self
+            .servo
+            .next_probe((), hand.clone(), &self.params.probe_counts)
+        {
+            Ok(Some(delta)) => {
                 return Decision::Move {
                     delta,
                     kind: MoveKind::Probe,
                 };
             }
-            match probe_jacobian(&self.probes.0, &self.probes.1) {
-                Ok(j) => {
-                    self.estimator.initialize(j);
-                    self.probing = false;
-                }
-                Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
+            Ok(None) => {}
+            Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
+        }
+        let all: Vec<usize> = (0..rig.motors.len()).collect();
+        let goal = ServoGoal {
+            feature: (),
+            error: DVector::from_column_slice((m.target - m.hand).as_slice()),
+            features: hand,
+            tolerance_px: self.params.tolerance_px,
+            may_arrive: true,
+            budget_left: self.moves < self.params.max_moves,
+            bounds: servo::bounds(rig, &all),
+            limits: servo::feature_limits(observation, self.params.image_margin_px),
+            damping: None,
+        };
+        match self.servo.servo(goal) {
+            ServoStep::Arrived { error_px } => {
+                Self::finish(Outcome::Converged, format!("image error {error_px:.2} px"))
             }
-        }
-        let error = DVector::from_column_slice((m.target - m.hand).as_slice());
-        let size = error.amax();
-        self.error = Some(error.clone());
-        let first = *self.first_error.get_or_insert(error.norm());
-        if size < self.params.tolerance_px {
-            return Self::finish(Outcome::Converged, format!("image error {size:.2} px"));
-        }
-        if error.norm() > self.params.divergence_factor * first.max(self.params.tolerance_px) {
-            return Self::finish(
-                Outcome::Diverged,
-                format!("image error {:.1} px grew from {first:.1} px", error.norm()),
-            );
-        }
-        if self.moves >= self.params.max_moves {
-            return Self::finish(
+            ServoStep::OutOfMoves { error_px } => Self::finish(
                 Outcome::OutOfMoves,
-                format!("{} moves, error {size:.2} px", self.moves),
-            );
-        }
-        let Some(jacobian) = self.estimator.jacobian() else {
-            return Self::finish(Outcome::ProbeFailed, "no Jacobian after probing");
-        };
-        let all: Vec<usize> = (0..k).collect();
-        let bounds = servo::bounds(rig, &all);
-        let features = DVector::from_column_slice(m.hand.as_slice());
-        let limits = servo::feature_limits(observation, self.params.image_margin_px);
-        let jacobian = jacobian.clone();
-        let step = match servo::law_step(
-            self.law.as_mut(),
-            &error,
-            &features,
-            &jacobian,
-            &bounds,
-            &limits,
-        ) {
-            Ok(step) => step,
-            Err(e) => return Self::finish(Outcome::LawFailed, e.to_string()),
-        };
-        self.limit_violations += usize::from(step.violated);
-        let delta = step.counts;
-        if delta.iter().all(|&d| d == 0) {
-            self.stalled += 1;
-            if self.stalled >= self.params.max_stalled_moves {
-                return Self::finish(
-                    Outcome::Stalled,
-                    format!("steps below one count; error {size:.2} px"),
-                );
+                format!("{} moves, error {error_px:.2} px", self.moves),
+            ),
+            ServoStep::Stop { outcome, detail } => Self::finish(outcome, detail),
+            ServoStep::Move { counts } => {
+                self.moves += 1;
+                Decision::Move {
+                    delta: counts,
+                    kind: MoveKind::Servo,
+                }
             }
-        } else {
-            self.stalled = 0;
-        }
-        self.moves += 1;
-        let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
-        self.last = Some((m.hand, dm));
-        Decision::Move {
-            delta,
-            kind: MoveKind::Servo,
         }
     }
 
     fn snapshot(&self) -> TaskProbe {
         TaskProbe {
-            image_error_px: self.error.clone(),
-            jacobian: self.estimator.jacobian().cloned(),
-            limit_violations: self.limit_violations,
+            image_error_px: self.servo.error().cloned(),
+            jacobian: self.servo.jacobian().cloned(),
+            limit_violations: self.servo.counts().limit_violations,
             moves_per_block: Vec::new(),
+            counts: self.servo.counts().clone(),
         }
     }
 }

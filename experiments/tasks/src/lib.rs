@@ -3,6 +3,10 @@
 //! holds the estimator and the law; it never sees the rig or ground truth:
 //! this crate depends on the rig API (`uvs-rig-api`) and not on the
 //! simulator, so no truth helper is in reach.
+//!
+//! Both tasks run on one servo loop ([`servo::ServoLoop`]: probing and
+//! re-probing, learning, the law step, damping, the stopping rules); the
+//! stacking task is a state machine of phases over it.
 
 mod align_triangles;
 pub mod servo;
@@ -109,6 +113,9 @@ pub struct TaskProbe {
     pub limit_violations: usize,
     /// Image-guided moves spent on each block so far (stacking; empty otherwise).
     pub moves_per_block: Vec<usize>,
+    /// What the task's servo loop counted: the estimator's updates by kind,
+    /// gated moves, re-probes.
+    pub counts: servo::ServoCounts,
 }
 
 /// A task.

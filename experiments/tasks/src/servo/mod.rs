@@ -1,7 +1,14 @@
-//! What every image-guided task does the same way: reading a named point from
-//! both images, the step bounds from the encoder counts, the image limits,
-//! one law step turned into whole, checked counts, and the step damping that
-//! a servo on an estimated J can use against swinging about its goal.
+//! What every image-guided task does the same way: the shared servo loop
+//! ([`ServoLoop`]: probing, learning, the law step, damping and the stopping
+//! rules), and its pieces: reading a named point from both images, the step
+//! bounds from the encoder counts, the image limits, one law step turned
+//! into whole, checked counts ([`law_step`], the one place a law is called),
+//! and the step damping that a servo on an estimated J can use against
+//! swinging about its goal.
+
+mod servo_loop;
+
+pub use servo_loop::{LoopRules, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};
@@ -64,8 +71,9 @@ pub struct Step {
     pub violated: bool,
 }
 
-/// One law step from `error` at `features`, rounded and clamped into `bounds`.
-pub fn law_step(
+/// One law step from `error` at `features`, rounded and clamped into
+/// `bounds`. Tasks call it through [`ServoLoop::servo`] only.
+pub(crate) fn law_step(
     law: &mut dyn ServoLaw,
     error: &DVector<f64>,
     features: &DVector<f64>,

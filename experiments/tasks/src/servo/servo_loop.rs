@@ -1,0 +1,610 @@
+//! [`ServoLoop`]: the part of every image-guided task that is the same from
+//! task to task. It holds the estimator and the law and does, in this order
+//! at each capture:
+//!
+//! 1. **learn** ([`ServoLoop::learn`]) from the move that brought the hand
+//!    here, measured on the same hand feature as before it: while probing,
+//!    the move is kept as a probe; afterwards it goes to
+//!    [`JacobianEstimator::observe`], whose [`Update`] is counted per kind
+//!    ([`ServoCounts`]). A move whose measured motion is unlike J's
+//!    prediction (the optional gate [`LoopRules::outlier_px`]) is counted
+//!    and not learnt from. When the estimator reports ill-conditioning the
+//!    loop probes again, at most [`LoopRules::max_reprobes`] times;
+//! 2. **probe** ([`ServoLoop::next_probe`]): one motor at a time (eq. 6), then
+//!    J from the probes ([`probe_jacobian`]);
+//! 3. **step** ([`ServoLoop::servo`]) toward a goal: the stopping rules
+//!    (arrived within the tolerance, or settled within
+//!    [`Settle::within_px`] for [`Settle::moves`] moves; diverged; out of
+//!    moves), then one law step through [`super::law_step`] (the only place
+//!    a law is called), cut to a pending step limit and damped
+//!    ([`super::Damping`]) where the goal asks, then the stall rule.
+//!
+//! The task keeps what is its own: which feature is the hand, where the
+//! goal is, the move budget, the phases.
+
+use super::{Damping, Step, law_step};
+use crate::Outcome;
+use nalgebra::{DMatrix, DVector};
+use std::collections::BTreeMap;
+use uvs_controllers::{FeatureLimits, ServoLaw, StepBounds};
+use uvs_estimators::{EstimatorError, JacobianEstimator, Update, probe_jacobian};
+
+/// The rules a [`ServoLoop`] stops, re-probes and gates by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopRules {
+    /// Stalled after this many steps in a row that round to zero counts.
+    pub max_stalled_moves: usize,
+    /// Probe again at most this many times when the estimator reports its J
+    /// ill-conditioned (0: never).
+    pub max_reprobes: usize,
+    /// Diverged when the image error grows beyond this factor of the first
+    /// error (or of the tolerance, if larger); `None`: no divergence rule.
+    pub divergence_factor: Option<f64>,
+    /// Done also after staying near the goal for a while; `None`: only
+    /// within the tolerance.
+    pub settle: Option<Settle>,
+    /// A measured motion farther than this (plus the predicted motion's
+    /// length) from J's prediction is not learnt from, pixels; `None`: every
+    /// measured move is learnt from.
+    pub outlier_px: Option<f64>,
+}
+
+/// The settle rule: a servo that has stayed within `within_px` for more than
+/// `moves` moves in a row is done.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settle {
+    /// The error bound, pixels (largest component).
+    pub within_px: f64,
+    /// Moves in a row within it after which the servo is done.
+    pub moves: usize,
+}
+
+/// What a [`ServoLoop`] counted over a trial, for the trial record.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServoCounts {
+    /// The estimator's answers to the observed moves, by kind (kebab-case
+    /// of the [`Update`] variant: `"updated"`, `"fixed"`,
+    /// `"skipped-small-move"`, `"rejected-outlier"`).
+    pub updates: BTreeMap<String, usize>,
+    /// Observed moves the loop's own gate ([`LoopRules::outlier_px`]) kept
+    /// from the estimator.
+    pub gated: usize,
+    /// Times the loop probed again after the estimator reported
+    /// ill-conditioning.
+    pub reprobes: usize,
+    /// Steps the law proposed outside the motor bounds (clamped before
+    /// sending).
+    pub limit_violations: usize,
+}
+
+impl ServoCounts {
+    fn count_update(&mut self, update: Update) {
+        *self.updates.entry(update_kind(update)).or_insert(0) += 1;
+    }
+}
+
+/// The kebab-case name of an update's kind (`SkippedSmallMove` ->
+/// `"skipped-small-move"`), from its variant name alone.
+fn update_kind(update: Update) -> String {
+    let debug = format!("{update:?}");
+    let name = debug
+        .split(|c: char| !c.is_ascii_alphanumeric())
+        .next()
+        .unwrap_or_default();
+    let mut kind = String::with_capacity(name.len() + 4);
+    for (i, c) in name.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            kind.push('-');
+        }
+        kind.push(c.to_ascii_lowercase());
+    }
+    kind
+}
+
+/// One step asked of [`ServoLoop::servo`]: where the hand is, the error to
+/// its goal, and what the task allows.
+#[derive(Debug, Clone)]
+pub struct ServoGoal<F, K> {
+    /// The hand feature the error is measured on (the loop learns from the
+    /// step only if the next capture measures the same one).
+    pub feature: F,
+    /// The hand feature's value, in p.
+    pub features: DVector<f64>,
+    /// The image error, goal less hand, in p.
+    pub error: DVector<f64>,
+    /// Arrived when every component of the error is below this, pixels.
+    pub tolerance_px: f64,
+    /// Whether arriving may end the servo now (a task that coasted on a
+    /// prediction may want a measurement first).
+    pub may_arrive: bool,
+    /// Whether the task's move budget allows another move.
+    pub budget_left: bool,
+    /// Bounds of the step, counts per motor.
+    pub bounds: StepBounds,
+    /// The image, less the margin, for laws that keep features in view.
+    pub limits: FeatureLimits,
+    /// Damp the step ([`Damping`]) as one of a run of steps toward the goal
+    /// named so; `None`: undamped.
+    pub damping: Option<K>,
+}
+
+/// What [`ServoLoop::servo`] decided.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ServoStep {
+    /// The goal is reached (within the tolerance, or settled).
+    Arrived {
+        /// The error's largest component, pixels.
+        error_px: f64,
+    },
+    /// Move by these counts (one per motor of the bounds).
+    Move {
+        /// Whole counts, within the bounds.
+        counts: Vec<i32>,
+    },
+    /// The task's move budget is spent.
+    OutOfMoves {
+        /// The error's largest component, pixels.
+        error_px: f64,
+    },
+    /// The trial is over.
+    Stop {
+        /// How it ended.
+        outcome: Outcome,
+        /// A human-readable reason.
+        detail: String,
+    },
+}
+
+/// A move made, to learn from at the next capture: the hand feature it was
+/// measured on, its value before the move, and the move.
+type LastMove<F> = (F, DVector<f64>, DVector<f64>);
+
+/// The shared servo loop: estimator, law, probes, learning, the step and
+/// the stopping rules. `F` names the hand feature a move is measured on
+/// (`()` for a task with one); `K` names a damped goal.
+pub struct ServoLoop<F = (), K = ()> {
+    estimator: Box<dyn JacobianEstimator>,
+    law: Box<dyn ServoLaw>,
+    rules: LoopRules,
+    probing: bool,
+    /// Probe moves made so far and the feature change each produced.
+    probes: (Vec<DVector<f64>>, Vec<DVector<f64>>),
+    last: Option<LastMove<F>>,
+    stalled: usize,
+    /// Moves in a row within the settle bound.
+    settled: usize,
+    first_error: Option<f64>,
+    error: Option<DVector<f64>>,
+    damping: Damping<K>,
+    /// The next step's image error is cut to this length, pixels.
+    step_limit_px: Option<f64>,
+    counts: ServoCounts,
+}
+
+impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
+    /// A loop with its estimator and law, probing first.
+    pub fn new(
+        estimator: Box<dyn JacobianEstimator>,
+        law: Box<dyn ServoLaw>,
+        rules: LoopRules,
+    ) -> Self {
+        Self {
+            estimator,
+            law,
+            rules,
+            probing: true,
+            probes: (Vec::new(), Vec::new()),
+            last: None,
+            stalled: 0,
+            settled: 0,
+            first_error: None,
+            error: None,
+            damping: Damping::default(),
+            step_limit_px: None,
+            counts: ServoCounts::default(),
+        }
+    }
+
+    /// The current Jacobian estimate, `None` before the probes.
+    pub fn jacobian(&self) -> Option<&DMatrix<f64>> {
+        self.estimator.jacobian()
+    }
+
+    /// Replace the estimate (a task's own one-column probe, e.g.).
+    pub fn set_jacobian(&mut self, jacobian: DMatrix<f64>) {
+        self.estimator.initialize(jacobian);
+    }
+
+    /// Whether the loop is probing (at the start, or again after J went bad).
+    pub fn probing(&self) -> bool {
+        self.probing
+    }
+
+    /// The last servo step's image error, if any.
+    pub fn error(&self) -> Option<&DVector<f64>> {
+        self.error.as_ref()
+    }
+
+    /// What the loop counted so far.
+    pub fn counts(&self) -> &ServoCounts {
+        &self.counts
+    }
+
+    /// The next probe move while probing, one motor alone by its entry of
+    /// `probe_counts` (eq. 6), measured on `feature` at `at`; `None` once
+    /// every motor is probed and J is made from the probes (or when not
+    /// probing); an error when the probes give no J.
+    pub fn next_probe(
+        &mut self,
+        feature: F,
+        at: DVector<f64>,
+        probe_counts: &[i32],
+    ) -> Result<Option<Vec<i32>>, EstimatorError> {
+        if !self.probing {
+            return Ok(None);
+        }
+        let k = probe_counts.len();
+        let i = self.probes.0.len();
+        if i < k {
+            let mut delta = vec![0i32; k];
+            delta[i] = probe_counts[i];
+            let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
+            self.last = Some((feature, at, dm));
+            return Ok(Some(delta));
+        }
+        let j = probe_jacobian(&self.probes.0, &self.probes.1)?;
+        self.estimator.initialize(j);
+        self.probing = false;
+        Ok(None)
+    }
+
+    /// Learn from the last move, now that the hand feature `feature` is seen
+    /// at `now`, if the move was measured on the same feature: a probe while
+    /// probing, else an observation for the estimator (unless the gate
+    /// rejects it), whose answer is counted and returned. Either way the
+    /// move is spent.
+    pub fn learn(&mut self, feature: F, now: &DVector<f64>) -> Option<Update> {
+        // A motion unlike J's prediction is a mismeasured feature (merged
+        // with another in an image), not news about J: an update from it
+        // can leave J near singular.
+        let outlier = self.unlike_prediction(now);
+        let (f, before, dm) = self.last.take()?;
+        if f != feature {
+            return None;
+        }
+        let dp = now - before;
+        if self.probing {
+            self.probes.0.push(dm);
+            self.probes.1.push(dp);
+            return None;
+        }
+        if outlier {
+            self.counts.gated += 1;
+            return None;
+        }
+        self.estimator.jacobian()?;
+        let update = self.estimator.observe(&dm, &dp);
+        self.counts.count_update(update);
+        if self.estimator.ill_conditioned() && self.counts.reprobes < self.rules.max_reprobes {
+            self.counts.reprobes += 1;
+            self.probing = true;
+            self.probes = (Vec::new(), Vec::new());
+        }
+        Some(update)
+    }
+
+    /// A move made outside [`ServoLoop::servo`] (blind), measured on
+    /// `feature` at `at`, to learn from at the next capture.
+    pub fn moved(&mut self, feature: F, at: DVector<f64>, dm: DVector<f64>) {
+        self.last = Some((feature, at, dm));
+    }
+
+    /// Nothing is to be learnt from the last move.
+    pub fn forget_move(&mut self) {
+        self.last = None;
+    }
+
+    /// Where J predicts the last move took the hand feature, and that
+    /// motion.
+    pub fn predicted(&self) -> Option<(DVector<f64>, DVector<f64>)> {
+        let (_, before, dm) = self.last.as_ref()?;
+        let motion = self.estimator.jacobian()? * dm;
+        Some((before + &motion, motion))
+    }
+
+    /// Whether `p`, the hand feature now, is farther from where J predicts
+    /// the last move took it than that move's predicted length plus
+    /// [`LoopRules::outlier_px`] (never, without the gate).
+    pub fn unlike_prediction(&self, p: &DVector<f64>) -> bool {
+        let Some(gate) = self.rules.outlier_px else {
+            return false;
+        };
+        self.predicted()
+            .is_some_and(|(predicted, motion)| (p - predicted).norm() > motion.norm() + gate)
+    }
+
+    /// Cut the image error of the next step the loop takes to `px` (it
+    /// stays pending until a step is taken).
+    pub fn limit_next_step(&mut self, px: f64) {
+        self.step_limit_px = Some(px);
+    }
+
+    /// One servo step toward a goal, or why there is none.
+    pub fn servo(&mut self, goal: ServoGoal<F, K>) -> ServoStep {
+        let ServoGoal {
+            feature,
+            features,
+            error,
+            tolerance_px,
+            may_arrive,
+            budget_left,
+            bounds,
+            limits,
+            damping,
+        } = goal;
+        let size = error.amax();
+        self.error = Some(error.clone());
+        if let Some(settle) = self.rules.settle {
+            self.settled = if size < settle.within_px {
+                self.settled + 1
+            } else {
+                0
+            };
+        }
+        let first = *self.first_error.get_or_insert(error.norm());
+        let settled = self.rules.settle.is_some_and(|s| self.settled > s.moves);
+        if (size < tolerance_px || settled) && may_arrive {
+            self.settled = 0;
+            self.damping = Damping::default();
+            return ServoStep::Arrived { error_px: size };
+        }
+        if let Some(factor) = self.rules.divergence_factor
+            && error.norm() > factor * first.max(tolerance_px)
+        {
+            return ServoStep::Stop {
+                outcome: Outcome::Diverged,
+                detail: format!("image error {:.1} px grew from {first:.1} px", error.norm()),
+            };
+        }
+        if !budget_left {
+            return ServoStep::OutOfMoves { error_px: size };
+        }
+        let Some(jacobian) = self.estimator.jacobian() else {
+            return ServoStep::Stop {
+                outcome: Outcome::ProbeFailed,
+                detail: "no Jacobian after probing".into(),
+            };
+        };
+        let jacobian = jacobian.clone();
+        // A step toward a far goal goes at most `step_limit_px` of the way.
+        let limited = match self.step_limit_px.take() {
+            Some(limit) if error.norm() > limit => &error * (limit / error.norm()),
+            _ => error.clone(),
+        };
+        let step_error = match damping {
+            Some(goal) => limited * self.damping.gain(goal, &error),
+            None => limited,
+        };
+        let Step { counts, violated } = match law_step(
+            self.law.as_mut(),
+            &step_error,
+            &features,
+            &jacobian,
+            &bounds,
+            &limits,
+        ) {
+            Ok(s) => s,
+            Err(e) => {
+                return ServoStep::Stop {
+                    outcome: Outcome::LawFailed,
+                    detail: e.to_string(),
+                };
+            }
+        };
+        self.counts.limit_violations += usize::from(violated);
+        if counts.iter().all(|&c| c == 0) {
+            self.stalled += 1;
+            if self.stalled >= self.rules.max_stalled_moves {
+                return ServoStep::Stop {
+                    outcome: Outcome::Stalled,
+                    detail: format!("steps below one count; error {size:.2} px"),
+                };
+            }
+        } else {
+            self.stalled = 0;
+        }
+        let dm = DVector::from_iterator(counts.len(), counts.iter().map(|&c| f64::from(c)));
+        self.last = Some((feature, features, dm));
+        ServoStep::Move { counts }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uvs_controllers::{DampedLeastSquares, DlsParams};
+    use uvs_estimators::ThreeProbe;
+
+    fn rules() -> LoopRules {
+        LoopRules {
+            max_stalled_moves: 2,
+            max_reprobes: 0,
+            divergence_factor: Some(3.0),
+            settle: None,
+            outlier_px: None,
+        }
+    }
+
+    fn looped(rules: LoopRules) -> ServoLoop {
+        ServoLoop::new(
+            Box::new(ThreeProbe::new()),
+            // The full Gauss-Newton step, all but undamped: steps are e / J.
+            Box::new(DampedLeastSquares::new(DlsParams {
+                gain: 1.0,
+                damping: 1e-12,
+                weights: Vec::new(),
+            })),
+            rules,
+        )
+    }
+
+    fn v(x: &[f64]) -> DVector<f64> {
+        DVector::from_column_slice(x)
+    }
+
+    fn goal(error: &[f64]) -> ServoGoal<(), ()> {
+        ServoGoal {
+            feature: (),
+            features: v(&[100.0, 100.0, 100.0]),
+            error: v(error),
+            tolerance_px: 1.0,
+            may_arrive: true,
+            budget_left: true,
+            bounds: StepBounds {
+                lower: DVector::from_element(3, -100.0),
+                upper: DVector::from_element(3, 100.0),
+            },
+            limits: FeatureLimits {
+                lower: DVector::from_element(3, 0.0),
+                upper: DVector::from_element(3, 1000.0),
+            },
+            damping: None,
+        }
+    }
+
+    /// Probe a J of 0.5 px per count on the diagonal.
+    fn probed(l: &mut ServoLoop) {
+        let mut at = v(&[100.0, 100.0, 100.0]);
+        while let Some(delta) = l.next_probe((), at.clone(), &[60, 80, 40]).expect("probes") {
+            let dp = DVector::from_iterator(3, delta.iter().map(|&d| 0.5 * f64::from(d)));
+            at += dp;
+            assert_eq!(l.learn((), &at), None, "probes are not observations");
+        }
+    }
+
+    #[test]
+    fn probes_move_one_motor_at_a_time_and_give_j() {
+        let mut l = looped(rules());
+        assert!(l.probing());
+        let first = l.next_probe((), v(&[0.0; 3]), &[60, 80, 40]);
+        assert_eq!(first, Ok(Some(vec![60, 0, 0])));
+        let mut l = looped(rules());
+        probed(&mut l);
+        assert!(!l.probing());
+        let j = l.jacobian().expect("J after the probes");
+        assert!((j - DMatrix::identity(3, 3) * 0.5).norm() < 1e-12, "{j}");
+    }
+
+    #[test]
+    fn learning_counts_the_estimators_update_by_kind() {
+        let mut l = looped(rules());
+        probed(&mut l);
+        let ServoStep::Move { counts } = l.servo(goal(&[10.0, 0.0, 0.0])) else {
+            panic!("a step");
+        };
+        assert_eq!(counts[0], 20, "10 px at 0.5 px a count");
+        // The three-probe J never changes: counted as "fixed".
+        assert_eq!(l.learn((), &v(&[110.0, 100.0, 100.0])), Some(Update::Fixed));
+        assert_eq!(l.counts().updates.get("fixed"), Some(&1));
+        // The move is spent: nothing more to learn.
+        assert_eq!(l.learn((), &v(&[110.0, 100.0, 100.0])), None);
+    }
+
+    #[test]
+    fn the_gate_keeps_a_motion_unlike_the_prediction_from_the_estimator() {
+        let mut l = looped(LoopRules {
+            outlier_px: Some(10.0),
+            ..rules()
+        });
+        probed(&mut l);
+        let ServoStep::Move { .. } = l.servo(goal(&[10.0, 0.0, 0.0])) else {
+            panic!("a step");
+        };
+        // Predicted 10 px along x; measured 25 px off in y.
+        let seen = v(&[110.0, 100.0, 125.0]);
+        assert!(l.unlike_prediction(&seen));
+        assert_eq!(l.learn((), &seen), None);
+        assert_eq!(l.counts().gated, 1);
+        assert!(l.counts().updates.is_empty());
+    }
+
+    #[test]
+    fn the_stopping_rules_arrive_diverge_run_out_and_stall() {
+        let mut l = looped(rules());
+        probed(&mut l);
+        assert_eq!(
+            l.servo(goal(&[0.5, -0.2, 0.9])),
+            ServoStep::Arrived { error_px: 0.9 }
+        );
+        assert!(matches!(
+            l.servo(goal(&[4.0, 0.0, 0.0])),
+            ServoStep::Stop {
+                outcome: Outcome::Diverged,
+                ..
+            }
+        ));
+        let mut l = looped(rules());
+        probed(&mut l);
+        let out = ServoGoal {
+            budget_left: false,
+            ..goal(&[5.0, 0.0, 0.0])
+        };
+        assert_eq!(l.servo(out), ServoStep::OutOfMoves { error_px: 5.0 });
+        // Steps that round to zero counts: stalled after max_stalled_moves.
+        let tiny = || ServoGoal {
+            tolerance_px: 0.1,
+            ..goal(&[0.2, 0.0, 0.0])
+        };
+        assert!(matches!(l.servo(tiny()), ServoStep::Move { .. }));
+        assert!(matches!(
+            l.servo(tiny()),
+            ServoStep::Stop {
+                outcome: Outcome::Stalled,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn a_settled_servo_is_done_and_a_pending_limit_cuts_the_next_step() {
+        let mut l = looped(LoopRules {
+            settle: Some(Settle {
+                within_px: 3.0,
+                moves: 1,
+            }),
+            divergence_factor: None,
+            ..rules()
+        });
+        probed(&mut l);
+        l.limit_next_step(2.0);
+        // 20 px cut to 2 px: 4 counts at 0.5 px a count.
+        assert_eq!(
+            l.servo(goal(&[20.0, 0.0, 0.0])),
+            ServoStep::Move {
+                counts: vec![4, 0, 0]
+            }
+        );
+        assert_eq!(
+            l.servo(goal(&[20.0, 0.0, 0.0])),
+            ServoStep::Move {
+                counts: vec![40, 0, 0]
+            },
+            "the limit is spent"
+        );
+        assert!(matches!(
+            l.servo(goal(&[2.0, 0.0, 0.0])),
+            ServoStep::Move { .. }
+        ));
+        assert_eq!(
+            l.servo(goal(&[2.0, 0.0, 0.0])),
+            ServoStep::Arrived { error_px: 2.0 },
+            "two moves within 3 px"
+        );
+    }
+
+    #[test]
+    fn update_kinds_are_kebab_case() {
+        assert_eq!(update_kind(Update::SkippedSmallMove), "skipped-small-move");
+        assert_eq!(update_kind(Update::Updated), "updated");
+    }
+}

@@ -1,0 +1,641 @@
+//! Phase tests without the simulator: a scripted world maps the encoder
+//! counts to the features the block extractor emits (the hand point moves
+//! by a fixed J, the fingertip line turns with the yaw by a known curve,
+//! the blocks stand still), and each test checks the task's decisions in
+//! one situation.
+
+use super::view::{HandFeature, angle_diff, line_angle};
+use super::zed_check::{ZedCheck, along_vertical, clean_pads, pad_motion};
+use super::*;
+use crate::StereoObservation;
+use nalgebra::{DMatrix, DVector, Matrix3, Point2, Vector2, Vector3};
+use uvs_controllers::{DampedLeastSquares, DlsParams};
+use uvs_estimators::ThreeProbe;
+use uvs_rig_api::MotorSpec;
+use uvs_vision::{
+    FINGERS, FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, LineFeature, Observation, PointFeature,
+};
+
+const WIDTH: u32 = 768;
+const HEIGHT: u32 = 576;
+/// A block's image height, both images, pixels.
+const BLOCK_PX: f64 = 40.0;
+/// The fingertips' distance from their midpoint in the images, pixels.
+const PAD_PX: f64 = 20.0;
+const SHOULDER: usize = 0;
+const ZED: usize = 2;
+const YAW: usize = 3;
+
+fn motor(name: &str, min: i32, max: i32) -> MotorSpec {
+    MotorSpec {
+        name: name.into(),
+        min,
+        max,
+        max_step: 200,
+    }
+}
+
+fn point(name: &str, at: Point2<f64>) -> PointFeature {
+    PointFeature {
+        name: name.into(),
+        position: at,
+        residual_px: 0.05,
+    }
+}
+
+fn line(name: &str, start: Point2<f64>, end: Point2<f64>) -> LineFeature {
+    LineFeature {
+        name: name.into(),
+        start,
+        end,
+        residual_px: 0.05,
+    }
+}
+
+/// A segment through `at` at `deg` (image angle, v down).
+fn segment(name: &str, at: Point2<f64>, deg: f64, half: f64) -> LineFeature {
+    let d = Vector2::new(deg.to_radians().cos(), deg.to_radians().sin()) * half;
+    line(name, at - d, at + d)
+}
+
+/// A p = (x_L, x_R, y_L) point's pixel in the left and the right image (the
+/// right image's v is not in p: the left's stands for it).
+fn pixels(p: Vector3<f64>) -> [Point2<f64>; 2] {
+    let v = f64::from(HEIGHT) - p.z;
+    [Point2::new(p.x, v), Point2::new(p.y, v)]
+}
+
+/// The scripted world.
+struct World {
+    motors: Vec<MotorSpec>,
+    positions: Vec<i32>,
+    /// Image motion of the hand point per count of shoulder, elbow, zed.
+    j: Matrix3<f64>,
+    /// The hand point at zero counts, in p.
+    hand0: Vector3<f64>,
+    /// The blocks' centres, in p (sorted by x_L).
+    blocks: Vec<Vector3<f64>>,
+    /// The blocks' top edges' image angle, degrees (both images).
+    edge_deg: f64,
+    /// Both fingertips merge with block `.0` in both images while the zed
+    /// is below `.1` counts: the extractor then sees no fingertips and
+    /// reports that block as held.
+    merged: Option<(usize, i32)>,
+    /// Added to the left image's hand features (a mismeasurement).
+    left_bias: Vector2<f64>,
+    gripper: Option<i32>,
+    /// The gripper's reading after a close.
+    closes_on: i32,
+}
+
+/// The fingertip line's image angle at `yaw` counts: a turn not quite
+/// linear in the counts (0.1 degrees a count at the start, more later), as
+/// a perspective view of a turning line is.
+fn finger_deg(yaw: i32) -> f64 {
+    let m = f64::from(yaw);
+    5.0 + 0.1 * m + 0.0002 * m * m
+}
+
+impl World {
+    fn new() -> Self {
+        let j = Matrix3::new(0.30, 0.05, 0.0, 0.10, -0.25, 0.01, 0.02, 0.05, 0.35);
+        let blocks = vec![
+            Vector3::new(300.0, 280.0, 150.0),
+            Vector3::new(400.0, 380.0, 150.0),
+            Vector3::new(500.0, 480.0, 150.0),
+        ];
+        let mut world = Self {
+            motors: vec![
+                motor("shoulder", -3000, 3000),
+                motor("elbow", -3000, 3000),
+                motor("zed", 0, 3000),
+                motor("yaw", -1000, 1000),
+            ],
+            positions: vec![0, 0, 1000, 0],
+            j,
+            hand0: Vector3::zeros(),
+            blocks,
+            edge_deg: 40.0,
+            merged: None,
+            left_bias: Vector2::zeros(),
+            gripper: Some(90),
+            closes_on: 45,
+        };
+        // After the probes the hand is a little off the approach goal over
+        // block 0 (two block heights above its centre).
+        let probes = Vector3::new(60.0, 80.0, 1040.0);
+        let goal = world.blocks[0] + Vector3::new(0.0, 0.0, 2.0 * BLOCK_PX);
+        world.hand0 = goal - j * probes + Vector3::new(20.0, -15.0, 10.0);
+        world
+    }
+
+    fn hand(&self) -> Vector3<f64> {
+        let m = Vector3::new(
+            f64::from(self.positions[0]),
+            f64::from(self.positions[1]),
+            f64::from(self.positions[2]),
+        );
+        self.hand0 + self.j * m
+    }
+
+    fn rig(&self) -> RigState<'_> {
+        RigState {
+            positions: &self.positions,
+            motors: &self.motors,
+            gripper: self.gripper,
+        }
+    }
+
+    fn merged_with(&self) -> Option<usize> {
+        self.merged
+            .filter(|&(_, below)| self.positions[ZED] < below)
+            .map(|(block, _)| block)
+    }
+
+    fn side(&self, right: bool) -> Observation {
+        let c = usize::from(right);
+        let mut o = Observation::default();
+        let mut index = 0;
+        for (b, centre) in self.blocks.iter().enumerate() {
+            let at = pixels(*centre)[c];
+            let vertical = Vector2::new(0.0, -BLOCK_PX);
+            let top = at + vertical / 2.0;
+            if self.merged_with() == Some(b) {
+                o.points.push(point("held_centroid", at));
+                o.lines
+                    .push(line("held_vertical", at - vertical / 2.0, top));
+                o.lines
+                    .push(segment("held_edge_0", top, self.edge_deg, 15.0));
+                continue;
+            }
+            let name = |part: &str| format!("block_{index}_{part}");
+            o.points.push(point(&name("centroid"), at));
+            o.lines
+                .push(line(&name("vertical"), at - vertical / 2.0, top));
+            o.lines
+                .push(segment(&name("edge_0"), top, self.edge_deg, 15.0));
+            index += 1;
+        }
+        if self.merged_with().is_none() {
+            let bias = if right {
+                Vector2::zeros()
+            } else {
+                self.left_bias
+            };
+            let mid = pixels(self.hand())[c] + bias;
+            let a = finger_deg(self.positions[YAW]).to_radians();
+            let d = Vector2::new(a.cos(), a.sin()) * PAD_PX;
+            o.points.push(point(FINGERTIP_0, mid - d));
+            o.points.push(point(FINGERTIP_1, mid + d));
+            o.points.push(point(HAND, mid));
+            o.lines.push(line(FINGERS, mid - d, mid + d));
+        }
+        o
+    }
+
+    fn observe(&self) -> StereoObservation {
+        StereoObservation {
+            left: Ok(self.side(false)),
+            right: Ok(self.side(true)),
+            image_width: WIDTH,
+            image_height: HEIGHT,
+        }
+    }
+
+    fn apply(&mut self, decision: &Decision) {
+        match decision {
+            Decision::Move { delta, .. } => {
+                for ((p, d), m) in self.positions.iter_mut().zip(delta).zip(&self.motors) {
+                    assert!(d.abs() <= m.max_step, "{delta:?}");
+                    *p += d;
+                    assert!((m.min..=m.max).contains(p), "{delta:?} took {} out", m.name);
+                }
+            }
+            Decision::Grip(GripperCommand::Close) => self.gripper = Some(self.closes_on),
+            Decision::Grip(GripperCommand::Open) => self.gripper = Some(90),
+            Decision::Finish { .. } => {}
+        }
+    }
+}
+
+fn task(params: StackBlocksParams) -> StackBlocks {
+    StackBlocks::new(
+        params,
+        Box::new(ThreeProbe::new()),
+        Box::new(DampedLeastSquares::new(DlsParams::default())),
+    )
+}
+
+/// One capture and decision, carried out in the world.
+fn step(task: &mut StackBlocks, world: &mut World) -> Decision {
+    let observation = world.observe();
+    let decision = task.decide(&observation, world.rig());
+    world.apply(&decision);
+    decision
+}
+
+/// Decide until `done` holds of the task's phase (at most `most` decisions),
+/// returning the decisions.
+fn run_until(
+    task: &mut StackBlocks,
+    world: &mut World,
+    most: usize,
+    done: impl Fn(&Phase) -> bool,
+) -> Vec<Decision> {
+    let mut decisions = Vec::new();
+    while !done(&task.phase) {
+        assert!(
+            decisions.len() < most,
+            "{decisions:?}; now {:?}",
+            task.phase
+        );
+        let d = step(task, world);
+        if let Decision::Finish { .. } = d {
+            panic!("finished: {d:?} after {decisions:?}");
+        }
+        decisions.push(d);
+    }
+    decisions
+}
+
+fn yaw_turn(d: &Decision) -> Option<i32> {
+    match d {
+        Decision::Move { delta, .. } if delta[YAW] != 0 && delta[..YAW].iter().all(|&c| c == 0) => {
+            Some(delta[YAW])
+        }
+        _ => None,
+    }
+}
+
+fn zed_check(d: &Decision, counts: i32) -> bool {
+    matches!(d, Decision::Move { delta, kind: MoveKind::Servo } if *delta == vec![0, 0, counts, 0])
+}
+
+/// The fingertip line's error to the nearest edge, left image, degrees.
+fn yaw_error(world: &World) -> f64 {
+    angle_diff(world.edge_deg, finger_deg(world.positions[YAW]))
+}
+
+#[test]
+fn the_probes_move_one_position_motor_at_a_time_then_the_yaw() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    let d = run_until(&mut t, &mut world, 5, |p| matches!(p, Phase::Approach));
+    let (first_approach, probes) = d.split_last().expect("decisions");
+    assert!(
+        matches!(
+            first_approach,
+            Decision::Move {
+                kind: MoveKind::Servo,
+                ..
+            }
+        ),
+        "{first_approach:?}"
+    );
+    let probes: Vec<Vec<i32>> = probes
+        .iter()
+        .map(|d| match d {
+            Decision::Move {
+                delta,
+                kind: MoveKind::Probe,
+            } => delta.clone(),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(
+        probes,
+        [
+            vec![60, 0, 0, 0],
+            vec![0, 80, 0, 0],
+            vec![0, 0, 40, 0],
+            vec![0, 0, 0, 80]
+        ]
+    );
+    let j = t.servo.jacobian().expect("J from the probes");
+    assert!((j - DMatrix::from_column_slice(3, 3, world.j.as_slice())).norm() < 1e-9);
+    // The yaw probe measured the line's turn per count over its 80 counts.
+    let probed = (finger_deg(80) - finger_deg(0)) / 80.0;
+    assert!((t.yaw.gain[0] - probed).abs() < 1e-9, "{:?}", t.yaw.gain);
+    assert_eq!(t.plan.order, [0, 2], "the middle block is the tower's base");
+}
+
+#[test]
+fn the_approach_servos_the_fingertips_over_the_block_and_stops_within_tolerance() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 4, |p| matches!(p, Phase::YawProbe(_)));
+    let moves = run_until(&mut t, &mut world, 10, |p| {
+        !matches!(p, Phase::Approach | Phase::YawProbe(_))
+    });
+    let goal = world.blocks[0] + Vector3::new(0.0, 0.0, 2.0 * BLOCK_PX);
+    let error = (goal - world.hand()).amax();
+    assert!(error < 2.0, "{error} px off after {moves:?}");
+    assert_eq!(t.plan.moves_per_block[0], moves.len());
+    // The step that arrived also made the first turn.
+    assert!(
+        yaw_turn(moves.last().expect("moves")).is_some(),
+        "{moves:?}"
+    );
+}
+
+#[test]
+fn the_yaw_loop_turns_toward_the_edge_and_stops_within_tolerance() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 15, |p| matches!(p, Phase::Align(_)));
+    let mut errors = vec![yaw_error(&world)];
+    let mut decisions = Vec::new();
+    while matches!(t.phase, Phase::Align(_)) {
+        let d = step(&mut t, &mut world);
+        errors.push(yaw_error(&world));
+        decisions.push(d);
+        assert!(decisions.len() <= 8, "{decisions:?}");
+    }
+    let (last, turns) = decisions.split_last().expect("decisions");
+    assert!(turns.iter().all(|d| yaw_turn(d).is_some()), "{turns:?}");
+    // Each turn brings the line nearer the edge (the secant gain follows
+    // the curve), and the last ends within the tolerance.
+    let turned = &errors[..errors.len() - 1];
+    assert!(
+        turned.windows(2).all(|w| w[1].abs() < w[0].abs()),
+        "{errors:?}"
+    );
+    assert!(turned.last().is_some_and(|e| e.abs() < 1.5), "{errors:?}");
+    // Aligned: the zed check before the descent.
+    assert!(zed_check(last, 160), "{last:?}");
+    assert!(matches!(t.phase, Phase::Descend(_)));
+}
+
+#[test]
+fn a_hand_whose_fingertips_merge_with_the_block_in_both_images_turns_from_above() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 15, |p| matches!(p, Phase::Align(_)));
+    // One turn made; it has left the line off the edge, and now both
+    // fingertips merge with the block in both images: no image shows the
+    // line to turn by.
+    assert!(yaw_error(&world).abs() > 1.5);
+    world.merged = Some((0, world.positions[ZED] + 100));
+    let check = step(&mut t, &mut world);
+    assert!(zed_check(&check, 160), "the zed check first: {check:?}");
+    assert!(matches!(t.phase, Phase::AlignAbove(_)));
+    // Up there the fingertips stand clear of the block: the hand turns.
+    let mut rest = Vec::new();
+    while !matches!(t.phase, Phase::Blind(_)) {
+        let d = step(&mut t, &mut world);
+        assert!(!matches!(d, Decision::Finish { .. }), "{d:?}");
+        rest.push(d);
+        assert!(rest.len() <= 8, "{rest:?}");
+    }
+    let (descent, turns) = rest.split_last().expect("decisions");
+    assert!(!turns.is_empty() && turns.iter().all(|d| yaw_turn(d).is_some()));
+    assert!(yaw_error(&world).abs() < 1.5);
+    // Then down, blind: no second zed check.
+    let Decision::Move { delta, .. } = descent else {
+        panic!("{descent:?}");
+    };
+    assert!(delta[ZED] < 0 && delta[YAW] == 0, "{delta:?}");
+}
+
+#[test]
+fn the_zed_check_measures_the_zed_column() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 15, |p| matches!(p, Phase::Align(_)));
+    // J is the probed one; put a wrong zed column in to see it measured.
+    let mut wrong = t.servo.jacobian().expect("J").clone();
+    wrong.set_column(ZED, &DVector::from_column_slice(&[0.1, 0.1, 0.2]));
+    t.servo.set_jacobian(wrong);
+    while matches!(t.phase, Phase::Align(_)) {
+        step(&mut t, &mut world);
+    }
+    assert!(matches!(t.phase, Phase::Descend(_)));
+    // The descent follows the measured column.
+    step(&mut t, &mut world);
+    let j = t.servo.jacobian().expect("J");
+    let column = Vector3::new(j[(0, ZED)], j[(1, ZED)], j[(2, ZED)]);
+    assert!(
+        (column - world.j.column(ZED)).norm() < 1e-9,
+        "{column} vs {}",
+        world.j.column(ZED)
+    );
+}
+
+#[test]
+fn the_zed_check_keeps_only_the_motion_along_the_vertical_where_it_runs_off_it() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 5, |p| matches!(p, Phase::Approach));
+    let observation = world.observe();
+    let check = ZedCheck {
+        before: world.hand(),
+        column: ZED,
+        counts: 160,
+        pads: [false, true].map(|right| {
+            clean_pads(
+                StackBlocks::side(&observation, right).ok(),
+                t.params.clean_pad_px,
+            )
+        }),
+        vertical: Some(Vector3::new(0.0, 0.0, BLOCK_PX)),
+        predicted: None,
+    };
+    world.positions[ZED] += 160;
+    // Up there the left image mismeasures the fingertips by 8 px sideways:
+    // the motion runs some 8 degrees off the vertical.
+    world.left_bias = Vector2::new(8.0, 0.0);
+    t.read_zed_check(&world.observe(), &check);
+    let j = t.servo.jacobian().expect("J");
+    let true_column = world.j.column(ZED);
+    assert!(j[(0, ZED)].abs() < 1e-9, "x_L kept: {}", j.column(ZED));
+    assert!((j[(2, ZED)] - true_column[2]).abs() < 1e-9);
+    // Within the tolerance (here the true motion, 1.6 px in x_R over 56 px
+    // up: 1.6 degrees off), the motion is kept as measured.
+    world.left_bias = Vector2::zeros();
+    t.read_zed_check(&world.observe(), &check);
+    let j = t.servo.jacobian().expect("J");
+    assert!(
+        (j.column(ZED) - true_column).norm() < 1e-9,
+        "{}",
+        j.column(ZED)
+    );
+}
+
+#[test]
+fn a_descent_below_the_columns_range_is_refused_before_any_blind_move() {
+    let mut world = World::new();
+    // The column stands 40 counts above its lowest: the probe lifts it 40,
+    // the check 160, and the descent needs some 390 down.
+    world.motors[ZED].min = 960;
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 20, |p| matches!(p, Phase::Descend(_)));
+    let d = step(&mut t, &mut world);
+    let Decision::Finish { outcome, detail } = d else {
+        panic!("{d:?}");
+    };
+    assert_eq!(outcome, Outcome::LawFailed);
+    assert!(detail.contains("zed"), "{detail}");
+    assert!(!matches!(t.phase, Phase::Blind(_)), "{:?}", t.phase);
+    // Nothing of the plan was touched either: the block is still tracked.
+    assert!(t.scene.tracks[0].is_some());
+}
+
+#[test]
+fn blind_moves_come_in_pieces_the_per_move_bound_allows_and_end_where_j_says() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 5, |p| matches!(p, Phase::Approach));
+    let dp = Vector3::new(0.0, 0.0, -150.0);
+    let moves = t.blind_moves(&dp, world.rig()).expect("within range");
+    assert!(moves.len() >= 3, "{moves:?}");
+    assert!(
+        moves
+            .iter()
+            .all(|m| m.iter().all(|c| c.abs() <= 200) && m[YAW] == 0)
+    );
+    let total: Vec<i32> = (0..3).map(|i| moves.iter().map(|m| m[i]).sum()).collect();
+    let dm = Vector3::new(
+        f64::from(total[0]),
+        f64::from(total[1]),
+        f64::from(total[2]),
+    );
+    assert!((world.j * dm - dp).amax() < 0.5, "{total:?}");
+}
+
+#[test]
+fn the_descent_goes_down_blind_to_the_blocks_centre_then_closes_and_a_grip_on_nothing_is_a_missed_grasp()
+ {
+    let mut world = World::new();
+    world.closes_on = 3;
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 20, |p| matches!(p, Phase::Descend(_)));
+    let blind = run_until(&mut t, &mut world, 6, |p| matches!(p, Phase::Closed));
+    assert_eq!(blind.last(), Some(&Decision::Grip(GripperCommand::Close)));
+    let centre = world.blocks[0];
+    assert!(
+        (world.hand() - centre).amax() < 0.5,
+        "{} vs {centre}",
+        world.hand()
+    );
+    let d = step(&mut t, &mut world);
+    assert!(
+        matches!(
+            d,
+            Decision::Finish {
+                outcome: Outcome::MissedGrasp,
+                ..
+            }
+        ),
+        "{d:?}"
+    );
+}
+
+#[test]
+fn a_grasp_lifts_the_block_blind_clear_of_the_tower() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 30, |p| matches!(p, Phase::Closed));
+    let before = world.hand();
+    let lift = run_until(
+        &mut t,
+        &mut world,
+        6,
+        |p| matches!(p, Phase::Blind(b) if b.queue.is_empty()),
+    );
+    assert!(t.holding);
+    // Lifted by lift_height (2) and the tower (one block), in block
+    // heights, along the block's vertical, blind.
+    let up = world.hand() - before;
+    assert!((up.z - 3.0 * BLOCK_PX).abs() < 0.5, "{up} in {lift:?}");
+    assert!(up.x.abs() < 0.5 && up.y.abs() < 0.5, "{up}");
+}
+
+#[test]
+fn a_block_hidden_behind_another_is_where_it_was_last_seen() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    t.start(&world.observe(), world.rig()).expect("blocks");
+    // Block 2 hidden in the right image (behind block 1).
+    let mut observation = world.observe();
+    if let Ok(right) = observation.right.as_mut() {
+        right.points.retain(|p| !p.name.starts_with("block_2"));
+        right.lines.retain(|l| !l.name.starts_with("block_2"));
+    }
+    let (l, r) = t.find(&observation, 2).expect("as last seen");
+    assert_eq!(l.centroid, pixels(world.blocks[2])[0]);
+    assert_eq!(r.centroid, pixels(world.blocks[2])[1]);
+    // Moved out of the track radius, it is a different block.
+    world.blocks[2].x += 100.0;
+    world.blocks[2].y += 100.0;
+    let (l, _) = t.find(&world.observe(), 2).expect("as last seen");
+    assert_eq!(
+        l.centroid,
+        pixels(world.blocks[2] - Vector3::new(100.0, 100.0, 0.0))[0]
+    );
+}
+
+#[test]
+fn a_lone_fingertip_stands_for_the_midpoint_by_its_offset_as_last_seen() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    let first = world.observe();
+    t.start(&first, world.rig()).expect("blocks");
+    t.remember_pads(&first);
+    // The hand moves; the left image now sees one fingertip only.
+    world.positions[SHOULDER] += 50;
+    let mut observation = world.observe();
+    if let Ok(left) = observation.left.as_mut() {
+        let pad = left.point(FINGERTIP_1).expect("pad").clone();
+        left.points
+            .retain(|p| ![FINGERTIP_0, FINGERTIP_1, HAND].contains(&p.name.as_str()));
+        left.lines.clear();
+        left.points.push(PointFeature {
+            name: LONE_FINGERTIP.into(),
+            ..pad
+        });
+    }
+    let (feature, p) = t.hand(&observation).expect("hand");
+    assert_eq!(feature, HandFeature::LoneFingertip);
+    assert!((p - world.hand()).norm() < 1e-9, "{p} vs {}", world.hand());
+}
+
+#[test]
+fn a_zed_move_is_measured_on_the_fingertip_seen_at_both_ends() {
+    // Seen alone before (the other hidden), both after; the reference
+    // (J's prediction) is 8 px off the true motion of (1, -47).
+    let before = [Point2::new(532.0, 295.0)];
+    let now = [Point2::new(533.0, 248.0), Point2::new(543.0, 203.0)];
+    let m = pad_motion(&before, &now, Vector2::new(8.0, -57.0), 20.0);
+    assert!(
+        m.is_some_and(|m| (m - Vector2::new(1.0, -47.0)).norm() < 1e-9),
+        "{m:?}"
+    );
+    // A pairing of different fingertips, off the reference by their
+    // spacing, is no measurement.
+    let far = pad_motion(&before, &now[1..], Vector2::new(1.0, -47.0), 20.0);
+    assert!(far.is_none(), "{far:?}");
+    assert!(pad_motion(&[], &now, Vector2::zeros(), 20.0).is_none());
+}
+
+#[test]
+fn a_zed_motion_off_the_vertical_keeps_only_its_part_along_it() {
+    let vertical = Vector3::new(2.0, -1.0, 50.0);
+    // 1 px off over 57: within the tolerance, kept as measured.
+    let near = Vector3::new(3.28, -1.14, 57.0);
+    assert_eq!(along_vertical(near, vertical, 3.0), near);
+    // 8 px sideways in the left image (x), as a mismeasured fingertip
+    // gives: only the part along the vertical is kept.
+    let off = Vector3::new(10.28, -1.14, 57.0);
+    let kept = along_vertical(off, vertical, 3.0);
+    assert!(kept.cross(&vertical).norm() < 1e-9, "{kept:?}");
+    assert!((kept.dot(&vertical) - off.dot(&vertical)).abs() < 1e-9);
+}
+
+#[test]
+fn line_angles_wrap_at_180_degrees() {
+    assert!((angle_diff(179.0, 1.0) + 2.0).abs() < 1e-9);
+    assert!((angle_diff(1.0, 179.0) - 2.0).abs() < 1e-9);
+    assert!((angle_diff(100.0, 10.0) + 90.0).abs() < 1e-9);
+    let a = line_angle(Point2::new(0.0, 0.0), Point2::new(-1.0, -1.0));
+    assert!((a - 45.0).abs() < 1e-9, "{a}");
+}
