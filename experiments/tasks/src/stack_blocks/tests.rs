@@ -75,8 +75,11 @@ struct World {
     hand0: Vector3<f64>,
     /// The blocks' centres, in p (sorted by x_L).
     blocks: Vec<Vector3<f64>>,
-    /// The blocks' top edges' image angle, degrees (both images).
-    edge_deg: f64,
+    /// Each block's top edge's image angle on the table, degrees (both images).
+    edges: Vec<f64>,
+    /// The block held, its centre less the hand point, and the fingertip
+    /// line's angle at the grasp (the block turns with it).
+    held: Option<(usize, Vector3<f64>, f64)>,
     /// Both fingertips merge with block `.0` in both images while the zed
     /// is below `.1` counts: the extractor then sees no fingertips and
     /// reports that block as held.
@@ -115,7 +118,8 @@ impl World {
             j,
             hand0: Vector3::zeros(),
             blocks,
-            edge_deg: 40.0,
+            edges: vec![40.0, 25.0, 60.0],
+            held: None,
             merged: None,
             left_bias: Vector2::zeros(),
             gripper: Some(90),
@@ -152,20 +156,37 @@ impl World {
             .map(|(block, _)| block)
     }
 
+    /// Block `b`'s centre, in p.
+    fn centre(&self, b: usize) -> Vector3<f64> {
+        match self.held {
+            Some((h, offset, _)) if h == b => self.hand() + offset,
+            _ => self.blocks[b],
+        }
+    }
+
+    /// Block `b`'s top edge's image angle, degrees.
+    fn edge(&self, b: usize) -> f64 {
+        match self.held {
+            Some((h, _, at)) if h == b => self.edges[b] + finger_deg(self.positions[YAW]) - at,
+            _ => self.edges[b],
+        }
+    }
+
     fn side(&self, right: bool) -> Observation {
         let c = usize::from(right);
         let mut o = Observation::default();
         let mut index = 0;
-        for (b, centre) in self.blocks.iter().enumerate() {
-            let at = pixels(*centre)[c];
+        let held = self.held.map(|(b, ..)| b).or(self.merged_with());
+        for b in 0..self.blocks.len() {
+            let at = pixels(self.centre(b))[c];
             let vertical = Vector2::new(0.0, -BLOCK_PX);
             let top = at + vertical / 2.0;
-            if self.merged_with() == Some(b) {
+            if held == Some(b) {
                 o.points.push(point("held_centroid", at));
                 o.lines
                     .push(line("held_vertical", at - vertical / 2.0, top));
                 o.lines
-                    .push(segment("held_edge_0", top, self.edge_deg, 15.0));
+                    .push(segment("held_edge_0", top, self.edge(b), 15.0));
                 continue;
             }
             let name = |part: &str| format!("block_{index}_{part}");
@@ -173,10 +194,11 @@ impl World {
             o.lines
                 .push(line(&name("vertical"), at - vertical / 2.0, top));
             o.lines
-                .push(segment(&name("edge_0"), top, self.edge_deg, 15.0));
+                .push(segment(&name("edge_0"), top, self.edge(b), 15.0));
             index += 1;
         }
-        if self.merged_with().is_none() {
+        // Holding, the pads press on the block's sides: one blob with it.
+        if held.is_none() {
             let bias = if right {
                 Vector2::zeros()
             } else {
@@ -211,8 +233,21 @@ impl World {
                     assert!((m.min..=m.max).contains(p), "{delta:?} took {} out", m.name);
                 }
             }
-            Decision::Grip(GripperCommand::Close) => self.gripper = Some(self.closes_on),
-            Decision::Grip(GripperCommand::Open) => self.gripper = Some(90),
+            Decision::Grip(GripperCommand::Close) => {
+                let hand = self.hand();
+                self.held = (0..self.blocks.len())
+                    .find(|&b| (self.blocks[b] - hand).amax() < 2.0)
+                    .map(|b| (b, self.blocks[b] - hand, finger_deg(self.positions[YAW])));
+                self.gripper = Some(self.closes_on);
+            }
+            Decision::Grip(GripperCommand::Open) => {
+                if let Some((b, ..)) = self.held {
+                    self.blocks[b] = self.centre(b);
+                    self.edges[b] = self.edge(b);
+                }
+                self.held = None;
+                self.gripper = Some(90);
+            }
             Decision::Finish { .. } => {}
         }
     }
@@ -273,7 +308,7 @@ fn zed_check(d: &Decision, counts: i32) -> bool {
 
 /// The fingertip line's error to the nearest edge, left image, degrees.
 fn yaw_error(world: &World) -> f64 {
-    angle_diff(world.edge_deg, finger_deg(world.positions[YAW]))
+    angle_diff(world.edges[0], finger_deg(world.positions[YAW]))
 }
 
 #[test]
@@ -638,4 +673,42 @@ fn line_angles_wrap_at_180_degrees() {
     assert!((angle_diff(100.0, 10.0) + 90.0).abs() < 1e-9);
     let a = line_angle(Point2::new(0.0, 0.0), Point2::new(-1.0, -1.0));
     assert!((a - 45.0).abs() < 1e-9, "{a}");
+}
+
+#[test]
+fn the_held_block_is_carried_over_the_tower_turned_to_its_edge_lowered_blind_and_released() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 30, |p| matches!(p, Phase::Carry));
+    let d = run_until(&mut t, &mut world, 60, |p| !matches!(p, Phase::Carry));
+    // Carried over the tower: the turn to the tower's edge begins (the
+    // block was grasped at its edge of 40 degrees, the tower's is 25).
+    assert!(matches!(t.phase, Phase::Turn(_)), "{:?}", t.phase);
+    assert!(yaw_turn(d.last().expect("moves")).is_some(), "{d:?}");
+    let rest = run_until(&mut t, &mut world, 40, |p| matches!(p, Phase::Approach));
+    assert_eq!(t.plan.step, 1, "on to the next block");
+    let open = rest
+        .iter()
+        .position(|d| *d == Decision::Grip(GripperCommand::Open))
+        .expect("released");
+    // Before the release: the zed check, then the blind lowering, down.
+    let check = rest[..open]
+        .iter()
+        .rposition(|d| zed_check(d, 160))
+        .expect("a zed check over the tower");
+    assert!(rest[check + 1..open].iter().all(|d| matches!(
+        d,
+        Decision::Move { delta, .. } if delta[ZED] < 0 && delta[YAW] == 0
+    )));
+    // Set down a release gap (0.15 block heights) above the tower's top,
+    // centred within the carry's tolerance, turned to the tower's edge.
+    let tower_top = world.blocks[1] + Vector3::new(0.0, 0.0, BLOCK_PX / 2.0);
+    let bottom = world.blocks[0] - Vector3::new(0.0, 0.0, BLOCK_PX / 2.0);
+    let gap = bottom - tower_top;
+    assert!((gap.z - 0.15 * BLOCK_PX).abs() < 0.5, "{gap}");
+    assert!(gap.x.abs() < 1.0 && gap.y.abs() < 1.0, "{gap}");
+    assert!(angle_diff(world.edges[0], world.edges[1]).abs() < 1.5);
+    // Then the hand is lifted blind and the wrist turned back.
+    assert_eq!(world.positions[YAW], 0);
+    assert!(!t.holding);
 }
