@@ -12,7 +12,7 @@ pub use servo_loop::{LoopRules, ServoCounts, ServoGoal, ServoLoop, ServoStep, Se
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};
-use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds};
+use uvs_controllers::{FeatureLimits, LawStep, ServoInput, ServoLaw, StepBounds, StepStatus};
 use uvs_vision::{Observation, VisionError};
 
 /// The point `name` in one camera's observation, or why it is missing.
@@ -62,13 +62,15 @@ pub fn bounds(rig: RigState<'_>, motors: &[usize]) -> StepBounds {
     }
 }
 
-/// A law's step in whole counts, clamped to `bounds`, and whether the law
-/// asked for more than the bounds allow.
+/// A law's step in whole counts, clamped to `bounds`, whether the law
+/// asked for more than the bounds allow, and how the law found it.
 pub struct Step {
     /// Whole counts per motor of the step, within the bounds.
     pub counts: Vec<i32>,
     /// The law's step was outside the bounds (and was clamped).
     pub violated: bool,
+    /// The law's own status of the step.
+    pub status: StepStatus,
 }
 
 /// One law step from `error` at `features`, rounded and clamped into
@@ -81,7 +83,7 @@ pub(crate) fn law_step(
     bounds: &StepBounds,
     limits: &FeatureLimits,
 ) -> Result<Step, uvs_controllers::LawError> {
-    let step = law.step(&ServoInput {
+    let LawStep { step, status } = law.step(&ServoInput {
         error,
         features,
         jacobian,
@@ -91,6 +93,7 @@ pub(crate) fn law_step(
     Ok(Step {
         violated: !bounds.contains(&step),
         counts: clamp_counts(&step, bounds),
+        status,
     })
 }
 

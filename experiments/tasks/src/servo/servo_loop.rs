@@ -16,8 +16,9 @@
 //!    (arrived within the tolerance, or settled within
 //!    [`Settle::within_px`] for [`Settle::moves`] moves; diverged; out of
 //!    moves), then one law step through [`super::law_step`] (the only place
-//!    a law is called), cut to a pending step limit and damped
-//!    ([`super::Damping`]) where the goal asks, then the stall rule.
+//!    a law is called; its [`StepStatus`] is counted per kind), cut to a
+//!    pending step limit and damped ([`super::Damping`]) where the goal
+//!    asks, then the stall rule.
 //!
 //! The task keeps what is its own: which feature is the hand, where the
 //! goal is, the move budget, the phases.
@@ -26,7 +27,7 @@ use super::{Damping, Step, law_step};
 use crate::Outcome;
 use nalgebra::{DMatrix, DVector};
 use std::collections::BTreeMap;
-use uvs_controllers::{FeatureLimits, ServoLaw, StepBounds};
+use uvs_controllers::{FeatureLimits, ServoLaw, StepBounds, StepStatus};
 use uvs_estimators::{EstimatorError, JacobianEstimator, Update, probe_jacobian};
 
 /// The rules a [`ServoLoop`] stops, re-probes and gates by.
@@ -62,10 +63,13 @@ pub struct Settle {
 /// What a [`ServoLoop`] counted over a trial, for the trial record.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ServoCounts {
-    /// The estimator's answers to the observed moves, by kind (kebab-case
-    /// of the [`Update`] variant: `"updated"`, `"fixed"`,
-    /// `"skipped-small-move"`, `"rejected-outlier"`).
-    pub updates: BTreeMap<String, usize>,
+    /// The estimator's answers to the observed moves, by kind
+    /// ([`Update::as_str`]: `"updated"`, `"fixed"`, `"skipped-small-move"`,
+    /// `"rejected-outlier"`, `"no-estimate"`).
+    pub updates: BTreeMap<&'static str, usize>,
+    /// The law's steps, by status ([`StepStatus::as_str`]: `"optimal"`,
+    /// `"clamped"`, `"relaxed"`, `"fallback"`).
+    pub steps: BTreeMap<&'static str, usize>,
     /// Observed moves the loop's own gate ([`LoopRules::outlier_px`]) kept
     /// from the estimator.
     pub gated: usize,
@@ -79,26 +83,12 @@ pub struct ServoCounts {
 
 impl ServoCounts {
     fn count_update(&mut self, update: Update) {
-        *self.updates.entry(update_kind(update)).or_insert(0) += 1;
+        *self.updates.entry(update.as_str()).or_insert(0) += 1;
     }
-}
 
-/// The kebab-case name of an update's kind (`SkippedSmallMove` ->
-/// `"skipped-small-move"`), from its variant name alone.
-fn update_kind(update: Update) -> String {
-    let debug = format!("{update:?}");
-    let name = debug
-        .split(|c: char| !c.is_ascii_alphanumeric())
-        .next()
-        .unwrap_or_default();
-    let mut kind = String::with_capacity(name.len() + 4);
-    for (i, c) in name.chars().enumerate() {
-        if c.is_ascii_uppercase() && i > 0 {
-            kind.push('-');
-        }
-        kind.push(c.to_ascii_lowercase());
+    fn count_step(&mut self, status: StepStatus) {
+        *self.steps.entry(status.as_str()).or_insert(0) += 1;
     }
-    kind
 }
 
 /// One step asked of [`ServoLoop::servo`]: where the hand is, the error to
@@ -385,7 +375,11 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             Some(goal) => limited * self.damping.gain(goal, &error),
             None => limited,
         };
-        let Step { counts, violated } = match law_step(
+        let Step {
+            counts,
+            violated,
+            status,
+        } = match law_step(
             self.law.as_mut(),
             &step_error,
             &features,
@@ -402,6 +396,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             }
         };
         self.counts.limit_violations += usize::from(violated);
+        self.counts.count_step(status);
         if counts.iter().all(|&c| c == 0) {
             self.stalled += 1;
             if self.stalled >= self.rules.max_stalled_moves {
@@ -503,6 +498,7 @@ mod tests {
             panic!("a step");
         };
         assert_eq!(counts[0], 20, "10 px at 0.5 px a count");
+        assert_eq!(l.counts().steps.get("optimal"), Some(&1), "within bounds");
         // The three-probe J never changes: counted as "fixed".
         assert_eq!(l.learn((), &v(&[110.0, 100.0, 100.0])), Some(Update::Fixed));
         assert_eq!(l.counts().updates.get("fixed"), Some(&1));
@@ -600,11 +596,5 @@ mod tests {
             ServoStep::Arrived { error_px: 2.0 },
             "two moves within 3 px"
         );
-    }
-
-    #[test]
-    fn update_kinds_are_kebab_case() {
-        assert_eq!(update_kind(Update::SkippedSmallMove), "skipped-small-move");
-        assert_eq!(update_kind(Update::Updated), "updated");
     }
 }
