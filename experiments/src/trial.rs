@@ -409,8 +409,11 @@ fn run_on<R: TrialRig>(
     let probe = task.snapshot();
     record.limit_violations = probe.limit_violations;
     record.moves_per_block = probe.moves_per_block;
-    record.law_statuses = probe.statuses.law;
-    record.estimator_updates = probe.statuses.estimator;
+    let named = |counts: &BTreeMap<&'static str, usize>| {
+        counts.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    };
+    record.law_statuses = named(&probe.counts.steps);
+    record.estimator_updates = named(&probe.counts.updates);
     let converged = record.outcome == Outcome::Converged;
     match rig.ground_truth() {
         Some(truth) => match truth.blocks() {

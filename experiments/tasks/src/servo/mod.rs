@@ -1,7 +1,14 @@
-//! What every image-guided task does the same way: reading a named point from
-//! both images, the step bounds from the encoder counts, the image limits,
-//! one law step turned into whole, checked counts, and the step damping that
-//! a servo on an estimated J can use against swinging about its goal.
+//! What every image-guided task does the same way: the shared servo loop
+//! ([`ServoLoop`]: probing, learning, the law step, damping and the stopping
+//! rules), and its pieces: reading a named point from both images, the step
+//! bounds from the encoder counts, the image limits, one law step turned
+//! into whole, checked counts ([`law_step`], the one place a law is called),
+//! and the step damping that a servo on an estimated J can use against
+//! swinging about its goal.
+
+mod servo_loop;
+
+pub use servo_loop::{LoopRules, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};
@@ -55,19 +62,20 @@ pub fn bounds(rig: RigState<'_>, motors: &[usize]) -> StepBounds {
     }
 }
 
-/// A law's step in whole counts, clamped to `bounds`, and whether the law
-/// asked for more than the bounds allow.
+/// A law's step in whole counts, clamped to `bounds`, whether the law
+/// asked for more than the bounds allow, and how the law found it.
 pub struct Step {
     /// Whole counts per motor of the step, within the bounds.
     pub counts: Vec<i32>,
     /// The law's step was outside the bounds (and was clamped).
     pub violated: bool,
-    /// What the law said of its step (optimal, clamped, relaxed, fallback).
+    /// The law's own status of the step.
     pub status: StepStatus,
 }
 
-/// One law step from `error` at `features`, rounded and clamped into `bounds`.
-pub fn law_step(
+/// One law step from `error` at `features`, rounded and clamped into
+/// `bounds`. Tasks call it through [`ServoLoop::servo`] only.
+pub(crate) fn law_step(
     law: &mut dyn ServoLaw,
     error: &DVector<f64>,
     features: &DVector<f64>,
