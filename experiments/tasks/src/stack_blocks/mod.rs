@@ -33,6 +33,71 @@
 //! [`yaw`] (the yaw probe and the turns), [`zed_check`], [`blind`] (descent,
 //! lift, lowering, release); [`view`] is what the task sees and tracks;
 //! [`params`] its tunables.
+//!
+//! ## The scene, the vision and the rules (moved here from ARCHITECTURE.md)
+//!
+//! - `rig.blocks` turns the simulated scene into cubes and a gripper
+//!   (`rigs/src/sim/blocks.rs`: pure contact rules for grasps, pushes, drops,
+//!   placing and toppling; `rigs/src/sim/stacking.rs`: setup, hand, rendering of
+//!   opaque shaded solids with painter's-order occlusion). `Rig::grip` and
+//!   `Rig::gripper_counts` are the gripper; `GroundTruth::blocks` gives the
+//!   recorder the towers and the events, which decide success and the failure
+//!   kind (`trial.rs`, `score_blocks`).
+//! - `vision/src/blocks/`: the block extractor: fingertips, block and tower
+//!   silhouettes with centroids, vertical vectors and top edges, a held block
+//!   (its side fits; else centred between the pads across and between its
+//!   silhouette's ends along the vertical through them; else only its convex hull's
+//!   centroid, when a finger breaks its outline). A side's outline may bend
+//!   into a second straight part (a shallow neighbour near a face-on view)
+//!   only past an end of the first: a part among the first's points is the
+//!   small step where a tower's cubes do not line up. A silhouette is a
+//!   hexagon of two vertical sides with two sides over the top and two under;
+//!   where that fits no box and nothing hides part of it, one chain may have
+//!   three sides when the other has one: a cube seen face-on low in the view,
+//!   where perspective sets the top face's depth edges beside its far edge,
+//!   nearly in line with the front face's vertical edges.
+//! - This task, a phase machine (probe,
+//!   yaw probe, approach, align, zed check, blind descent, close, lift, carry,
+//!   turn, blind lowering, release, lift). Close to the tower the held block and
+//!   the tower are one blob in the images, so the last move down is blind, like
+//!   the descent onto a block; the tower is tracked by its top block. Before
+//!   each blind move the zed motor alone moves up and J's zed column is measured
+//!   again (`zed_check_counts`). A zed move translates the hand without turning
+//!   it, so each image's motion is measured on a fingertip fitted cleanly at
+//!   both ends where there is one: a pad merged with the block below, or a
+//!   sliver beside its finger, would put pixels of error into the column, and
+//!   the long blind descent multiplies them. The column is vertical, so the
+//!   empty hand's check runs along the image of the vertical, which the block
+//!   below shows: a motion more than 3 degrees off it (a fingertip
+//!   mismeasured at one end) keeps only its part along it. Where both
+//!   fingertips merge with the block in both images, so that neither camera
+//!   shows the fingertip line to turn by, the zed check is made first and the
+//!   hand turns up there. Where the held block is not made
+//!   out at the top of the check (a pad merged flat with one of its faces),
+//!   the lowering starts from where J says the check took it; after the lift,
+//!   from where J says the lift took it; after the turn over the tower, from
+//!   where it was last seen (a turn does not move it). The goal over
+//!   the tower is a block and a half up the tower's vertical (its direction
+//!   from the tower, which stands still; its length from the held block, whose
+//!   own direction the fingers make swing by degrees). A servo step that
+//!   overshoots its goal and lands at least half as far past it halves the
+//!   next step's gain (`servo::Damping`); one that does not doubles it back:
+//!   on a J half the true one the servo would swing about the goal for its
+//!   whole move budget. Where a feature is briefly hidden or merged with
+//!   another block in an image, the task coasts on J's prediction for at most
+//!   `max_coast_moves` moves, learns nothing from them, and rejects a feature
+//!   far from that prediction. A block on the table merged in an image with
+//!   another tracked block, or hidden behind it, is where it was last seen
+//!   alone. Where an image shows one fingertip only, the hand is that
+//!   fingertip less its offset from the midpoint as last seen with both (the
+//!   offsets hold until the wrist turns or the gripper moves). The wrist yaw
+//!   is servoed on its own loop from one camera (the left, else the right
+//!   where the left loses the fingertip line; a secant gain per camera), not
+//!   through a 4x4 J: yaw turns the fingers about the hand point, so J's yaw
+//!   column is zero. A cube's faces are alike, so a turn goes to the nearest
+//!   alignment the wrist can reach within its limits (near a limit, a quarter
+//!   turn the other way). Shared servo plumbing (bounds, image
+//!   limits, one clamped law step, step damping) is in `servo`.
 
 mod blind;
 mod params;
