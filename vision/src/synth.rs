@@ -401,20 +401,6 @@ impl Cuboid {
         }
     }
 
-    /// A box of one grey level.
-    pub(crate) fn plain(base: Point3<f64>, yaw_deg: f64, size: (f64, f64, f64), grey: f64) -> Self {
-        Cuboid {
-            base,
-            yaw_deg,
-            size: size.0,
-            depth: size.1,
-            height: size.2,
-            top_grey: grey,
-            side_grey: (grey, 0.0),
-            light_deg: 0.0,
-        }
-    }
-
     /// The centre of the box.
     pub(crate) fn centre(&self) -> Point3<f64> {
         self.base + Vector3::new(0.0, 0.0, self.height / 2.0)
