@@ -7,6 +7,7 @@ use std::hint::black_box;
 use uvs_controllers::{
     DampedLeastSquares, Decoupled, FeatureLimits, QpLaw, QpParams, ServoInput, ServoLaw, StepBounds,
 };
+use uvs_controllers::{PAPER_FEATURES, ParamGuard};
 
 struct Case {
     j: DMatrix<f64>,
@@ -76,19 +77,27 @@ fn steps(c: &mut Criterion) {
         bench(
             c,
             &format!("qp/{motors} motors, new solver per step"),
-            &mut QpLaw::new(QpParams {
-                reuse_solver: false,
-                ..QpParams::default()
-            }),
+            &mut QpLaw::new(
+                QpParams {
+                    reuse_solver: false,
+                    ..QpParams::default()
+                }
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+            ),
             &case,
         );
         bench(
             c,
             &format!("qp/{motors} motors, reused, unpolished"),
-            &mut QpLaw::new(QpParams {
-                polish: false,
-                ..QpParams::default()
-            }),
+            &mut QpLaw::new(
+                QpParams {
+                    polish: false,
+                    ..QpParams::default()
+                }
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+            ),
             &case,
         );
     }

@@ -12,6 +12,7 @@
 
 use crate::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the decoupled law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,24 +37,27 @@ impl Default for DecoupledParams {
     }
 }
 
-impl DecoupledParams {
-    /// Check values the law cannot run with; the message names the key.
-    pub fn validate(&self, features: usize) -> Result<(), (String, String)> {
+impl ParamGuard for DecoupledParams {
+    /// The number of features the law's per-feature parameters must cover.
+    type Context = usize;
+
+    /// Check values the law cannot run with for `features` features; the error names the key.
+    fn check_ref(&self, features: usize) -> Result<(), ParamError> {
         if !(self.descend_fraction > 0.0 && self.descend_fraction <= 1.0) {
-            return Err((
-                "descend_fraction".into(),
+            return Err(ParamError::new(
+                "descend_fraction",
                 format!("must be in (0, 1], got {}", self.descend_fraction),
             ));
         }
         if !(self.align_gain > 0.0 && self.align_gain <= 1.0) {
-            return Err((
-                "align_gain".into(),
+            return Err(ParamError::new(
+                "align_gain",
                 format!("must be in (0, 1], got {}", self.align_gain),
             ));
         }
         if let Some(i) = self.descend_components.iter().find(|&&i| i >= features) {
-            return Err((
-                "descend_components".into(),
+            return Err(ParamError::new(
+                "descend_components",
                 format!("index {i} is out of range for {features} features"),
             ));
         }
@@ -62,15 +66,22 @@ impl DecoupledParams {
 }
 
 /// The paper's decoupled align-then-descend-half law.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Decoupled {
-    params: DecoupledParams,
+    params: Checked<DecoupledParams>,
 }
 
 impl Decoupled {
-    /// A decoupled law with the given parameters.
-    pub fn new(params: DecoupledParams) -> Self {
+    /// A decoupled law with `params`, checked once (by [`ParamGuard::check`]).
+    pub fn new(params: Checked<DecoupledParams>) -> Self {
         Self { params }
+    }
+}
+
+impl Default for Decoupled {
+    /// The paper's law with the default parameters, for p = (x_L, x_R, y_L).
+    fn default() -> Self {
+        Self::new(crate::paper_defaults())
     }
 }
 
@@ -81,6 +92,7 @@ impl ServoLaw for Decoupled {
 
     fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         check_shapes(input)?;
+        crate::check_features(self.params.context(), input)?;
         let mut wanted = input.error * self.params.align_gain;
         for &i in &self.params.descend_components {
             wanted[i] = input.error[i] * self.params.descend_fraction;

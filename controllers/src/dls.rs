@@ -14,6 +14,7 @@
 use crate::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the damped least-squares law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,18 +41,21 @@ impl Default for DlsParams {
     }
 }
 
-impl DlsParams {
-    /// Check values the law cannot run with; the message names the key.
-    pub fn validate(&self, features: usize) -> Result<(), (String, String)> {
+impl ParamGuard for DlsParams {
+    /// The number of features the law's per-feature parameters must cover.
+    type Context = usize;
+
+    /// Check values the law cannot run with for `features` features; the error names the key.
+    fn check_ref(&self, features: usize) -> Result<(), ParamError> {
         if !(self.gain > 0.0 && self.gain <= 1.0) {
-            return Err((
-                "gain".into(),
+            return Err(ParamError::new(
+                "gain",
                 format!("must be in (0, 1], got {}", self.gain),
             ));
         }
         if !(self.damping.is_finite() && self.damping >= 0.0) {
-            return Err((
-                "damping".into(),
+            return Err(ParamError::new(
+                "damping",
                 format!("must be a finite number >= 0, got {}", self.damping),
             ));
         }
@@ -60,10 +64,10 @@ impl DlsParams {
 }
 
 /// Weights must be empty (all 1) or one finite non-negative value per feature.
-pub(crate) fn validate_weights(weights: &[f64], features: usize) -> Result<(), (String, String)> {
+pub(crate) fn validate_weights(weights: &[f64], features: usize) -> Result<(), ParamError> {
     if !weights.is_empty() && weights.len() != features {
-        return Err((
-            "weights".into(),
+        return Err(ParamError::new(
+            "weights",
             format!(
                 "needs one weight per feature ({features}) or none, got {}",
                 weights.len()
@@ -71,8 +75,8 @@ pub(crate) fn validate_weights(weights: &[f64], features: usize) -> Result<(), (
         ));
     }
     if let Some(w) = weights.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
-        return Err((
-            "weights".into(),
+        return Err(ParamError::new(
+            "weights",
             format!("must be finite and >= 0, got {w}"),
         ));
     }
@@ -118,15 +122,22 @@ pub(crate) fn dls_step(
 }
 
 /// The damped least-squares law.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct DampedLeastSquares {
-    params: DlsParams,
+    params: Checked<DlsParams>,
 }
 
 impl DampedLeastSquares {
-    /// A damped least-squares law with the given parameters.
-    pub fn new(params: DlsParams) -> Self {
+    /// A damped least-squares law with `params`, checked once (by [`ParamGuard::check`]).
+    pub fn new(params: Checked<DlsParams>) -> Self {
         Self { params }
+    }
+}
+
+impl Default for DampedLeastSquares {
+    /// The law with the default parameters, for p = (x_L, x_R, y_L).
+    fn default() -> Self {
+        Self::new(crate::paper_defaults())
     }
 }
 
@@ -137,9 +148,7 @@ impl ServoLaw for DampedLeastSquares {
 
     fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError> {
         check_shapes(input)?;
-        self.params
-            .validate(input.error.len())
-            .map_err(|(key, message)| LawError::InvalidParams { key, message })?;
+        crate::check_features(self.params.context(), input)?;
         let wanted = input.error * self.params.gain;
         let dm = dls_step(
             input.jacobian,
@@ -155,6 +164,7 @@ impl ServoLaw for DampedLeastSquares {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::PAPER_FEATURES;
     use crate::{StepBounds, StepStatus};
 
     fn wide(k: usize) -> StepBounds {
@@ -188,11 +198,15 @@ mod tests {
     fn undamped_full_gain_is_the_gauss_newton_step() {
         let j = j3();
         let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
-        let mut law = DampedLeastSquares::new(DlsParams {
-            gain: 1.0,
-            damping: 0.0,
-            weights: vec![],
-        });
+        let mut law = DampedLeastSquares::new(
+            DlsParams {
+                gain: 1.0,
+                damping: 0.0,
+                weights: vec![],
+            }
+            .check(PAPER_FEATURES)
+            .expect("valid parameters"),
+        );
         let dm = step(&mut law, &j, &e);
         let newton = j.clone().lu().solve(&e).expect("invertible");
         assert!(
@@ -200,11 +214,15 @@ mod tests {
             "{dm} vs {newton}"
         );
         // Weights do not change the step when J is square and invertible.
-        let mut weighted = DampedLeastSquares::new(DlsParams {
-            gain: 1.0,
-            damping: 0.0,
-            weights: vec![1.0, 5.0, 0.2],
-        });
+        let mut weighted = DampedLeastSquares::new(
+            DlsParams {
+                gain: 1.0,
+                damping: 0.0,
+                weights: vec![1.0, 5.0, 0.2],
+            }
+            .check(PAPER_FEATURES)
+            .expect("valid parameters"),
+        );
         let dw = step(&mut weighted, &j, &e);
         assert!((&dw - &newton).norm() < 1e-9 * newton.norm());
     }
@@ -215,11 +233,15 @@ mod tests {
         let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
         let mut last = f64::INFINITY;
         for damping in [0.0, 1e-3, 1e-2, 1e-1, 1.0] {
-            let mut law = DampedLeastSquares::new(DlsParams {
-                gain: 1.0,
-                damping,
-                weights: vec![],
-            });
+            let mut law = DampedLeastSquares::new(
+                DlsParams {
+                    gain: 1.0,
+                    damping,
+                    weights: vec![],
+                }
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+            );
             let n = step(&mut law, &j, &e).norm();
             assert!(n < last, "damping {damping}: |dm| = {n} not below {last}");
             last = n;
@@ -231,10 +253,14 @@ mod tests {
         let j = j3();
         let e = DVector::from_vec(vec![40.0, -25.0, -180.0]);
         let full = step(
-            &mut DampedLeastSquares::new(DlsParams {
-                gain: 1.0,
-                ..DlsParams::default()
-            }),
+            &mut DampedLeastSquares::new(
+                DlsParams {
+                    gain: 1.0,
+                    ..DlsParams::default()
+                }
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+            ),
             &j,
             &e,
         );
@@ -284,10 +310,14 @@ mod tests {
         // The damping leaves a residual of about lambda / sigma_min^2 (~1 %).
         let wanted = &e * 0.8;
         assert!((&j * &dm - &wanted).norm() < 0.01 * wanted.norm());
-        let mut undamped = DampedLeastSquares::new(DlsParams {
-            damping: 0.0,
-            ..DlsParams::default()
-        });
+        let mut undamped = DampedLeastSquares::new(
+            DlsParams {
+                damping: 0.0,
+                ..DlsParams::default()
+            }
+            .check(PAPER_FEATURES)
+            .expect("valid parameters"),
+        );
         let r = undamped.step(&ServoInput {
             error: &e,
             features: &e,
@@ -304,17 +334,28 @@ mod tests {
             weights: vec![1.0, 1.0],
             ..DlsParams::default()
         };
-        assert_eq!(p.validate(3).map_err(|e| e.0), Err("weights".to_string()));
+        assert_eq!(
+            p.check_ref(3).map_err(|e| e.key().to_string()),
+            Err("weights".to_string())
+        );
         let p = DlsParams {
             gain: 1.5,
             ..DlsParams::default()
         };
-        assert_eq!(p.validate(3).map_err(|e| e.0), Err("gain".to_string()));
+        assert_eq!(
+            p.check_ref(3).map_err(|e| e.key().to_string()),
+            Err("gain".to_string())
+        );
+        // Checked for 1 feature, stepped with 3: refused, not indexed out of range.
         let e = DVector::from_element(3, 1.0);
-        let r = DampedLeastSquares::new(DlsParams {
-            weights: vec![1.0],
-            ..DlsParams::default()
-        })
+        let r = DampedLeastSquares::new(
+            DlsParams {
+                weights: vec![1.0],
+                ..DlsParams::default()
+            }
+            .check(1)
+            .expect("one weight for one feature"),
+        )
         .step(&ServoInput {
             error: &e,
             features: &e,
@@ -322,6 +363,6 @@ mod tests {
             bounds: &wide(3),
             limits: None,
         });
-        assert!(matches!(r, Err(LawError::InvalidParams { key, .. }) if key == "weights"));
+        assert_eq!(r, Err(LawError::FeatureCount { checked: 1, got: 3 }));
     }
 }

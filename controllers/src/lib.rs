@@ -23,6 +23,7 @@ pub use dls::{DampedLeastSquares, DlsParams};
 pub use qp::{QpFallback, QpLaw, QpParams, QpStatus};
 
 use nalgebra::{DMatrix, DVector};
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Per-motor bounds on one step, counts: `lower[i] <= dm[i] <= upper[i]`. They
 /// combine the per-move bound and the distance to each joint's range ends.
@@ -104,13 +105,14 @@ pub enum LawError {
     /// J cannot be inverted for this step.
     #[error("the Jacobian estimate is singular; no step can be computed")]
     SingularJacobian,
-    /// The law's parameters do not fit this input (as its `validate` reports).
-    #[error("parameter `{key}`: {message}")]
-    InvalidParams {
-        /// The offending key.
-        key: String,
-        /// What is wrong with it.
-        message: String,
+    /// The law's parameters were checked for another number of features
+    /// than the error has (its weights or indices would not fit).
+    #[error("the law's parameters were checked for {checked} features, the error has {got}")]
+    FeatureCount {
+        /// Features the parameters were checked for.
+        checked: usize,
+        /// Features in the error.
+        got: usize,
     },
     /// The input cannot be used (features or limits of the wrong size,
     /// non-finite values, bounds that exclude every step).
@@ -191,6 +193,31 @@ pub trait ServoLaw: Send {
     /// One motor step and its status. The step (counts, real-valued; the
     /// caller rounds and checks limits) must keep to `input.bounds`.
     fn step(&mut self, input: &ServoInput<'_>) -> Result<LawStep, LawError>;
+}
+
+/// Features in the paper's p = (x_L, x_R, y_L): what the laws' defaults are checked for.
+pub const PAPER_FEATURES: usize = 3;
+
+/// Parameters' defaults checked for the paper's three features; panics only
+/// if a law's defaults are invalid, which its tests rule out.
+pub(crate) fn paper_defaults<P: ParamGuard<Context = usize> + Default>() -> Checked<P> {
+    match P::default().check(PAPER_FEATURES) {
+        Ok(checked) => checked,
+        Err(e) => panic!(
+            "the defaults of {} are invalid: {e}",
+            std::any::type_name::<P>()
+        ),
+    }
+}
+
+/// Check that the error has as many features as the law's parameters were checked for.
+pub fn check_features(checked: usize, input: &ServoInput<'_>) -> Result<(), LawError> {
+    let got = input.error.len();
+    if got == checked {
+        Ok(())
+    } else {
+        Err(LawError::FeatureCount { checked, got })
+    }
 }
 
 /// Check that error, J and bounds agree in size.

@@ -36,6 +36,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the constrained-step QP law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,22 +92,25 @@ impl Default for QpParams {
     }
 }
 
-impl QpParams {
-    /// Check values the law cannot run with; the message names the key.
-    pub fn validate(&self, features: usize) -> Result<(), (String, String)> {
+impl ParamGuard for QpParams {
+    /// The number of features the law's per-feature parameters must cover.
+    type Context = usize;
+
+    /// Check values the law cannot run with for `features` features; the error names the key.
+    fn check_ref(&self, features: usize) -> Result<(), ParamError> {
         let nonneg = |key: &str, v: f64| {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err((
-                    key.to_string(),
+                Err(ParamError::new(
+                    key,
                     format!("must be a finite number >= 0, got {v}"),
                 ))
             }
         };
         if !(self.gain > 0.0 && self.gain <= 1.0) {
-            return Err((
-                "gain".into(),
+            return Err(ParamError::new(
+                "gain",
                 format!("must be in (0, 1], got {}", self.gain),
             ));
         }
@@ -115,15 +119,15 @@ impl QpParams {
         nonneg("clearance_px", self.clearance_px)?;
         nonneg("overshoot_px", self.overshoot_px)?;
         if !(self.fallback_damping.is_finite() && self.fallback_damping > 0.0) {
-            return Err((
-                "fallback_damping".into(),
+            return Err(ParamError::new(
+                "fallback_damping",
                 format!("must be a finite number > 0, got {}", self.fallback_damping),
             ));
         }
         validate_weights(&self.weights, features)?;
         if self.avoid_collision && self.vertical_component >= features {
-            return Err((
-                "vertical_component".into(),
+            return Err(ParamError::new(
+                "vertical_component",
                 format!(
                     "index {} is out of range for {features} features",
                     self.vertical_component
@@ -131,8 +135,8 @@ impl QpParams {
             ));
         }
         if let Some(i) = self.align_components.iter().find(|&&i| i >= features) {
-            return Err((
-                "align_components".into(),
+            return Err(ParamError::new(
+                "align_components",
                 format!("index {i} is out of range for {features} features"),
             ));
         }
@@ -495,7 +499,7 @@ fn shrunk_dls(params: &QpParams, input: &ServoInput<'_>, relaxed: &Problem) -> (
 
 /// The constrained-step QP law.
 pub struct QpLaw {
-    params: QpParams,
+    params: Checked<QpParams>,
     cache: Option<Cached>,
     status: QpStatus,
     aligned: Option<bool>,
@@ -513,13 +517,13 @@ impl std::fmt::Debug for QpLaw {
 
 impl Default for QpLaw {
     fn default() -> Self {
-        Self::new(QpParams::default())
+        Self::new(crate::paper_defaults())
     }
 }
 
 impl QpLaw {
-    /// A QP law with the given parameters.
-    pub fn new(params: QpParams) -> Self {
+    /// A QP law with `params`, checked once (by [`ParamGuard::check`]).
+    pub fn new(params: Checked<QpParams>) -> Self {
         Self {
             params,
             cache: None,
@@ -548,9 +552,7 @@ impl QpLaw {
     fn check(&self, input: &ServoInput<'_>) -> Result<(), LawError> {
         check_shapes(input)?;
         let n = input.error.len();
-        self.params
-            .validate(n)
-            .map_err(|(key, message)| LawError::InvalidParams { key, message })?;
+        crate::check_features(self.params.context(), input)?;
         if input.features.len() != n {
             return Err(LawError::InvalidInput(format!(
                 "{} features for {n} error components",
@@ -684,6 +686,7 @@ impl ServoLaw for QpLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::PAPER_FEATURES;
     use crate::{Decoupled, FeatureLimits, StepBounds};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -901,15 +904,23 @@ mod tests {
                         ..QpParams::default()
                     }
                 };
-                let mut reused = QpLaw::new(params.clone());
-                let mut rebuilt = QpLaw::new(QpParams {
-                    reuse_solver: false,
-                    ..params.clone()
-                });
-                let mut raw = QpLaw::new(QpParams {
-                    polish: false,
-                    ..params.clone()
-                });
+                let mut reused = QpLaw::new(params.clone().check(n).expect("valid parameters"));
+                let mut rebuilt = QpLaw::new(
+                    QpParams {
+                        reuse_solver: false,
+                        ..params.clone()
+                    }
+                    .check(n)
+                    .expect("valid parameters"),
+                );
+                let mut raw = QpLaw::new(
+                    QpParams {
+                        polish: false,
+                        ..params.clone()
+                    }
+                    .check(n)
+                    .expect("valid parameters"),
+                );
                 for _ in 0..150 {
                     let case = random_case(&mut rng, &params, n, k, variant == 0);
                     let input = case.input();
@@ -1246,20 +1257,25 @@ mod tests {
             assert!(matches!(r, Err(LawError::InvalidInput(_))), "{r:?}");
             assert_eq!(law.last_status(), &QpStatus::NoStep);
         }
-        let mut bad = QpLaw::new(QpParams {
+        let bad = QpParams {
             vertical_component: 3,
             ..QpParams::default()
-        });
-        let r = bad.step(&ServoInput {
+        };
+        assert_eq!(
+            bad.check(PAPER_FEATURES)
+                .map(|_| ())
+                .map_err(|e| e.key().to_string()),
+            Err("vertical_component".into())
+        );
+        let mut wide_law = QpLaw::new(QpParams::default().check(4).expect("valid for 4"));
+        let r = wide_law.step(&ServoInput {
             error: &e,
             features: &f,
             jacobian: &j,
             bounds: &wide(3),
             limits: None,
         });
-        assert!(
-            matches!(r, Err(LawError::InvalidParams { key, .. }) if key == "vertical_component")
-        );
+        assert_eq!(r, Err(LawError::FeatureCount { checked: 4, got: 3 }));
     }
 
     #[test]
@@ -1268,15 +1284,24 @@ mod tests {
         // problem's shape; the kept solver must be rebuilt, not misused.
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let params = QpParams::default();
-        let mut kept = QpLaw::new(params.clone());
+        let mut kept = QpLaw::new(
+            params
+                .clone()
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+        );
         for i in 0..24 {
             let k = 3 + i % 2;
             let case = random_case(&mut rng, &params, 3, k, i % 3 == 0);
             let dm = kept.step(&case.input()).expect("a step").step;
-            let fresh = QpLaw::new(QpParams {
-                reuse_solver: false,
-                ..params.clone()
-            })
+            let fresh = QpLaw::new(
+                QpParams {
+                    reuse_solver: false,
+                    ..params.clone()
+                }
+                .check(PAPER_FEATURES)
+                .expect("valid parameters"),
+            )
             .step(&case.input())
             .expect("a step")
             .step;
@@ -1342,7 +1367,7 @@ mod tests {
 
     #[test]
     fn params_are_checked_by_key() {
-        let key = |p: QpParams| p.validate(3).err().map(|e| e.0);
+        let key = |p: QpParams| p.check_ref(3).err().map(|e| e.key().to_string());
         assert_eq!(key(QpParams::default()), None);
         assert_eq!(
             key(QpParams {

@@ -18,9 +18,9 @@ fn benches(c: &mut Criterion) {
         let dp = &j * &dm * 1.01;
         let estimators: [Box<dyn JacobianEstimator>; 4] = [
             Box::new(ThreeProbe::new()),
-            Box::new(Broyden::new(Default::default())),
-            Box::new(Rls::new(Default::default())),
-            Box::new(Kalman::new(Default::default())),
+            Box::new(Broyden::default()),
+            Box::new(Rls::default()),
+            Box::new(Kalman::default()),
         ];
         for mut est in estimators {
             est.initialize(j.clone());

@@ -5,6 +5,7 @@
 use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the Broyden estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,16 +28,18 @@ impl Default for BroydenParams {
     }
 }
 
-impl BroydenParams {
-    /// Check values the estimator cannot run with; the message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+impl ParamGuard for BroydenParams {
+    type Context = ();
+
+    /// Check values the estimator cannot run with; the error names the key.
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         if !(self.step > 0.0 && self.step <= 1.0) {
-            return Err((
-                "step".into(),
+            return Err(ParamError::new(
+                "step",
                 format!("must be in (0, 1], got {}", self.step),
             ));
         }
-        self.guards.validate()
+        self.guards.check_ref(()).map_err(|e| e.within("guards"))
     }
 }
 
@@ -67,9 +70,17 @@ impl UpdateRule for BroydenRule {
 /// The Broyden estimator: [`BroydenRule`] behind the shared [`Adaptive`] wrapper.
 pub type Broyden = Adaptive<BroydenRule>;
 
+impl Default for Broyden {
+    /// The estimator with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
+}
+
 impl Broyden {
     /// A Broyden estimator, empty until initialised.
-    pub fn new(params: BroydenParams) -> Self {
-        Adaptive::from_rule(BroydenRule { step: params.step }, params.guards)
+    /// (`params` checked once, by [`ParamGuard::check`].)
+    pub fn new(params: Checked<BroydenParams>) -> Self {
+        Adaptive::from_rule(BroydenRule { step: params.step }, params.guards.clone())
     }
 }

@@ -2,6 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{ParamError, ParamGuard};
 
 use crate::{Update, condition_number};
 
@@ -34,27 +35,31 @@ impl Default for Guards {
     }
 }
 
-impl Guards {
-    /// Check values the guards cannot work with; the message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+impl ParamGuard for Guards {
+    type Context = ();
+
+    /// Check values the guards cannot work with; the error names the key.
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         for (key, v) in [
-            ("guards.min_move_counts", self.min_move_counts),
-            ("guards.outlier_px", self.outlier_px),
-            ("guards.outlier_ratio", self.outlier_ratio),
+            ("min_move_counts", self.min_move_counts),
+            ("outlier_px", self.outlier_px),
+            ("outlier_ratio", self.outlier_ratio),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err((key.into(), format!("must be zero or positive, got {v}")));
+                return Err(ParamError::new(
+                    key,
+                    format!("must be zero or positive, got {v}"),
+                ));
             }
         }
         if self.max_condition.is_nan() || self.max_condition <= 1.0 {
-            return Err((
-                "guards.max_condition".into(),
-                "must be greater than 1".into(),
-            ));
+            return Err(ParamError::new("max_condition", "must be greater than 1"));
         }
         Ok(())
     }
+}
 
+impl Guards {
     /// `Some(reason)` if the move must not be learnt from, `None` if it may.
     pub fn screen(
         &self,

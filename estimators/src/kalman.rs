@@ -8,6 +8,7 @@ use crate::rls::clamp_spd;
 use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the Kalman estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,15 +45,20 @@ impl Default for KalmanParams {
     }
 }
 
-impl KalmanParams {
-    /// Check values the estimator cannot run with; the message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+impl ParamGuard for KalmanParams {
+    type Context = ();
+
+    /// Check values the estimator cannot run with; the error names the key.
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         for (key, v) in [
             ("process_noise", self.process_noise),
             ("gate_chi2", self.gate_chi2),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err((key.into(), format!("must be zero or positive, got {v}")));
+                return Err(ParamError::new(
+                    key,
+                    format!("must be zero or positive, got {v}"),
+                ));
             }
         }
         for (key, v) in [
@@ -61,10 +67,10 @@ impl KalmanParams {
             ("max_variance", self.max_variance),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err((key.into(), format!("must be positive, got {v}")));
+                return Err(ParamError::new(key, format!("must be positive, got {v}")));
             }
         }
-        self.guards.validate()
+        self.guards.check_ref(()).map_err(|e| e.within("guards"))
     }
 }
 
@@ -103,10 +109,18 @@ impl KalmanRule {
 /// The Kalman estimator: [`KalmanRule`] behind the shared [`Adaptive`] wrapper.
 pub type Kalman = Adaptive<KalmanRule>;
 
+impl Default for Kalman {
+    /// The estimator with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
+}
+
 impl Kalman {
     /// A Kalman estimator, empty until initialised.
-    pub fn new(params: KalmanParams) -> Self {
-        Adaptive::from_rule(KalmanRule::new(&params), params.guards)
+    /// (`params` checked once, by [`ParamGuard::check`].)
+    pub fn new(params: Checked<KalmanParams>) -> Self {
+        Adaptive::from_rule(KalmanRule::new(&params), params.guards.clone())
     }
 
     /// The state covariance (nk x nk, over vec(J) in column-major order).

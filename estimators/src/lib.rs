@@ -26,6 +26,7 @@ pub use guards::Guards;
 pub use kalman::{Kalman, KalmanParams, KalmanRule};
 pub use rls::{Rls, RlsParams, RlsRule};
 pub use three_probe::ThreeProbe;
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 
 use nalgebra::{DMatrix, DVector};
 

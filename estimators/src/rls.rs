@@ -7,6 +7,7 @@
 use crate::{Adaptive, Guards, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Parameters of the RLS estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,30 +42,32 @@ impl Default for RlsParams {
     }
 }
 
-impl RlsParams {
-    /// Check values the estimator cannot run with; the message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+impl ParamGuard for RlsParams {
+    type Context = ();
+
+    /// Check values the estimator cannot run with; the error names the key.
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         if !(self.forgetting > 0.0 && self.forgetting <= 1.0) {
-            return Err((
-                "forgetting".into(),
+            return Err(ParamError::new(
+                "forgetting",
                 format!("must be in (0, 1], got {}", self.forgetting),
             ));
         }
         if !(self.min_covariance > 0.0 && self.min_covariance <= self.max_covariance) {
-            return Err((
-                "min_covariance".into(),
-                "must be positive and at most max_covariance".into(),
+            return Err(ParamError::new(
+                "min_covariance",
+                "must be positive and at most max_covariance",
             ));
         }
         if !(self.initial_covariance >= self.min_covariance
             && self.initial_covariance <= self.max_covariance)
         {
-            return Err((
-                "initial_covariance".into(),
-                "must lie within [min_covariance, max_covariance]".into(),
+            return Err(ParamError::new(
+                "initial_covariance",
+                "must lie within [min_covariance, max_covariance]",
             ));
         }
-        self.guards.validate()
+        self.guards.check_ref(()).map_err(|e| e.within("guards"))
     }
 }
 
@@ -101,10 +104,18 @@ impl RlsRule {
 /// The RLS estimator: [`RlsRule`] behind the shared [`Adaptive`] wrapper.
 pub type Rls = Adaptive<RlsRule>;
 
+impl Default for Rls {
+    /// The estimator with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
+}
+
 impl Rls {
     /// An RLS estimator, empty until initialised.
-    pub fn new(params: RlsParams) -> Self {
-        Adaptive::from_rule(RlsRule::new(&params), params.guards)
+    /// (`params` checked once, by [`ParamGuard::check`].)
+    pub fn new(params: Checked<RlsParams>) -> Self {
+        Adaptive::from_rule(RlsRule::new(&params), params.guards.clone())
     }
 
     /// The current covariance P (k x k).

@@ -8,6 +8,7 @@
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use uvs_estimators::ParamGuard;
 use uvs_estimators::*;
 
 /// The estimators as they were before the wrapper, copied operation for operation.
@@ -183,7 +184,7 @@ fn broyden_is_bit_identical_to_the_old_implementation() {
                 step,
                 ..Default::default()
             };
-            let mut new = Broyden::new(params.clone());
+            let mut new = Broyden::new(params.clone().check(()).expect("valid parameters"));
             let mut old = legacy::Broyden {
                 params,
                 jacobian: None,
@@ -215,7 +216,7 @@ fn rls_is_bit_identical_to_the_old_implementation() {
                 forgetting,
                 ..Default::default()
             };
-            let mut new = Rls::new(params.clone());
+            let mut new = Rls::new(params.clone().check(()).expect("valid parameters"));
             let mut old = legacy::Rls {
                 params,
                 jacobian: None,
@@ -247,7 +248,7 @@ fn kalman_is_bit_identical_to_the_old_implementation() {
                 gate_chi2,
                 ..Default::default()
             };
-            let mut new = Kalman::new(params.clone());
+            let mut new = Kalman::new(params.clone().check(()).expect("valid parameters"));
             let mut old = legacy::Kalman {
                 params,
                 jacobian: None,
@@ -284,7 +285,7 @@ fn kalman_is_bit_identical_to_the_old_implementation() {
 
 #[test]
 fn re_initializing_resets_the_rule_state_as_before() {
-    let mut new = Rls::new(RlsParams::default());
+    let mut new = Rls::default();
     let mut old = legacy::Rls {
         params: RlsParams::default(),
         jacobian: None,

@@ -5,6 +5,7 @@ use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use uvs_estimators::ParamGuard;
 use uvs_estimators::*;
 
 fn random_matrix(rng: &mut ChaCha8Rng, n: usize, k: usize) -> DMatrix<f64> {
@@ -23,17 +24,25 @@ fn random_move(rng: &mut ChaCha8Rng, k: usize) -> DVector<f64> {
 /// Estimators tuned for exact (noise-free) data.
 fn exact_estimators() -> Vec<Box<dyn JacobianEstimator>> {
     vec![
-        Box::new(Broyden::new(BroydenParams {
-            step: 1.0,
-            ..Default::default()
-        })),
-        Box::new(Rls::new(RlsParams::default())),
-        Box::new(Kalman::new(KalmanParams {
-            measurement_noise: 1e-6,
-            initial_variance: 1e-2,
-            process_noise: 0.0,
-            ..Default::default()
-        })),
+        Box::new(Broyden::new(
+            BroydenParams {
+                step: 1.0,
+                ..Default::default()
+            }
+            .check(())
+            .expect("valid parameters"),
+        )),
+        Box::new(Rls::default()),
+        Box::new(Kalman::new(
+            KalmanParams {
+                measurement_noise: 1e-6,
+                initial_variance: 1e-2,
+                process_noise: 0.0,
+                ..Default::default()
+            }
+            .check(())
+            .expect("valid parameters"),
+        )),
     ]
 }
 
@@ -73,9 +82,9 @@ fn recover_a_constant_jacobian_3x3_and_4x4() {
 #[test]
 fn track_a_slowly_drifting_jacobian_better_than_a_fixed_one() {
     for mut est in [
-        Box::new(Broyden::new(BroydenParams::default())) as Box<dyn JacobianEstimator>,
-        Box::new(Rls::new(RlsParams::default())),
-        Box::new(Kalman::new(KalmanParams::default())),
+        Box::new(Broyden::default()) as Box<dyn JacobianEstimator>,
+        Box::new(Rls::default()),
+        Box::new(Kalman::default()),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let j0 = random_matrix(&mut rng, 3, 3);
@@ -131,14 +140,14 @@ fn guards_skip_tiny_moves_and_reject_gross_outliers() {
         );
         assert!(!est.ill_conditioned());
     }
-    let mut b = Broyden::new(BroydenParams::default());
+    let mut b = Broyden::default();
     b.initialize(DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 1e-6]));
     assert!(b.ill_conditioned());
 }
 
 #[test]
 fn rls_covariance_does_not_wind_up_without_excitation() {
-    let mut rls = Rls::new(RlsParams::default());
+    let mut rls = Rls::default();
     rls.initialize(DMatrix::identity(3, 3));
     // Only motor 0 ever moves: the other directions get no information.
     for _ in 0..500 {
@@ -164,7 +173,7 @@ proptest! {
     ) {
         let dm = DVector::from_vec(dm);
         prop_assume!(dm.norm() > 3.0);
-        let mut b = Broyden::new(BroydenParams { step: 1.0, guards: Guards { outlier_px: f64::MAX, ..Default::default() } });
+        let mut b = Broyden::new(BroydenParams { step: 1.0, guards: Guards { outlier_px: f64::MAX, ..Default::default() } }.check(()).expect("valid parameters"));
         b.initialize(DMatrix::from_vec(3, 3, j));
         let dp = DVector::from_vec(dp);
         prop_assert_eq!(b.observe(&dm, &dp), Update::Updated);
@@ -177,8 +186,8 @@ proptest! {
         moves in prop::collection::vec((vector(3), prop::collection::vec(-30.0..30.0f64, 3)), 1..30)
     ) {
         let open = Guards { outlier_px: f64::MAX, ..Default::default() };
-        let mut rls = Rls::new(RlsParams { guards: open.clone(), ..Default::default() });
-        let mut kf = Kalman::new(KalmanParams { guards: open, ..Default::default() });
+        let mut rls = Rls::new(RlsParams { guards: open.clone(), ..Default::default() }.check(()).expect("valid parameters"));
+        let mut kf = Kalman::new(KalmanParams { guards: open, ..Default::default() }.check(()).expect("valid parameters"));
         rls.initialize(DMatrix::identity(3, 3));
         kf.initialize(DMatrix::identity(3, 3));
         for (dm, dp) in moves {

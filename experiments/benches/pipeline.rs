@@ -18,7 +18,7 @@ fn benches(c: &mut Criterion) {
         b.iter(|| black_box(rig.capture().expect("sim capture")))
     });
     c.bench_function("vision triangle tips 768x576", |b| {
-        let mut extractor = TriangleTipExtractor::new(Default::default());
+        let mut extractor = TriangleTipExtractor::default();
         b.iter(|| {
             black_box(
                 extractor

@@ -10,6 +10,7 @@ use crate::registry::{Context, Registry};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use uvs_params::{ParamError, ParamGuard};
 use uvs_rigs::SimConfig;
 use uvs_vision::TriangleTipParams;
 
@@ -598,11 +599,11 @@ pub fn load_with(
     }
     config
         .validate(registry)
-        .map_err(|(key, message)| ConfigError::Invalid {
+        .map_err(|e| ConfigError::Invalid {
             file: file.to_string(),
-            line: key_line(text, &key),
-            key,
-            message,
+            line: key_line(text, e.key()),
+            key: e.key().to_string(),
+            message: e.reason().to_string(),
         })?;
     Ok(config)
 }
@@ -753,29 +754,29 @@ impl ExperimentConfig {
     }
 
     /// Stacking needs blocks, a wrist yaw and the block vision.
-    fn validate_stacking(&self) -> Result<(), (String, String)> {
+    fn validate_stacking(&self) -> Result<(), ParamError> {
         let RigConfig::Sim(sim) = &self.rig else {
-            return Err((
-                "rig.kind".into(),
-                "stack-blocks runs on the simulated rig (rig.kind = \"sim\") only".into(),
+            return Err(ParamError::new(
+                "rig.kind",
+                "stack-blocks runs on the simulated rig (rig.kind = \"sim\") only",
             ));
         };
         if sim.blocks.is_none() {
-            return Err((
-                "rig.blocks".into(),
-                "stack-blocks needs a [rig.blocks] table (the blocks scene)".into(),
+            return Err(ParamError::new(
+                "rig.blocks",
+                "stack-blocks needs a [rig.blocks] table (the blocks scene)",
             ));
         }
         if !sim.motors.iter().any(|m| m == "yaw") {
-            return Err((
-                "rig.motors".into(),
-                "stack-blocks turns the hand: list \"yaw\" among the motors".into(),
+            return Err(ParamError::new(
+                "rig.motors",
+                "stack-blocks turns the hand: list \"yaw\" among the motors",
             ));
         }
         if !matches!(self.vision, VisionConfig::Blocks(_)) {
-            return Err((
-                "vision.kind".into(),
-                "stack-blocks needs vision.kind = \"blocks\"".into(),
+            return Err(ParamError::new(
+                "vision.kind",
+                "stack-blocks needs vision.kind = \"blocks\"",
             ));
         }
         Ok(())
@@ -802,7 +803,7 @@ impl ExperimentConfig {
 
     /// Check every value before any trial runs, and fill in every component's
     /// defaults; the error names the dotted key.
-    pub fn validate(&mut self, registry: &Registry) -> Result<(), (String, String)> {
+    pub fn validate(&mut self, registry: &Registry) -> Result<(), ParamError> {
         self.validate_setup()?;
         self.resolve_groups(registry)?;
         self.validate_sweep(registry)
@@ -810,30 +811,30 @@ impl ExperimentConfig {
 
     /// Everything [`validate`](Self::validate) checks but the components and
     /// the sweep: the trials, the rig, the vision and the task.
-    fn validate_setup(&mut self) -> Result<(), (String, String)> {
+    fn validate_setup(&mut self) -> Result<(), ParamError> {
         if self.trials == 0 {
-            return Err(("trials".into(), "must be at least 1".into()));
+            return Err(ParamError::new("trials", "must be at least 1"));
         }
         if self.groups.is_empty() {
-            return Err((
-                "groups".into(),
-                "needs at least one [[groups]] entry".into(),
+            return Err(ParamError::new(
+                "groups",
+                "needs at least one [[groups]] entry",
             ));
         }
         if !(self.metrics.success_mm.is_finite() && self.metrics.success_mm > 0.0) {
-            return Err((
-                "metrics.success_mm".into(),
-                "must be a positive number".into(),
+            return Err(ParamError::new(
+                "metrics.success_mm",
+                "must be a positive number",
             ));
         }
         match &mut self.rig {
-            RigConfig::Sim(sim) => sim.validate()?,
+            RigConfig::Sim(sim) => sim.check_ref(()).map_err(|e| e.within("rig"))?,
             RigConfig::Rtx(rtx) => {
                 rtx.validate()?;
                 // One arm, one place: a real arm runs one trial per `uvs run`.
                 if !rtx.is_emulator() && self.trials * self.groups.len() != 1 {
-                    return Err((
-                        "trials".into(),
+                    return Err(ParamError::new(
+                        "trials",
                         format!(
                             "a real arm (rig.device = {:?}) runs one trial of one group per run \
                              (a person sets the arm and the target up between runs); got {} \
@@ -847,21 +848,16 @@ impl ExperimentConfig {
             }
         }
         match &self.vision {
-            VisionConfig::TriangleTips(p) => p
-                .validate()
-                .map_err(|e| ("vision".to_string(), e.to_string()))?,
-            VisionConfig::Blocks(p) => p
-                .validate()
-                .map_err(|e| ("vision".to_string(), e.to_string()))?,
+            VisionConfig::TriangleTips(p) => p.check_ref(()).map_err(|e| e.within("vision"))?,
+            VisionConfig::Blocks(p) => p.check_ref(()).map_err(|e| e.within("vision"))?,
         }
         let context = self.context();
         match &self.task {
-            TaskConfig::AlignTriangles(p) => p
-                .validate(context.motors)
-                .map_err(|(k, m)| (format!("task.{k}"), m))?,
+            TaskConfig::AlignTriangles(p) => {
+                p.check_ref(context.motors).map_err(|e| e.within("task"))?
+            }
             TaskConfig::StackBlocks(p) => {
-                p.validate(context.motors)
-                    .map_err(|(k, m)| (format!("task.{k}"), m))?;
+                p.check_ref(context.motors).map_err(|e| e.within("task"))?;
                 self.validate_stacking()?;
             }
         }
@@ -870,19 +866,12 @@ impl ExperimentConfig {
 
     /// Resolve every group's estimator and law in `registry`: parameters
     /// checked, defaults filled in; group names unique.
-    fn resolve_groups(&mut self, registry: &Registry) -> Result<(), (String, String)> {
+    fn resolve_groups(&mut self, registry: &Registry) -> Result<(), ParamError> {
         let context = self.context();
         let mut names = std::collections::BTreeSet::new();
-        let key = |i: usize, part: &str, k: String| {
-            if k.is_empty() {
-                format!("groups.{i}.{part}")
-            } else {
-                format!("groups.{i}.{part}.{k}")
-            }
-        };
         for (i, group) in self.groups.iter_mut().enumerate() {
             if !names.insert(group.display_name()) {
-                return Err((
+                return Err(ParamError::new(
                     format!("groups.{i}"),
                     format!(
                         "group name {:?} is used twice; give one a `name`",
@@ -892,11 +881,11 @@ impl ExperimentConfig {
             }
             let (_, params) = registry
                 .estimator(&group.estimator, context)
-                .map_err(|(k, m)| (key(i, "estimator", k), m))?;
+                .map_err(|e| e.within("estimator").within(&format!("groups.{i}")))?;
             group.estimator.params = params;
             let (_, params) = registry
                 .law(&group.law, context)
-                .map_err(|(k, m)| (key(i, "law", k), m))?;
+                .map_err(|e| e.within("law").within(&format!("groups.{i}")))?;
             group.law.params = params;
         }
         Ok(())
@@ -905,15 +894,15 @@ impl ExperimentConfig {
     /// Check the sweep: every key settable, every cell a valid experiment
     /// (each value alone first, so an error names its key, then the whole
     /// cross product). Errors name the key as `sweep."<key>"`.
-    fn validate_sweep(&self, registry: &Registry) -> Result<(), (String, String)> {
+    fn validate_sweep(&self, registry: &Registry) -> Result<(), ParamError> {
         if self.sweep.is_empty() {
             return Ok(());
         }
         if let RigConfig::Rtx(rtx) = &self.rig
             && !rtx.is_emulator()
         {
-            return Err((
-                "sweep".into(),
+            return Err(ParamError::new(
+                "sweep",
                 format!(
                     "a real arm (rig.device = {:?}) runs one trial of one group per run: it \
                      cannot sweep conditions",
@@ -925,10 +914,10 @@ impl ExperimentConfig {
             let name = sweep_key(key);
             let path: Vec<&str> = key.split('.').collect();
             if path.iter().any(|p| p.trim().is_empty()) {
-                return Err((name, "is not a dotted config key".into()));
+                return Err(ParamError::new(name, "is not a dotted config key"));
             }
             if UNSWEEPABLE.contains(&path[0]) {
-                return Err((
+                return Err(ParamError::new(
                     name,
                     format!(
                         "`{}` cannot be swept (none of {UNSWEEPABLE:?} can); to compare \
@@ -938,20 +927,28 @@ impl ExperimentConfig {
                 ));
             }
             if values.is_empty() {
-                return Err((name, "needs at least one value".into()));
+                return Err(ParamError::new(name, "needs at least one value"));
             }
             for (i, v) in values.iter().enumerate() {
                 if values[..i].iter().any(|w| same_value(v, w)) {
-                    return Err((name, format!("the value {v} is listed twice")));
+                    return Err(ParamError::new(
+                        name,
+                        format!("the value {v} is listed twice"),
+                    ));
                 }
             }
         }
-        let check = |cell: &Conditions| -> Result<(), (String, String)> {
+        let check = |cell: &Conditions| -> Result<(), ParamError> {
             let mut config = self.cell_config(cell)?;
-            config.resolve_groups(registry).map_err(|(k, m)| {
-                (
-                    blame(cell, &k),
-                    format!("in the cell {}: {k}: {m}", SweepConfig::label(cell)),
+            config.resolve_groups(registry).map_err(|e| {
+                ParamError::new(
+                    blame(cell, e.key()),
+                    format!(
+                        "in the cell {}: {}: {}",
+                        SweepConfig::label(cell),
+                        e.key(),
+                        e.reason()
+                    ),
                 )
             })
         };
@@ -972,7 +969,7 @@ impl ExperimentConfig {
     /// with each of `conditions` set as by `--set`, its rig, vision and task
     /// checked. The groups stay as they are (resolved at load). Errors name
     /// the swept key as `sweep."<key>"`.
-    pub fn cell_config(&self, conditions: &Conditions) -> Result<Self, (String, String)> {
+    pub fn cell_config(&self, conditions: &Conditions) -> Result<Self, ParamError> {
         let mut base = self.clone();
         base.sweep = SweepConfig::default();
         if conditions.is_empty() {
@@ -980,10 +977,7 @@ impl ExperimentConfig {
         }
         let label = SweepConfig::label(conditions);
         let mut table = toml::Table::try_from(&base).map_err(|e| {
-            (
-                "sweep".to_string(),
-                format!("cannot write the config as TOML: {e}"),
-            )
+            ParamError::new("sweep", format!("cannot write the config as TOML: {e}"))
         })?;
         for (key, value) in conditions {
             let path: Vec<&str> = key.split('.').collect();
@@ -999,18 +993,22 @@ impl ExperimentConfig {
             if let toml::Value::Table(t) = root {
                 table = t;
             }
-            result.map_err(|m| (sweep_key(key), format!("{label}: {m}")))?;
+            result.map_err(|m| ParamError::new(sweep_key(key), format!("{label}: {m}")))?;
         }
         let mut cell: Self = table.try_into().map_err(|e: toml::de::Error| {
             let message = e.message().trim_end().to_string();
-            (blame(conditions, &message), format!("{label}: {message}"))
+            ParamError::new(blame(conditions, &message), format!("{label}: {message}"))
         })?;
         // The run-time stop handle is no part of the TOML: share the original's.
         if let (RigConfig::Rtx(to), RigConfig::Rtx(from)) = (&mut cell.rig, &self.rig) {
             to.interrupt = from.interrupt.clone();
         }
-        cell.validate_setup()
-            .map_err(|(k, m)| (blame(conditions, &k), format!("{label}: {k}: {m}")))?;
+        cell.validate_setup().map_err(|e| {
+            ParamError::new(
+                blame(conditions, e.key()),
+                format!("{label}: {}: {}", e.key(), e.reason()),
+            )
+        })?;
         Ok(cell)
     }
 }
@@ -1045,8 +1043,8 @@ fn same_value(a: &toml::Value, b: &toml::Value) -> bool {
 impl RtxConfig {
     /// Check the serial rig's values, and make `sim.motors` follow `motors`;
     /// each message names the key.
-    pub fn validate(&mut self) -> Result<(), (String, String)> {
-        let bad = |key: &str, why: String| Err((key.to_string(), why));
+    pub fn validate(&mut self) -> Result<(), ParamError> {
+        let bad = |key: &str, why: String| Err(ParamError::new(key, why));
         if self.device.trim().is_empty() {
             return bad(
                 "rig.device",
@@ -1063,14 +1061,11 @@ impl RtxConfig {
             );
         }
         self.sim.motors.clone_from(&self.motors);
-        // The sim's keys are relative to its own table: here it sits under rig.sim.
-        self.sim.validate().map_err(|(key, why)| {
-            let key = match key.strip_prefix("rig.") {
-                Some("motors") => key,
-                Some(rest) => format!("rig.sim.{rest}"),
-                None => key,
-            };
-            (key, why)
+        // The sim's keys are relative to its own table, here rig.sim; its
+        // motors are rig.motors.
+        self.sim.check_ref(()).map_err(|e| match e.key() {
+            "motors" => e.within("rig"),
+            _ => e.within("rig.sim"),
         })?;
         match &self.cameras {
             RtxCameras::SimRender if !self.is_emulator() => {

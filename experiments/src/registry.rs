@@ -28,9 +28,7 @@ pub struct Context {
     pub motors: usize,
 }
 
-/// Why a component's parameters were refused: the key (relative to the
-/// component's table; empty for the table itself) and the reason.
-pub type ParamError = (String, String);
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 
 type Build<T> =
     Box<dyn Fn(&toml::Table, Context) -> Result<(Box<T>, toml::Table), ParamError> + Send + Sync>;
@@ -60,7 +58,7 @@ where
     Box::new(move |table: &toml::Table, context: Context| {
         let params: P = toml::Value::Table(table.clone())
             .try_into()
-            .map_err(|e: toml::de::Error| (String::new(), e.message().to_string()))?;
+            .map_err(|e: toml::de::Error| ParamError::new("", e.message()))?;
         let resolved = match toml::Value::try_from(&params) {
             Ok(toml::Value::Table(t)) => t,
             _ => toml::Table::new(),
@@ -87,28 +85,22 @@ impl Registry {
             Ok(Box::new(ThreeProbe::new()))
         });
         r.add_estimator("broyden", |p: BroydenParams, _| {
-            p.validate()?;
-            Ok(Box::new(Broyden::new(p)))
+            Ok(Box::new(Broyden::new(p.check(())?)))
         });
         r.add_estimator("rls", |p: RlsParams, _| {
-            p.validate()?;
-            Ok(Box::new(Rls::new(p)))
+            Ok(Box::new(Rls::new(p.check(())?)))
         });
         r.add_estimator("kalman", |p: KalmanParams, _| {
-            p.validate()?;
-            Ok(Box::new(Kalman::new(p)))
+            Ok(Box::new(Kalman::new(p.check(())?)))
         });
         r.add_law("decoupled", |p: DecoupledParams, c| {
-            p.validate(c.features)?;
-            Ok(Box::new(Decoupled::new(p)))
+            Ok(Box::new(Decoupled::new(p.check(c.features)?)))
         });
         r.add_law("dls", |p: DlsParams, c| {
-            p.validate(c.features)?;
-            Ok(Box::new(DampedLeastSquares::new(p)))
+            Ok(Box::new(DampedLeastSquares::new(p.check(c.features)?)))
         });
         r.add_law("qp", |p: QpParams, c| {
-            p.validate(c.features)?;
-            Ok(Box::new(QpLaw::new(p)))
+            Ok(Box::new(QpLaw::new(p.check(c.features)?)))
         });
         r
     }
@@ -174,10 +166,7 @@ impl Registry {
     ) -> Result<&'a Build<T>, ParamError> {
         table.get(kind).ok_or_else(|| {
             let known: Vec<&str> = table.keys().map(String::as_str).collect();
-            (
-                "kind".to_string(),
-                format!("unknown {what} {kind:?}; known: {known:?}"),
-            )
+            ParamError::new("kind", format!("unknown {what} {kind:?}; known: {known:?}"))
         })
     }
 
@@ -254,26 +243,45 @@ impl Default for Registry {
     }
 }
 
-/// Build one feature extractor (one per camera).
-pub fn extractor(config: &VisionConfig) -> Box<dyn FeatureExtractor> {
-    match config {
-        VisionConfig::TriangleTips(p) => Box::new(TriangleTipExtractor::new(p.clone())),
-        VisionConfig::Blocks(p) => Box::new(uvs_vision::BlockExtractor::new(p.clone())),
-    }
+/// Build one feature extractor (one per camera); errors name the key under `vision`.
+pub fn extractor(config: &VisionConfig) -> Result<Box<dyn FeatureExtractor>, ParamError> {
+    let within = |e: ParamError| e.within("vision");
+    Ok(match config {
+        VisionConfig::TriangleTips(p) => Box::new(TriangleTipExtractor::new(
+            p.clone().check(()).map_err(within)?,
+        )),
+        VisionConfig::Blocks(p) => Box::new(uvs_vision::BlockExtractor::new(
+            p.clone().check(()).map_err(within)?,
+        )),
+    })
 }
 
 /// Build the task for one group, with its estimator and law. The config was
-/// validated at load, so building cannot fail here.
+/// validated at load, so building fails only on a config that was not; the
+/// error's key is relative to the group (`law.gain`, `task.tolerance_px`).
 pub fn task(
     registry: &Registry,
     config: &ExperimentConfig,
     group: &GroupConfig,
 ) -> Result<Box<dyn Task>, ParamError> {
     let context = config.context();
-    let (estimator, _) = registry.estimator(&group.estimator, context)?;
-    let (law, _) = registry.law(&group.law, context)?;
+    let (estimator, _) = registry
+        .estimator(&group.estimator, context)
+        .map_err(|e| e.within("estimator"))?;
+    let (law, _) = registry
+        .law(&group.law, context)
+        .map_err(|e| e.within("law"))?;
+    let task = |e: ParamError| e.within("task");
     Ok(match &config.task {
-        TaskConfig::AlignTriangles(p) => Box::new(AlignTriangles::new(p.clone(), estimator, law)),
-        TaskConfig::StackBlocks(p) => Box::new(StackBlocks::new(p.clone(), estimator, law)),
+        TaskConfig::AlignTriangles(p) => Box::new(AlignTriangles::new(
+            p.clone().check(context.motors).map_err(task)?,
+            estimator,
+            law,
+        )),
+        TaskConfig::StackBlocks(p) => Box::new(StackBlocks::new(
+            p.clone().check(context.motors).map_err(task)?,
+            estimator,
+            law,
+        )),
     })
 }

@@ -157,9 +157,9 @@ pub fn run_trial(
                 let watching = observer.as_deref_mut().map(|o| o as &mut dyn TrialObserver);
                 trial::run_with_observer(config, name, trial, task, watching)
             }
-            Err((key, message)) => {
+            Err(e) => {
                 let mut record = TrialRecord::empty(name, trial, seed);
-                record.detail = format!("cannot build the group's components: {key}: {message}");
+                record.detail = format!("cannot build the group's components: {e}");
                 record
             }
         }

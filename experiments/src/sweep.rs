@@ -68,9 +68,7 @@ pub fn arms(config: &ExperimentConfig) -> Vec<Arm> {
         } else {
             match config.cell_config(&conditions) {
                 Ok(cell) => Arc::new(cell),
-                Err((key, message)) => {
-                    panic!("sweep cell {c} of an unvalidated config: {key}: {message}")
-                }
+                Err(e) => panic!("sweep cell {c} of an unvalidated config: {e}"),
             }
         };
         for (g, group) in config.groups.iter().enumerate() {

@@ -11,7 +11,7 @@
 //! tolerance (`task.tolerance_px`), with no 3-D check.
 
 use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig};
-use crate::registry::{self, Registry};
+use crate::registry::{self, ParamGuard, Registry};
 use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
 use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
 use nalgebra::DMatrix;
@@ -158,7 +158,9 @@ fn sim_rig_from(
     let seed = trial_seed(master_seed, trial);
     let mut scene_rng = ChaCha8Rng::seed_from_u64(seed);
     SimRig::new(
-        sim.clone(),
+        sim.clone()
+            .check(())
+            .expect("the rig config was checked at load"),
         &mut scene_rng,
         splitmix(seed ^ 0x0123_4567_89AB_CDEF),
     )
@@ -236,10 +238,10 @@ pub fn run(
 ) -> TrialRecord {
     match registry::task(registry, config, group) {
         Ok(task) => run_with(config, &group.display_name(), trial, task),
-        Err((key, message)) => {
+        Err(e) => {
             let seed = trial_seed(config.seed, trial);
             let mut record = TrialRecord::empty(&group.display_name(), trial, seed);
-            record.detail = format!("cannot build the group's components: {key}: {message}");
+            record.detail = format!("cannot build the group's components: {e}");
             record
         }
     }
@@ -394,10 +396,13 @@ fn run_on<R: TrialRig>(
     record: &mut TrialRecord,
     observer: Option<&mut dyn TrialObserver>,
 ) {
-    let mut extractors = [
-        registry::extractor(&config.vision),
-        registry::extractor(&config.vision),
-    ];
+    let mut extractors = match [0, 1].map(|_| registry::extractor(&config.vision)) {
+        [Ok(left), Ok(right)] => [left, right],
+        [Err(e), _] | [_, Err(e)] => {
+            record.detail = format!("cannot build the feature extractors: {e}");
+            return;
+        }
+    };
     run_loop(
         rig,
         interrupt,

@@ -17,6 +17,7 @@ use nalgebra::{DMatrix, Point3};
 
 pub use rtx::{EmulatedRtx, RtxRig, RtxRigConfig};
 pub use sim::{SimConfig, SimRig};
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 pub use uvs_rig_api::{
     CheckedMove, DummyRig, GripperCommand, MotorSpec, Rig, RigCall, RigError, RigState,
     StereoFrame, check_move,

@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use uvs_rigs::sim::blocks::{BlocksConfig, Cuboid, Support, wrap_quarter};
 use uvs_rigs::sim::camera::{CamerasConfig, nominal_pair};
 use uvs_rigs::sim::render::{RenderConfig, render_solids};
-use uvs_rigs::{BlockEvent, GripperCommand, GroundTruth, Rig, RigError, SimConfig, SimRig};
+use uvs_rigs::{
+    BlockEvent, GripperCommand, GroundTruth, ParamGuard, Rig, RigError, SimConfig, SimRig,
+};
 
 const SIZE: f64 = 40.0;
 
@@ -26,7 +28,12 @@ fn blocks_config() -> SimConfig {
 
 fn rig(seed: u64) -> SimRig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    SimRig::new(blocks_config(), &mut rng, seed).expect("a blocks scene sets up")
+    SimRig::new(
+        blocks_config().check(()).expect("a valid config"),
+        &mut rng,
+        seed,
+    )
+    .expect("a blocks scene sets up")
 }
 
 fn block(rig: &SimRig, i: usize) -> uvs_rigs::sim::blocks::BlockState {
@@ -241,21 +248,26 @@ fn setup_is_deterministic_and_every_block_is_seen_apart() {
     }
     // The config round-trips through TOML without losing the blocks.
     let c = blocks_config();
-    assert_eq!(c.validate(), Ok(()));
+    assert!(c.clone().check(()).is_ok());
     let mut bad = c.clone();
     if let Some(b) = &mut bad.blocks {
         b.open_mm = 30.0;
     }
     assert_eq!(
-        bad.validate().map_err(|e| e.0),
-        Err("rig.blocks.open_mm".to_string())
+        bad.check_ref(()).map_err(|e| e.key().to_string()),
+        Err("blocks.open_mm".to_string())
     );
 }
 
 #[test]
 fn triangle_scenes_have_no_gripper() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let mut rig = SimRig::new(SimConfig::default(), &mut rng, 3).expect("sets up");
+    let mut rig = SimRig::new(
+        SimConfig::default().check(()).expect("a valid config"),
+        &mut rng,
+        3,
+    )
+    .expect("sets up");
     assert_eq!(
         rig.grip(GripperCommand::Close),
         Err(RigError::Unsupported("gripper"))

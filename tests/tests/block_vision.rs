@@ -8,7 +8,7 @@ use nalgebra::{Point2, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use uvs_rigs::sim::blocks::{BlocksConfig, wrap_quarter};
-use uvs_rigs::{GripperCommand, Rig, SimConfig, SimRig};
+use uvs_rigs::{GripperCommand, ParamGuard, Rig, SimConfig, SimRig};
 use uvs_vision::{
     BlockExtractor, FeatureExtractor, HAND, HELD_BOTTOM, HELD_CENTROID, HELD_TOP, Observation,
     block_count, block_point,
@@ -26,7 +26,12 @@ fn config() -> SimConfig {
 
 fn rig(seed: u64) -> SimRig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    SimRig::new(config(), &mut rng, seed + 1000).expect("a blocks scene sets up")
+    SimRig::new(
+        config().check(()).expect("a valid config"),
+        &mut rng,
+        seed + 1000,
+    )
+    .expect("a blocks scene sets up")
 }
 
 /// Both cameras' observations of the rig's current state. With
@@ -41,7 +46,7 @@ fn observe(rig: &mut SimRig, what: &str) -> [Observation; 2] {
         }
     }
     [&frame.left, &frame.right].map(|img| {
-        BlockExtractor::new(Default::default())
+        BlockExtractor::default()
             .extract(img)
             .unwrap_or_else(|e| panic!("{what}: {e}"))
     })

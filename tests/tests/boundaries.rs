@@ -12,14 +12,17 @@ use std::process::Command;
 /// and build dependencies; dev-dependencies only reach tests). A new crate
 /// must be placed here.
 const ALLOWED: &[(&str, &[&str])] = &[
-    ("uvs-vision", &[]),
-    ("uvs-estimators", &[]),
-    ("uvs-controllers", &[]),
+    // The parameter vocabulary every component shares, below the leaves.
+    ("uvs-params", &[]),
+    ("uvs-vision", &["uvs-params"]),
+    ("uvs-estimators", &["uvs-params"]),
+    ("uvs-controllers", &["uvs-params"]),
     ("uvs-rig-api", &[]),
-    ("uvs-rigs", &["uvs-rig-api"]),
+    ("uvs-rigs", &["uvs-rig-api", "uvs-params"]),
     (
         "uvs-tasks",
         &[
+            "uvs-params",
             "uvs-rig-api",
             "uvs-vision",
             "uvs-estimators",
@@ -29,6 +32,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     (
         "uvs-experiments",
         &[
+            "uvs-params",
             "uvs-vision",
             "uvs-estimators",
             "uvs-controllers",
@@ -39,7 +43,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("uvs-recording", &["uvs-experiments", "uvs-tasks"]),
     (
         "uvs-law-trust-region",
-        &["uvs-experiments", "uvs-controllers"],
+        &["uvs-params", "uvs-experiments", "uvs-controllers"],
     ),
     (
         "uvs-cli",
@@ -142,16 +146,19 @@ fn nothing_in_the_control_path_reaches_the_simulator() {
             );
         }
     }
-    // The leaf crates do not know each other.
+    // The leaf crates do not know each other: they share only the
+    // parameter vocabulary, which itself depends on no uvs crate.
+    assert!(reachable(&graph, "uvs-params").is_empty());
     for leaf in [
         "uvs-vision",
         "uvs-estimators",
         "uvs-controllers",
         "uvs-rig-api",
     ] {
+        let reach = reachable(&graph, leaf);
         assert!(
-            reachable(&graph, leaf).is_empty(),
-            "{leaf} depends on a uvs crate"
+            reach.iter().all(|c| c == "uvs-params"),
+            "{leaf} depends on a uvs crate other than uvs-params: {reach:?}"
         );
     }
 }

@@ -5,7 +5,7 @@ use uvs_controllers::Decoupled;
 use uvs_estimators::{JacobianEstimator, ThreeProbe, Update};
 use uvs_experiments::config::{self, DEFAULT_CONFIG, TaskConfig};
 use uvs_experiments::registry::Registry;
-use uvs_experiments::tasks::{AlignTriangles, Outcome};
+use uvs_experiments::tasks::{AlignTriangles, Outcome, ParamGuard};
 use uvs_experiments::{summary, sweep, trial};
 
 fn small_config(trials: usize) -> config::ExperimentConfig {
@@ -103,7 +103,7 @@ fn a_wrong_sign_in_the_jacobian_makes_the_trial_fail() {
     for column in 0..3 {
         for t in 0..4 {
             let task = AlignTriangles::new(
-                params.clone(),
+                params.clone().check(3).expect("valid parameters"),
                 Box::new(FlippedColumn {
                     inner: ThreeProbe::new(),
                     column,
@@ -116,7 +116,7 @@ fn a_wrong_sign_in_the_jacobian_makes_the_trial_fail() {
         }
         // The honest estimator on the same trials succeeds.
         let task = AlignTriangles::new(
-            params.clone(),
+            params.clone().check(3).expect("valid parameters"),
             Box::new(ThreeProbe::new()),
             Box::new(Decoupled::default()),
         );

@@ -4,7 +4,7 @@
 use nalgebra::Point2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use uvs_rigs::{Rig, SimConfig, SimRig};
+use uvs_rigs::{ParamGuard, Rig, SimConfig, SimRig};
 use uvs_vision::{FeatureExtractor, HAND_TIP, TARGET_TIP, TriangleTipExtractor};
 
 /// Tip errors (px) over `n` random scenes at the start pose, both cameras, both tips.
@@ -12,11 +12,16 @@ fn tip_errors(config: &SimConfig, n: u64) -> Vec<f64> {
     let mut errors = Vec::new();
     for seed in 0..n {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut rig = SimRig::new(config.clone(), &mut rng, seed + 1000).expect("scene sets up");
+        let mut rig = SimRig::new(
+            config.clone().check(()).expect("a valid config"),
+            &mut rng,
+            seed + 1000,
+        )
+        .expect("scene sets up");
         let frame = rig.capture().expect("sim capture");
         let truth = rig.true_tips_px();
         for (cam, image) in [&frame.left, &frame.right].into_iter().enumerate() {
-            let mut extractor = TriangleTipExtractor::new(Default::default());
+            let mut extractor = TriangleTipExtractor::default();
             let obs = extractor
                 .extract(image)
                 .unwrap_or_else(|e| panic!("seed {seed} camera {cam}: {e}"));

@@ -10,7 +10,9 @@ use std::hint::black_box;
 use std::time::Instant;
 use uvs_vision::blobs::{Rect, find_blobs};
 use uvs_vision::threshold::{histogram, otsu_level as our_otsu};
-use uvs_vision::{FeatureExtractor, HAND_TIP, TARGET_TIP, TriangleTipExtractor, TriangleTipParams};
+use uvs_vision::{
+    FeatureExtractor, HAND_TIP, ParamGuard, TARGET_TIP, TriangleTipExtractor, TriangleTipParams,
+};
 
 type Tri = [(f64, f64); 3];
 
@@ -95,7 +97,7 @@ fn main() {
         ("merged", &img_merged, merged_hand, target),
         ("rolled 40 deg", &img_rolled, rolled_hand, rolled_target),
     ] {
-        let mut ex = TriangleTipExtractor::new(no_roi.clone());
+        let mut ex = TriangleTipExtractor::new(no_roi.clone().check(()).expect("valid parameters"));
         match ex.extract(image) {
             Ok(obs) => {
                 for (name, truth) in [(HAND_TIP, h[0]), (TARGET_TIP, t[0])] {
@@ -122,7 +124,7 @@ fn main() {
             time(n, || ex.extract(image)),
         );
     }
-    let mut tracker = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut tracker = TriangleTipExtractor::default();
     report(
         "extract, region of interest (second and later frames)",
         time(n, || tracker.extract(&img)),

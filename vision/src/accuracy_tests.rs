@@ -7,6 +7,7 @@ use crate::{
 };
 use image::GrayImage;
 use nalgebra::Point2;
+use uvs_params::ParamGuard;
 
 pub(crate) const SIZE: (u32, u32) = (768, 576);
 pub(crate) const LEVELS: (f64, f64) = (25.0, 230.0);
@@ -88,11 +89,7 @@ fn run_scenes_with(
 ) -> Stats {
     let mut rng = Rng::new(seed);
     let mut stats = Stats::new();
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams {
-        roi_margin_px: 0.0,
-        fixed_threshold,
-        ..Default::default()
-    });
+    let mut ex = full_frame_extractor(fixed_threshold);
     for i in 0..n {
         let t_tip = Point2::new(rng.uniform(250.0, 520.0), rng.uniform(380.0, 440.0));
         let (du, dv) = offset(&mut rng);
@@ -299,7 +296,7 @@ fn noise_specks_are_ignored() {
         .chain([(200, 300, 3), (500, 380, 2), (600, 200, 1)])
         .collect();
     let img = render(SIZE, &[hand, target], &specks, LEVELS, BLUR, 2.0, &mut rng);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let e = tip_errors(&mut ex, &img, &hand, &target).expect("specks must not disturb");
     assert!(e[0] < 0.2 && e[1] < 0.2, "{e:?}");
 }
@@ -308,7 +305,7 @@ fn noise_specks_are_ignored() {
 fn missing_triangle_is_not_found() {
     let (hand, target) = fixed_scene();
     let mut rng = Rng::new(8);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let only_target = render(SIZE, &[target], &[], LEVELS, BLUR, 2.0, &mut rng);
     match ex.extract(&only_target) {
         Err(VisionError::NotFound { feature, reason }) => {
@@ -350,7 +347,7 @@ fn triangle_cut_by_the_border_is_rejected() {
     let hand = triangle(Point2::new(350.0, 40.0), 48.0, 55.0, 0.0, 0.0, 0.0, true);
     let mut rng = Rng::new(9);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     match ex.extract(&img) {
         Err(VisionError::NotFound { feature, reason }) => {
             assert_eq!(feature, HAND_TIP);
@@ -374,7 +371,7 @@ fn two_similar_hands_are_ambiguous() {
         2.0,
         &mut rng,
     );
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     match ex.extract(&img) {
         Err(VisionError::Ambiguous {
             feature,
@@ -393,7 +390,7 @@ fn quality_is_reported() {
     let (hand, target) = fixed_scene();
     let mut rng = Rng::new(11);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let obs = ex.extract(&img).expect("scene");
     let h = obs.point(HAND_TIP).expect("hand");
     assert!(
@@ -424,7 +421,7 @@ fn region_of_interest_tracks_and_recovers() {
     let (hand, target) = fixed_scene();
     let mut rng = Rng::new(12);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let first = ex.extract(&img).expect("first frame");
     assert_eq!(
         ex.last_report().map(|r| r.search_rect),
@@ -462,7 +459,7 @@ fn region_of_interest_tracks_and_recovers() {
 
 #[test]
 fn unusable_inputs_give_errors() {
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let flat = GrayImage::from_pixel(64, 48, image::Luma([25]));
     assert!(matches!(
         ex.extract(&flat),
@@ -487,13 +484,21 @@ fn unusable_inputs_give_errors() {
         min_area_px: 0.0,
         ..Default::default()
     };
-    let mut ex = TriangleTipExtractor::new(bad.clone());
-    assert!(matches!(
-        ex.extract(&flat),
-        Err(VisionError::InvalidParams {
-            field: "min_area_px",
-            ..
-        })
-    ));
-    assert!(TriangleTipExtractor::try_new(bad).is_err());
+    // Bad parameters never reach an extractor: only checked ones make one.
+    let err = bad.check(()).expect_err("min_area_px = 0 is refused");
+    assert_eq!(err.key(), "min_area_px");
+}
+
+/// An extractor that searches every frame in full (no region of interest),
+/// with the given fixed threshold (`None`: Otsu's).
+pub(crate) fn full_frame_extractor(fixed_threshold: Option<u8>) -> TriangleTipExtractor {
+    TriangleTipExtractor::new(
+        TriangleTipParams {
+            roi_margin_px: 0.0,
+            fixed_threshold,
+            ..Default::default()
+        }
+        .check(())
+        .expect("valid parameters"),
+    )
 }

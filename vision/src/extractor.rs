@@ -14,6 +14,7 @@ use crate::{
 use image::GrayImage;
 use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
+use uvs_params::Checked;
 
 /// Refinement passes: each refits both triangles from the previous lines
 /// (the first pass starts from the boundary-polygon corners).
@@ -97,10 +98,12 @@ pub struct ExtractionReport {
 /// out of a merged blob.
 ///
 /// ```no_run
-/// use uvs_vision::{FeatureExtractor, HAND_TIP, TriangleTipExtractor, TriangleTipParams};
+/// use uvs_vision::{FeatureExtractor, HAND_TIP, ParamGuard, TriangleTipExtractor, TriangleTipParams};
 /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// let image = image::open("frame.png")?.to_luma8();
-/// let mut extractor = TriangleTipExtractor::try_new(TriangleTipParams::default())?;
+/// // Parameters are checked once, into `Checked` ones; the defaults are valid.
+/// let params = TriangleTipParams::default().check(())?;
+/// let mut extractor = TriangleTipExtractor::new(params);
 /// let observation = extractor.extract(&image)?;
 /// if let Some(tip) = observation.point(HAND_TIP) {
 ///     println!("hand tip at {} (line-fit residual {:.3} px)", tip.position, tip.residual_px);
@@ -110,27 +113,28 @@ pub struct ExtractionReport {
 /// ```
 #[derive(Debug, Clone)]
 pub struct TriangleTipExtractor {
-    params: TriangleTipParams,
+    params: Checked<TriangleTipParams>,
     roi: Option<Rect>,
     last: Option<ExtractionReport>,
     summary: ExtractorReport,
 }
 
+impl Default for TriangleTipExtractor {
+    /// An extractor with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
+}
+
 impl TriangleTipExtractor {
-    /// An extractor with `params` (checked on every [`extract`](FeatureExtractor::extract)).
-    pub fn new(params: TriangleTipParams) -> Self {
+    /// An extractor with `params`, checked once (by [`ParamGuard::check`](uvs_params::ParamGuard::check)).
+    pub fn new(params: Checked<TriangleTipParams>) -> Self {
         Self {
             params,
             roi: None,
             last: None,
             summary: ExtractorReport::default(),
         }
-    }
-
-    /// Like [`new`](Self::new), but rejects invalid parameters at once.
-    pub fn try_new(params: TriangleTipParams) -> Result<Self, VisionError> {
-        params.validate()?;
-        Ok(Self::new(params))
     }
 
     /// The parameters.
@@ -435,7 +439,6 @@ fn summarise(
 impl FeatureExtractor for TriangleTipExtractor {
     fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
         self.summary = ExtractorReport::default();
-        self.params.validate()?;
         let (w, h) = image.dimensions();
         if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
             self.last = None;
@@ -503,7 +506,7 @@ mod report_tests {
     #[test]
     fn the_report_says_how_each_frame_was_searched() {
         let mut rng = Rng::new(12);
-        let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+        let mut ex = TriangleTipExtractor::default();
         assert!(ex.params().roi_margin_px > 0.0);
         assert_eq!(ex.report(), ExtractorReport::default());
         let img = scene((350.3, 300.6), (380.7, 380.2), &mut rng);
@@ -555,10 +558,6 @@ mod report_tests {
                 reason: String::new(),
             },
             VisionError::InvalidImage {
-                reason: String::new(),
-            },
-            VisionError::InvalidParams {
-                field: "min_area_px",
                 reason: String::new(),
             },
         ];

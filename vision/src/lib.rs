@@ -67,7 +67,8 @@ pub use blocks::{
     block_count, block_line, block_point,
 };
 pub use extractor::{ExtractionReport, SideReport, TriangleReport, TriangleTipExtractor};
-pub use params::{ParamError, TriangleTipParams};
+pub use params::TriangleTipParams;
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Name of the hand triangle's tip (apex pointing down in the image).
 pub const HAND_TIP: &str = "hand_tip";
@@ -149,39 +150,20 @@ pub enum VisionError {
         /// What is wrong with it.
         reason: String,
     },
-    /// The extractor's parameters are invalid.
-    #[error("invalid parameter `{field}`: {reason}")]
-    InvalidParams {
-        /// The parameter's field name.
-        field: &'static str,
-        /// What is wrong with its value.
-        reason: String,
-    },
 }
 
 impl VisionError {
     /// Every [`kind`](Self::kind) name, in the order of the variants.
-    pub const KINDS: [&'static str; 4] =
-        ["not-found", "ambiguous", "invalid-image", "invalid-params"];
+    pub const KINDS: [&'static str; 3] = ["not-found", "ambiguous", "invalid-image"];
 
     /// The variant's kebab-case name, without its details: `"not-found"`,
-    /// `"ambiguous"`, `"invalid-image"` or `"invalid-params"`; a key for
+    /// `"ambiguous"` or `"invalid-image"`; a key for
     /// counting failed frames by kind.
     pub fn kind(&self) -> &'static str {
         match self {
             VisionError::NotFound { .. } => "not-found",
             VisionError::Ambiguous { .. } => "ambiguous",
             VisionError::InvalidImage { .. } => "invalid-image",
-            VisionError::InvalidParams { .. } => "invalid-params",
-        }
-    }
-}
-
-impl From<ParamError> for VisionError {
-    fn from(e: ParamError) -> Self {
-        VisionError::InvalidParams {
-            field: e.field,
-            reason: e.reason,
         }
     }
 }

@@ -1,16 +1,7 @@
 //! Parameters of the [`TriangleTipExtractor`](crate::TriangleTipExtractor).
 
 use serde::{Deserialize, Serialize};
-
-/// A parameter value that is out of range.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("invalid parameter `{field}`: {reason}")]
-pub struct ParamError {
-    /// The field name, as spelled in the configuration file.
-    pub field: &'static str,
-    /// What is wrong with its value.
-    pub reason: String,
-}
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the triangle-tip extractor. Every field has a default, so a
 /// configuration file only needs to name the fields it changes.
@@ -78,26 +69,31 @@ impl Default for TriangleTipParams {
     }
 }
 
-fn check(ok: bool, field: &'static str, reason: impl FnOnce() -> String) -> Result<(), ParamError> {
+/// `Ok` if `ok`, else the error for `field` with `reason`.
+pub(crate) fn check(
+    ok: bool,
+    field: &'static str,
+    reason: impl FnOnce() -> String,
+) -> Result<(), ParamError> {
     if ok {
         Ok(())
     } else {
-        Err(ParamError {
-            field,
-            reason: reason(),
-        })
+        Err(ParamError::new(field, reason()))
     }
 }
 
-fn positive(value: f64, field: &'static str) -> Result<(), ParamError> {
+/// `Ok` if `value` is finite and positive.
+pub(crate) fn positive(value: f64, field: &'static str) -> Result<(), ParamError> {
     check(value.is_finite() && value > 0.0, field, || {
         format!("must be finite and > 0, got {value}")
     })
 }
 
-impl TriangleTipParams {
+impl ParamGuard for TriangleTipParams {
+    type Context = ();
+
     /// Checks that every value is in its range; the error names the first bad field.
-    pub fn validate(&self) -> Result<(), ParamError> {
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         positive(self.min_area_px, "min_area_px")?;
         positive(self.max_area_px, "max_area_px")?;
         check(self.max_area_px > self.min_area_px, "max_area_px", || {
@@ -181,7 +177,7 @@ mod tests {
 
     #[test]
     fn defaults_are_valid() {
-        assert_eq!(TriangleTipParams::default().validate(), Ok(()));
+        assert!(TriangleTipParams::default().check(()).is_ok());
     }
 
     #[test]
@@ -190,19 +186,25 @@ mod tests {
             min_area_px: -1.0,
             ..Default::default()
         };
-        assert_eq!(p.validate().map_err(|e| e.field), Err("min_area_px"));
+        assert_eq!(
+            p.check_ref(()).map_err(|e| e.key().to_string()),
+            Err("min_area_px".into())
+        );
         let p = TriangleTipParams {
             waist_ratio: 1.5,
             ..Default::default()
         };
-        assert_eq!(p.validate().map_err(|e| e.field), Err("waist_ratio"));
+        assert_eq!(
+            p.check_ref(()).map_err(|e| e.key().to_string()),
+            Err("waist_ratio".into())
+        );
         let p = TriangleTipParams {
             edge_search_half_width_px: f64::NAN,
             ..Default::default()
         };
         assert_eq!(
-            p.validate().map_err(|e| e.field),
-            Err("edge_search_half_width_px")
+            p.check_ref(()).map_err(|e| e.key().to_string()),
+            Err("edge_search_half_width_px".into())
         );
     }
 

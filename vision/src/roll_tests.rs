@@ -3,12 +3,15 @@
 //! degrees about the image centre, each with up to 3 degrees of its own
 //! (perspective differences).
 
-use crate::accuracy_tests::{BLUR, LEVELS, SIZE, Stats, random_hand, random_target};
+use crate::accuracy_tests::{
+    BLUR, LEVELS, SIZE, Stats, full_frame_extractor, random_hand, random_target,
+};
 use crate::synth::{Rng, Tri, render, rotate_about, with_axis_tilt};
 use crate::{
     FeatureExtractor, HAND_TIP, TARGET_TIP, TriangleTipExtractor, TriangleTipParams, VisionError,
 };
 use nalgebra::{Point2, Vector2};
+use uvs_params::ParamGuard;
 
 /// Largest roll of the random scenes, degrees.
 const MAX_ROLL_DEG: f64 = 50.0;
@@ -125,11 +128,7 @@ fn run_rolled(
         failed: Vec::new(),
         n,
     };
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams {
-        roi_margin_px: 0.0,
-        fixed_threshold,
-        ..Default::default()
-    });
+    let mut ex = full_frame_extractor(fixed_threshold);
     for i in 0..n {
         let (hand, target, roll) = rolled_scene(&mut rng, shapes, &mut offset);
         let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, noise, &mut rng);
@@ -284,10 +283,7 @@ fn hand_level_beside_target_with_a_bumped_camera() {
     // up to 25 deg (a bump). Beyond that, level-beside scenes can look like
     // the pair read the other way round (see `orientation`).
     let mut rng_roll = Rng::new(131);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams {
-        roi_margin_px: 0.0,
-        ..Default::default()
-    });
+    let mut ex = full_frame_extractor(None);
     let mut stats = Stats::new();
     let mut wrong = Vec::new();
     let mut rng = Rng::new(130);
@@ -343,7 +339,7 @@ fn narrow_pair(roll: f64) -> (Tri, Tri) {
 #[test]
 fn too_tilted_triangles_are_not_found_rather_than_misread() {
     let mut rng = Rng::new(140);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     // Read right at 50 deg...
     let (hand, target) = narrow_pair(50.0);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
@@ -367,10 +363,14 @@ fn too_tilted_triangles_are_not_found_rather_than_misread() {
         assert!(report.hand.is_none() && report.target.is_none());
     }
     // The limit is a parameter: 40 deg rejects the 50 deg scene.
-    let mut strict = TriangleTipExtractor::new(TriangleTipParams {
-        max_axis_tilt_deg: 40.0,
-        ..Default::default()
-    });
+    let mut strict = TriangleTipExtractor::new(
+        TriangleTipParams {
+            max_axis_tilt_deg: 40.0,
+            ..Default::default()
+        }
+        .check(())
+        .expect("valid parameters"),
+    );
     let (hand, target) = narrow_pair(-50.0);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
     assert!(
@@ -389,7 +389,7 @@ fn too_tilted_triangles_are_not_found_rather_than_misread() {
 #[test]
 fn roll_is_reported() {
     let mut rng = Rng::new(150);
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams::default());
+    let mut ex = TriangleTipExtractor::default();
     let (hand, target) = narrow_pair(-33.0);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
     ex.extract(&img).expect("scene");
@@ -408,10 +408,14 @@ fn doubtful_readings_are_ambiguous() {
     let (hand, target) = narrow_pair(20.0);
     let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
     // Demanding an impossible margin turns the reading into an error...
-    let mut ex = TriangleTipExtractor::new(TriangleTipParams {
-        min_orientation_margin: 1e3,
-        ..Default::default()
-    });
+    let mut ex = TriangleTipExtractor::new(
+        TriangleTipParams {
+            min_orientation_margin: 1e3,
+            ..Default::default()
+        }
+        .check(())
+        .expect("valid parameters"),
+    );
     match ex.extract(&img) {
         Err(VisionError::Ambiguous {
             feature, reason, ..

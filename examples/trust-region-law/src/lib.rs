@@ -28,19 +28,20 @@
 //! // ...and a value it cannot run with refused, naming the key.
 //! let bad: toml::Table = toml::from_str("shrink = 2.0").unwrap();
 //! let law = Component { kind: "trust-region".into(), params: bad };
-//! let Err((key, _)) = registry.law(&law, context) else { panic!("accepted") };
-//! assert_eq!(key, "shrink");
+//! let Err(e) = registry.law(&law, context) else { panic!("accepted") };
+//! assert_eq!(e.key(), "shrink");
 //! ```
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 use uvs_controllers::{LawError, LawStep, ServoInput, ServoLaw, check_shapes};
 use uvs_experiments::registry::Registry;
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Add the `trust-region` law to `registry`.
 pub fn register(registry: &mut Registry) {
     registry.add_law("trust-region", |p: TrustRegionParams, _| {
-        Ok(Box::new(TrustRegion::new(p)?))
+        Ok(Box::new(TrustRegion::new(p.check(())?)))
     });
 }
 
@@ -76,33 +77,35 @@ impl Default for TrustRegionParams {
     }
 }
 
-impl TrustRegionParams {
-    /// Check values the law cannot run with; the message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+impl ParamGuard for TrustRegionParams {
+    type Context = ();
+
+    /// Check values the law cannot run with; the error names the key.
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         if !(self.min_radius_px > 0.0
             && self.min_radius_px <= self.initial_radius_px
             && self.initial_radius_px <= self.max_radius_px)
         {
-            return Err((
-                "initial_radius_px".into(),
-                "needs 0 < min_radius_px <= initial_radius_px <= max_radius_px".into(),
+            return Err(ParamError::new(
+                "initial_radius_px",
+                "needs 0 < min_radius_px <= initial_radius_px <= max_radius_px",
             ));
         }
         if self.expand.is_nan() || self.expand < 1.0 {
-            return Err((
-                "expand".into(),
+            return Err(ParamError::new(
+                "expand",
                 format!("must be at least 1, got {}", self.expand),
             ));
         }
         if !(self.shrink > 0.0 && self.shrink < 1.0) {
-            return Err((
-                "shrink".into(),
+            return Err(ParamError::new(
+                "shrink",
                 format!("must be in (0, 1), got {}", self.shrink),
             ));
         }
         if !(self.good_ratio > 0.25 && self.good_ratio <= 1.0) {
-            return Err((
-                "good_ratio".into(),
+            return Err(ParamError::new(
+                "good_ratio",
                 format!("must be in (0.25, 1], got {}", self.good_ratio),
             ));
         }
@@ -113,21 +116,20 @@ impl TrustRegionParams {
 /// The trust-region law.
 #[derive(Debug, Clone)]
 pub struct TrustRegion {
-    params: TrustRegionParams,
+    params: Checked<TrustRegionParams>,
     radius: f64,
     /// The error before the last move and the error J predicted after it.
     last: Option<(DVector<f64>, DVector<f64>)>,
 }
 
 impl TrustRegion {
-    /// A trust-region law; fails on parameters it cannot run with.
-    pub fn new(params: TrustRegionParams) -> Result<Self, (String, String)> {
-        params.validate()?;
-        Ok(Self {
+    /// A trust-region law (`params` checked once, by [`ParamGuard::check`]).
+    pub fn new(params: Checked<TrustRegionParams>) -> Self {
+        Self {
             radius: params.initial_radius_px,
             params,
             last: None,
-        })
+        }
     }
 
     /// The current radius, pixels.
@@ -197,7 +199,7 @@ mod tests {
             lower: DVector::from_element(3, -1e4),
             upper: DVector::from_element(3, 1e4),
         };
-        let mut law = TrustRegion::new(TrustRegionParams::default()).expect("valid defaults");
+        let mut law = TrustRegion::new(Checked::defaults());
         let mut e = DVector::from_vec(vec![40.0, -30.0, -280.0]);
         let mut radii = Vec::new();
         for _ in 0..6 {
@@ -232,7 +234,7 @@ mod tests {
             lower: DVector::from_element(3, -1e4),
             upper: DVector::from_element(3, 1e4),
         };
-        let mut law = TrustRegion::new(TrustRegionParams::default()).expect("valid defaults");
+        let mut law = TrustRegion::new(Checked::defaults());
         let e = DVector::from_vec(vec![100.0, 0.0, 0.0]);
         fn input<'a>(
             e: &'a DVector<f64>,
@@ -266,7 +268,7 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            TrustRegion::new(bad).map(|_| ()).map_err(|e| e.0),
+            bad.check(()).map(|_| ()).map_err(|e| e.key().to_string()),
             Err("shrink".to_string())
         );
     }

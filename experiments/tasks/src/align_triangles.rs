@@ -12,6 +12,7 @@ use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::JacobianEstimator;
+use uvs_params::{Checked, ParamError, ParamGuard};
 use uvs_vision::{HAND_TIP, TARGET_TIP};
 
 /// Parameters of the triangle-alignment task.
@@ -51,12 +52,15 @@ impl Default for AlignTrianglesParams {
     }
 }
 
-impl AlignTrianglesParams {
+impl ParamGuard for AlignTrianglesParams {
+    /// The number of motors the task's probes and J cover.
+    type Context = usize;
+
     /// Check values the task cannot run with, for a rig with `motors` motors.
-    pub fn validate(&self, motors: usize) -> Result<(), (String, String)> {
+    fn check_ref(&self, motors: usize) -> Result<(), ParamError> {
         if self.probe_counts.len() != motors {
-            return Err((
-                "probe_counts".into(),
+            return Err(ParamError::new(
+                "probe_counts",
                 format!(
                     "needs one probe size per motor: {motors} motors, {} sizes",
                     self.probe_counts.len()
@@ -64,19 +68,22 @@ impl AlignTrianglesParams {
             ));
         }
         if self.probe_counts.contains(&0) {
-            return Err((
-                "probe_counts".into(),
-                "a probe of 0 counts measures nothing".into(),
+            return Err(ParamError::new(
+                "probe_counts",
+                "a probe of 0 counts measures nothing",
             ));
         }
         if !(self.tolerance_px.is_finite() && self.tolerance_px > 0.0) {
-            return Err(("tolerance_px".into(), "must be a positive number".into()));
+            return Err(ParamError::new("tolerance_px", "must be a positive number"));
         }
         if self.max_moves == 0 {
-            return Err(("max_moves".into(), "must be at least 1".into()));
+            return Err(ParamError::new("max_moves", "must be at least 1"));
         }
         if self.divergence_factor.is_nan() || self.divergence_factor <= 1.0 {
-            return Err(("divergence_factor".into(), "must be greater than 1".into()));
+            return Err(ParamError::new(
+                "divergence_factor",
+                "must be greater than 1",
+            ));
         }
         Ok(())
     }
@@ -90,15 +97,15 @@ struct Measured {
 
 /// The triangle-alignment task, holding its servo loop (estimator and law).
 pub struct AlignTriangles {
-    params: AlignTrianglesParams,
+    params: Checked<AlignTrianglesParams>,
     servo: ServoLoop,
     moves: usize,
 }
 
 impl AlignTriangles {
-    /// A task with its estimator and law.
+    /// A task with its estimator and law (`params` checked once, by [`ParamGuard::check`]).
     pub fn new(
-        params: AlignTrianglesParams,
+        params: Checked<AlignTrianglesParams>,
         estimator: Box<dyn JacobianEstimator>,
         law: Box<dyn ServoLaw>,
     ) -> Self {

@@ -16,6 +16,7 @@ pub mod stereo;
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 pub use stack_blocks::{StackBlocks, StackBlocksParams};
 pub use stereo::{picture_jacobian, stereo_point};
+pub use uvs_params::{Checked, ParamError, ParamGuard};
 pub use uvs_rig_api::RigState;
 
 use nalgebra::{DMatrix, DVector};

@@ -168,14 +168,19 @@ impl GroundTruth for EmulatedRtx {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::SimConfig;
     use crate::rtx::DriverConfig;
+    use crate::{ParamGuard, SimConfig};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     fn sim(seed: u64) -> SimRig {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        SimRig::new(SimConfig::default(), &mut rng, seed).expect("scene sets up")
+        SimRig::new(
+            SimConfig::default().check(()).expect("a valid config"),
+            &mut rng,
+            seed,
+        )
+        .expect("scene sets up")
     }
 
     fn fast() -> EmulatorConfig {

@@ -39,6 +39,7 @@ use crate::{BlockEvent, BlocksTruth, Collision};
 use nalgebra::{Point2, Point3, Rotation3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
+use uvs_params::{ParamError, ParamGuard};
 
 /// The stacking scene: blocks, gripper and contact rules (TOML `[rig.blocks]`).
 ///
@@ -139,10 +140,13 @@ impl Default for BlocksConfig {
     }
 }
 
-impl BlocksConfig {
-    /// Check values a trial cannot run with; each message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |key: &str, why: String| Err((format!("rig.blocks.{key}"), why));
+impl ParamGuard for BlocksConfig {
+    type Context = ();
+
+    /// Check values a trial cannot run with; the error names the key,
+    /// relative to the blocks' table (`size_mm`).
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
+        let bad = |key: &str, why: String| Err(ParamError::new(key, why));
         for (key, v) in [
             ("size_mm", self.size_mm),
             ("open_mm", self.open_mm),
@@ -252,7 +256,9 @@ impl BlocksConfig {
         }
         Ok(())
     }
+}
 
+impl BlocksConfig {
     /// The grey level of a block face with outward normal `normal`, for blocks
     /// whose top face renders as `white`: Lambert shading with the light from
     /// above, scaled so the top face is exactly `white`.
@@ -1484,7 +1490,7 @@ mod tests {
 
     #[test]
     fn validation_names_the_key() {
-        let key = |c: BlocksConfig| c.validate().map_err(|e| e.0);
+        let key = |c: BlocksConfig| c.check_ref(()).map_err(|e| e.key().to_string());
         assert_eq!(key(BlocksConfig::default()), Ok(()));
         for (c, k) in [
             (
@@ -1516,7 +1522,7 @@ mod tests {
                 "pad_mm",
             ),
         ] {
-            assert_eq!(key(c), Err(format!("rig.blocks.{k}")));
+            assert_eq!(key(c), Err(k.to_string()));
         }
     }
 }

@@ -20,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use render::{RenderConfig, render};
 use scene::{Plate, SceneConfig, plate_contact};
 use serde::{Deserialize, Serialize};
+use uvs_params::{Checked, ParamError, ParamGuard};
 
 /// Everything the simulated rig needs; every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -111,54 +112,57 @@ impl Default for SimConfig {
     }
 }
 
-impl SimConfig {
-    /// Check values a trial cannot run with; each message names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |key: &str, why: String| Err((key.to_string(), why));
+impl ParamGuard for SimConfig {
+    type Context = ();
+
+    /// Check values a trial cannot run with; the error names the key,
+    /// relative to the rig's table (`cameras.width`).
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
+        let bad = |key: &str, why: String| Err(ParamError::new(key, why));
         if self.motors.is_empty() {
-            return bad("rig.motors", "needs at least one motor".into());
+            return bad("motors", "needs at least one motor".into());
         }
         for (i, m) in self.motors.iter().enumerate() {
             if !JOINT_NAMES.contains(&m.as_str()) {
                 return bad(
-                    "rig.motors",
+                    "motors",
                     format!("unknown motor {m:?}; known: {JOINT_NAMES:?}"),
                 );
             }
             if self.motors[..i].contains(m) {
-                return bad("rig.motors", format!("motor {m:?} is listed twice"));
+                return bad("motors", format!("motor {m:?} is listed twice"));
             }
         }
         let c = &self.cameras;
         if c.width < 16 || c.height < 16 {
             return bad(
-                "rig.cameras.width",
+                "cameras.width",
                 format!("image {}x{} is too small", c.width, c.height),
             );
         }
         for (key, v) in [
-            ("rig.cameras.left_focal_mm", c.left_focal_mm),
-            ("rig.cameras.right_focal_mm", c.right_focal_mm),
-            ("rig.cameras.pixel_um", c.pixel_um),
-            ("rig.cameras.distance_mm", c.distance_mm),
-            ("rig.scene.target_base_mm", self.scene.target_base_mm),
-            ("rig.scene.target_height_mm", self.scene.target_height_mm),
-            ("rig.scene.hand_base_mm", self.scene.hand_base_mm),
-            ("rig.scene.hand_height_mm", self.scene.hand_height_mm),
-            ("rig.arm.upper_arm_mm", self.arm.upper_arm_mm),
-            ("rig.arm.lower_arm_mm", self.arm.lower_arm_mm),
+            ("cameras.left_focal_mm", c.left_focal_mm),
+            ("cameras.right_focal_mm", c.right_focal_mm),
+            ("cameras.pixel_um", c.pixel_um),
+            ("cameras.distance_mm", c.distance_mm),
+            ("scene.target_base_mm", self.scene.target_base_mm),
+            ("scene.target_height_mm", self.scene.target_height_mm),
+            ("scene.hand_base_mm", self.scene.hand_base_mm),
+            ("scene.hand_height_mm", self.scene.hand_height_mm),
+            ("arm.upper_arm_mm", self.arm.upper_arm_mm),
+            ("arm.lower_arm_mm", self.arm.lower_arm_mm),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(key, format!("must be a positive number, got {v}"));
             }
         }
         for (key, v) in [
-            ("rig.render.noise_sigma", self.render.noise_sigma),
-            ("rig.render.blur_sigma_px", self.render.blur_sigma_px),
-            ("rig.cameras.jitter_position_mm", c.jitter_position_mm),
-            ("rig.cameras.jitter_angle_deg", c.jitter_angle_deg),
-            ("rig.scene.region_size_mm", self.scene.region_size_mm),
-            ("rig.scene.start_jitter_mm", self.scene.start_jitter_mm),
+            ("render.noise_sigma", self.render.noise_sigma),
+            ("render.blur_sigma_px", self.render.blur_sigma_px),
+            ("cameras.jitter_position_mm", c.jitter_position_mm),
+            ("cameras.jitter_angle_deg", c.jitter_angle_deg),
+            ("scene.region_size_mm", self.scene.region_size_mm),
+            ("scene.start_jitter_mm", self.scene.start_jitter_mm),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(key, format!("must be zero or positive, got {v}"));
@@ -166,13 +170,13 @@ impl SimConfig {
         }
         if !(c.elevation_deg > 0.0 && c.elevation_deg < 90.0) {
             return bad(
-                "rig.cameras.elevation_deg",
+                "cameras.elevation_deg",
                 format!("must be in (0, 90), got {}", c.elevation_deg),
             );
         }
         if !(c.azimuth_deg > 0.0 && c.azimuth_deg < 90.0) {
             return bad(
-                "rig.cameras.azimuth_deg",
+                "cameras.azimuth_deg",
                 format!(
                     "must be in (0, 90) so the optical axes are not collinear, got {}",
                     c.azimuth_deg
@@ -180,16 +184,16 @@ impl SimConfig {
             );
         }
         if self.render.supersample == 0 {
-            return bad("rig.render.supersample", "must be at least 1".into());
+            return bad("render.supersample", "must be at least 1".into());
         }
         if self.arm.max_step_counts <= 0 {
-            return bad("rig.arm.max_step_counts", "must be positive".into());
+            return bad("arm.max_step_counts", "must be positive".into());
         }
         if self.max_setup_attempts == 0 {
-            return bad("rig.max_setup_attempts", "must be at least 1".into());
+            return bad("max_setup_attempts", "must be at least 1".into());
         }
         if let Some(b) = &self.blocks {
-            b.validate()?;
+            b.check_ref(()).map_err(|e| e.within("blocks"))?;
         }
         Ok(())
     }
@@ -291,10 +295,11 @@ impl SimRig {
     /// hand over each block) and the blocks' silhouettes are apart in both
     /// images; each redraw is counted in `setup_redraws`.
     pub fn new<R: Rng>(
-        config: SimConfig,
+        config: Checked<SimConfig>,
         scene_rng: &mut R,
         noise_seed: u64,
     ) -> Result<Self, SetupError> {
+        let config = config.into_inner();
         if config.blocks.is_some() {
             return Self::new_blocks(config, scene_rng, noise_seed);
         }
@@ -730,7 +735,12 @@ mod tests {
     fn setup_is_deterministic_and_visible() {
         let make = |seed| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            SimRig::new(SimConfig::default(), &mut rng, seed).expect("default scene sets up")
+            SimRig::new(
+                SimConfig::default().check(()).expect("a valid config"),
+                &mut rng,
+                seed,
+            )
+            .expect("default scene sets up")
         };
         let (a, b) = (make(3), make(3));
         assert_eq!(a.positions(), b.positions());
@@ -746,7 +756,12 @@ mod tests {
     #[test]
     fn moves_are_checked_and_collisions_recorded() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut rig = SimRig::new(SimConfig::default(), &mut rng, 5).expect("sets up");
+        let mut rig = SimRig::new(
+            SimConfig::default().check(()).expect("a valid config"),
+            &mut rng,
+            5,
+        )
+        .expect("sets up");
         let start = rig.positions();
         let too_far = vec![start[0] + 5000, start[1], start[2]];
         assert!(rig.move_to(&too_far).is_err());
@@ -769,7 +784,12 @@ mod tests {
     #[test]
     fn true_jacobian_is_invertible_at_the_start() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let rig = SimRig::new(SimConfig::default(), &mut rng, 9).expect("sets up");
+        let rig = SimRig::new(
+            SimConfig::default().check(()).expect("a valid config"),
+            &mut rng,
+            9,
+        )
+        .expect("sets up");
         let image = rig.true_image_jacobian();
         // p = (u_L, u_R, v_L): three of the four image rows span the motors.
         let j = image.select_rows(&[0, 2, 1]);

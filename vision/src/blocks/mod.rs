@@ -71,6 +71,7 @@ use image::GrayImage;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 use silhouette::ShapeSearch;
+use uvs_params::Checked;
 
 /// The left fingertip pad (smaller image x).
 pub const FINGERTIP_0: &str = "fingertip_0";
@@ -250,10 +251,14 @@ pub struct BlockReport {
 /// [module documentation](self) for the features.
 ///
 /// ```no_run
-/// use uvs_vision::{BlockExtractor, BlockParams, FeatureExtractor, block_count, block_point};
+/// use uvs_vision::{
+///     BlockExtractor, BlockParams, FeatureExtractor, ParamGuard, block_count, block_point,
+/// };
 /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// let image = image::open("frame.png")?.to_luma8();
-/// let mut extractor = BlockExtractor::try_new(BlockParams::default())?;
+/// // Parameters are checked once, into `Checked` ones; the defaults are valid.
+/// let params = BlockParams::default().check(())?;
+/// let mut extractor = BlockExtractor::new(params);
 /// let observation = extractor.extract(&image)?;
 /// for i in 0..block_count(&observation) {
 ///     if let Some(top) = observation.point(&block_point(i, "top")) {
@@ -265,7 +270,7 @@ pub struct BlockReport {
 /// ```
 #[derive(Debug, Clone)]
 pub struct BlockExtractor {
-    params: BlockParams,
+    params: Checked<BlockParams>,
     last: Option<BlockReport>,
     summary: ExtractorReport,
 }
@@ -276,20 +281,21 @@ pub const HIDDEN_PAD_FRACTION: f64 = 0.25;
 /// Smallest image side accepted (px).
 const MIN_IMAGE_SIDE: u32 = 16;
 
+impl Default for BlockExtractor {
+    /// An extractor with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
+}
+
 impl BlockExtractor {
-    /// An extractor with `params` (checked on every [`extract`](FeatureExtractor::extract)).
-    pub fn new(params: BlockParams) -> Self {
+    /// An extractor with `params`, checked once (by [`ParamGuard::check`](uvs_params::ParamGuard::check)).
+    pub fn new(params: Checked<BlockParams>) -> Self {
         Self {
             params,
             last: None,
             summary: ExtractorReport::default(),
         }
-    }
-
-    /// Like [`new`](Self::new), but rejects invalid parameters at once.
-    pub fn try_new(params: BlockParams) -> Result<Self, VisionError> {
-        params.validate()?;
-        Ok(Self::new(params))
     }
 
     /// The parameters.
@@ -305,7 +311,7 @@ impl BlockExtractor {
     fn search(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
         // No report from an earlier frame may stand for this one.
         self.last = None;
-        let p = self.params.clone();
+        let p = BlockParams::clone(&self.params);
         let (w, h) = image.dimensions();
         let full = Rect::full(w, h);
         let lv = levels(image, full, p.fixed_threshold).ok_or_else(|| VisionError::NotFound {
@@ -828,7 +834,6 @@ fn push_box(obs: &mut Observation, r: &BoxReport, names: &[String; 6]) {
 impl FeatureExtractor for BlockExtractor {
     fn extract(&mut self, image: &GrayImage) -> Result<Observation, VisionError> {
         self.summary = ExtractorReport::default();
-        self.params.validate()?;
         let (w, h) = image.dimensions();
         if w < MIN_IMAGE_SIDE || h < MIN_IMAGE_SIDE {
             self.last = None;
@@ -893,7 +898,7 @@ mod report_tests {
             2.0,
             &mut rng,
         );
-        let mut ex = BlockExtractor::new(BlockParams::default());
+        let mut ex = BlockExtractor::default();
         assert_eq!(ex.report(), ExtractorReport::default());
         let obs = ex.extract(&img).expect("three blocks");
         assert_eq!(block_count(&obs), 3);

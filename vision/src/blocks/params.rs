@@ -1,7 +1,8 @@
 //! Parameters of the [`BlockExtractor`](crate::BlockExtractor).
 
-use crate::params::ParamError;
+use crate::params::{check, positive};
 use serde::{Deserialize, Serialize};
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the block extractor. Every field has a default, so a
 /// configuration file only needs to name the fields it changes. The size
@@ -101,23 +102,6 @@ impl Default for BlockParams {
     }
 }
 
-fn check(ok: bool, field: &'static str, reason: impl FnOnce() -> String) -> Result<(), ParamError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(ParamError {
-            field,
-            reason: reason(),
-        })
-    }
-}
-
-fn positive(value: f64, field: &'static str) -> Result<(), ParamError> {
-    check(value.is_finite() && value > 0.0, field, || {
-        format!("must be finite and > 0, got {value}")
-    })
-}
-
 fn in_range(value: f64, lo: f64, hi: f64, field: &'static str) -> Result<(), ParamError> {
     check(
         value.is_finite() && (lo..=hi).contains(&value),
@@ -126,9 +110,11 @@ fn in_range(value: f64, lo: f64, hi: f64, field: &'static str) -> Result<(), Par
     )
 }
 
-impl BlockParams {
+impl ParamGuard for BlockParams {
+    type Context = ();
+
     /// Checks that every value is in its range; the error names the first bad field.
-    pub fn validate(&self) -> Result<(), ParamError> {
+    fn check_ref(&self, (): ()) -> Result<(), ParamError> {
         in_range(self.min_contrast, 0.0, 255.0, "min_contrast")?;
         positive(self.min_area_px, "min_area_px")?;
         check(
@@ -250,7 +236,7 @@ mod tests {
 
     #[test]
     fn defaults_are_valid() {
-        assert_eq!(BlockParams::default().validate(), Ok(()));
+        assert!(BlockParams::default().check(()).is_ok());
     }
 
     #[test]
@@ -293,7 +279,10 @@ mod tests {
             ),
         ];
         for (p, field) in cases {
-            assert_eq!(p.validate().map_err(|e| e.field), Err(field));
+            assert_eq!(
+                p.check_ref(()).map_err(|e| e.key().to_string()),
+                Err(field.to_string())
+            );
         }
     }
 

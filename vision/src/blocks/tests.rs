@@ -7,6 +7,7 @@
 use super::*;
 use crate::synth::{Cam, Cuboid, Rng, render_faces, scene_faces};
 use nalgebra::{Point3, Vector2, Vector3};
+use uvs_params::ParamGuard;
 
 const SIZE: (u32, u32) = (768, 576);
 const BLUR: f64 = 0.7;
@@ -210,7 +211,7 @@ fn row_of_boxes(rng: &mut Rng, yaws: [f64; 3], heights: [f64; 3]) -> Vec<Cuboid>
 }
 
 fn extract(img: &GrayImage) -> (Result<Observation, VisionError>, BlockReport) {
-    let mut ex = BlockExtractor::new(BlockParams::default());
+    let mut ex = BlockExtractor::default();
     let r = ex.extract(img);
     let report = ex.last_report().cloned().expect("a report");
     (r, report)
@@ -476,7 +477,7 @@ fn a_held_block_measured_along_its_axis_is_centred_wherever_the_pads_hold_it() {
 
 #[test]
 fn images_without_blocks_are_errors() {
-    let mut ex = BlockExtractor::new(BlockParams::default());
+    let mut ex = BlockExtractor::default();
     let flat = GrayImage::from_pixel(100, 80, image::Luma([25]));
     assert!(matches!(
         ex.extract(&flat),
@@ -500,17 +501,15 @@ fn images_without_blocks_are_errors() {
     img.put_pixel(150, 100, image::Luma([220]));
     let err = ex.extract(&img).expect_err("nothing usable");
     assert!(err.to_string().contains("border"), "{err}");
-    let bad = BlockExtractor::try_new(BlockParams {
+    let bad = BlockParams {
         min_scans: 0,
         ..Default::default()
-    });
-    assert!(matches!(
-        bad,
-        Err(VisionError::InvalidParams {
-            field: "min_scans",
-            ..
-        })
-    ));
+    }
+    .check(());
+    assert_eq!(
+        bad.map(|_| ()).map_err(|e| e.key().to_string()),
+        Err("min_scans".into())
+    );
 }
 
 #[test]

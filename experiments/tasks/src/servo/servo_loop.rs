@@ -417,7 +417,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use uvs_controllers::{DampedLeastSquares, DlsParams};
+    use uvs_controllers::{DampedLeastSquares, DlsParams, ParamGuard};
     use uvs_estimators::ThreeProbe;
 
     fn rules() -> LoopRules {
@@ -434,11 +434,15 @@ mod tests {
         ServoLoop::new(
             Box::new(ThreeProbe::new()),
             // The full Gauss-Newton step, all but undamped: steps are e / J.
-            Box::new(DampedLeastSquares::new(DlsParams {
-                gain: 1.0,
-                damping: 1e-12,
-                weights: Vec::new(),
-            })),
+            Box::new(DampedLeastSquares::new(
+                DlsParams {
+                    gain: 1.0,
+                    damping: 1e-12,
+                    weights: Vec::new(),
+                }
+                .check(3)
+                .expect("valid parameters"),
+            )),
             rules,
         )
     }

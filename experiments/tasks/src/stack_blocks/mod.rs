@@ -117,6 +117,7 @@ use blind::Blind;
 use nalgebra::Point2;
 use uvs_controllers::ServoLaw;
 use uvs_estimators::JacobianEstimator;
+use uvs_params::Checked;
 use uvs_rig_api::GripperCommand;
 use view::{Coast, Grasp, HandFeature, Scene, column};
 use yaw::{Align, Turn, Yaw, YawProbe};
@@ -180,7 +181,7 @@ struct Plan {
 /// The stacking task, holding its servo loop (the 3x3 position J's
 /// estimator, and the law).
 pub struct StackBlocks {
-    params: StackBlocksParams,
+    params: Checked<StackBlocksParams>,
     /// Damped goals are named by (holding, the plan's step).
     servo: ServoLoop<HandFeature, (bool, usize)>,
     phase: Phase,
@@ -200,8 +201,9 @@ pub struct StackBlocks {
 
 impl StackBlocks {
     /// A task with its estimator and law (both for the position motors).
+    /// (`params` checked once, by [`ParamGuard::check`].)
     pub fn new(
-        params: StackBlocksParams,
+        params: Checked<StackBlocksParams>,
         estimator: Box<dyn JacobianEstimator>,
         law: Box<dyn ServoLaw>,
     ) -> Self {

@@ -2,6 +2,7 @@
 //! and their validation (at load, before any trial runs).
 
 use serde::{Deserialize, Serialize};
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the stacking task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -135,10 +136,13 @@ impl Default for StackBlocksParams {
     }
 }
 
-impl StackBlocksParams {
+impl ParamGuard for StackBlocksParams {
+    /// The number of motors the task's probes and J cover.
+    type Context = usize;
+
     /// Check values the task cannot run with, for `motors` position motors.
-    pub fn validate(&self, motors: usize) -> Result<(), (String, String)> {
-        let bad = |k: &str, m: String| Err((k.to_string(), m));
+    fn check_ref(&self, motors: usize) -> Result<(), ParamError> {
+        let bad = |k: &str, m: String| Err(ParamError::new(k, m));
         if self.probe_counts.len() != motors {
             return bad(
                 "probe_counts",
@@ -235,16 +239,18 @@ mod tests {
             release_gap: 2.0,
             ..StackBlocksParams::default()
         };
-        assert_eq!(p.validate(3).map_err(|e| e.0), Err("release_gap".into()));
+        let key =
+            |p: &StackBlocksParams, motors| p.check_ref(motors).map_err(|e| e.key().to_string());
+        assert_eq!(key(&p, 3), Err("release_gap".into()));
         assert_eq!(
-            StackBlocksParams::default().validate(4).map_err(|e| e.0),
+            key(&StackBlocksParams::default(), 4),
             Err("probe_counts".into())
         );
         let p = StackBlocksParams {
             max_held_scale: 0.9,
             ..StackBlocksParams::default()
         };
-        assert_eq!(p.validate(3).map_err(|e| e.0), Err("max_held_scale".into()));
-        assert!(StackBlocksParams::default().validate(3).is_ok());
+        assert_eq!(key(&p, 3), Err("max_held_scale".into()));
+        assert!(StackBlocksParams::default().check(3).is_ok());
     }
 }

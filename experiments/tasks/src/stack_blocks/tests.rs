@@ -9,7 +9,7 @@ use super::zed_check::{ZedCheck, along_vertical, clean_pads, pad_motion};
 use super::*;
 use crate::StereoObservation;
 use nalgebra::{DMatrix, DVector, Matrix3, Point2, Vector2, Vector3};
-use uvs_controllers::{DampedLeastSquares, DlsParams};
+use uvs_controllers::{DampedLeastSquares, ParamGuard};
 use uvs_estimators::ThreeProbe;
 use uvs_rig_api::MotorSpec;
 use uvs_vision::{
@@ -255,9 +255,9 @@ impl World {
 
 fn task(params: StackBlocksParams) -> StackBlocks {
     StackBlocks::new(
-        params,
+        params.check(3).expect("valid parameters"),
         Box::new(ThreeProbe::new()),
-        Box::new(DampedLeastSquares::new(DlsParams::default())),
+        Box::new(DampedLeastSquares::default()),
     )
 }
 
