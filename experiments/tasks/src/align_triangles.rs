@@ -114,7 +114,7 @@ impl AlignTriangles {
             max_reprobes: params.max_reprobes,
             divergence_factor: Some(params.divergence_factor),
             settle: None,
-            outlier_px: None,
+            implausible_px: None,
         };
         Self {
             servo: ServoLoop::new(estimator, law, rules),

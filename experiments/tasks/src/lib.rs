@@ -115,7 +115,7 @@ pub struct TaskProbe {
     /// Image-guided moves spent on each block so far (stacking; empty otherwise).
     pub moves_per_block: Vec<usize>,
     /// What the task's servo loop counted: the estimator's updates by kind,
-    /// gated moves, re-probes.
+    /// the law's steps by status, re-probes.
     pub counts: servo::ServoCounts,
 }
 

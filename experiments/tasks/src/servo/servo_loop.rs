@@ -6,9 +6,9 @@
 //!    here, measured on the same hand feature as before it: while probing,
 //!    the move is kept as a probe; afterwards it goes to
 //!    [`JacobianEstimator::observe`], whose [`Update`] is counted per kind
-//!    ([`ServoCounts`]). A move whose measured motion is unlike J's
-//!    prediction (the optional gate [`LoopRules::outlier_px`]) is counted
-//!    and not learnt from. When the estimator reports ill-conditioning the
+//!    ([`ServoCounts`]). Whether a measured motion unlike J's prediction is
+//!    learnt from is the estimator's own outlier gate (its `Guards`, set in
+//!    the config), not the loop's. When the estimator reports ill-conditioning the
 //!    loop probes again, at most [`LoopRules::max_reprobes`] times;
 //! 2. **probe** ([`ServoLoop::next_probe`]): one motor at a time (eq. 6), then
 //!    J from the probes ([`probe_jacobian`]);
@@ -44,10 +44,12 @@ pub struct LoopRules {
     /// Done also after staying near the goal for a while; `None`: only
     /// within the tolerance.
     pub settle: Option<Settle>,
-    /// A measured motion farther than this (plus the predicted motion's
-    /// length) from J's prediction is not learnt from, pixels; `None`: every
-    /// measured move is learnt from.
-    pub outlier_px: Option<f64>,
+    /// A hand feature seen farther than this (plus the predicted motion's
+    /// length) from where J predicts the last move took it is implausible
+    /// ([`ServoLoop::unlike_prediction`]), for a task choosing between
+    /// measurements of it, pixels; `None`: every one is plausible. Learning
+    /// does not use it: the estimator's own guard decides that.
+    pub implausible_px: Option<f64>,
 }
 
 /// The settle rule: a servo that has stayed within `within_px` for more than
@@ -70,9 +72,6 @@ pub struct ServoCounts {
     /// The law's steps, by status ([`StepStatus::as_str`]: `"optimal"`,
     /// `"clamped"`, `"relaxed"`, `"fallback"`).
     pub steps: BTreeMap<&'static str, usize>,
-    /// Observed moves the loop's own gate ([`LoopRules::outlier_px`]) kept
-    /// from the estimator.
-    pub gated: usize,
     /// Times the loop probed again after the estimator reported
     /// ill-conditioning.
     pub reprobes: usize,
@@ -250,14 +249,10 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
 
     /// Learn from the last move, now that the hand feature `feature` is seen
     /// at `now`, if the move was measured on the same feature: a probe while
-    /// probing, else an observation for the estimator (unless the gate
-    /// rejects it), whose answer is counted and returned. Either way the
-    /// move is spent.
+    /// probing, else an observation for the estimator, whose answer
+    /// (`rejected-outlier` for a motion its guard finds unlike J's
+    /// prediction) is counted and returned. Either way the move is spent.
     pub fn learn(&mut self, feature: F, now: &DVector<f64>) -> Option<Update> {
-        // A motion unlike J's prediction is a mismeasured feature (merged
-        // with another in an image), not news about J: an update from it
-        // can leave J near singular.
-        let outlier = self.unlike_prediction(now);
         let (f, before, dm) = self.last.take()?;
         if f != feature {
             return None;
@@ -266,10 +261,6 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         if self.probing {
             self.probes.0.push(dm);
             self.probes.1.push(dp);
-            return None;
-        }
-        if outlier {
-            self.counts.gated += 1;
             return None;
         }
         self.estimator.jacobian()?;
@@ -304,9 +295,9 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
 
     /// Whether `p`, the hand feature now, is farther from where J predicts
     /// the last move took it than that move's predicted length plus
-    /// [`LoopRules::outlier_px`] (never, without the gate).
+    /// [`LoopRules::implausible_px`] (never, without it).
     pub fn unlike_prediction(&self, p: &DVector<f64>) -> bool {
-        let Some(gate) = self.rules.outlier_px else {
+        let Some(gate) = self.rules.implausible_px else {
             return false;
         };
         self.predicted()
@@ -418,7 +409,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
 mod tests {
     use super::*;
     use uvs_controllers::{DampedLeastSquares, DlsParams, ParamGuard};
-    use uvs_estimators::ThreeProbe;
+    use uvs_estimators::{Broyden, ThreeProbe};
 
     fn rules() -> LoopRules {
         LoopRules {
@@ -426,13 +417,17 @@ mod tests {
             max_reprobes: 0,
             divergence_factor: Some(3.0),
             settle: None,
-            outlier_px: None,
+            implausible_px: None,
         }
     }
 
     fn looped(rules: LoopRules) -> ServoLoop {
+        looped_with(Box::new(ThreeProbe::new()), rules)
+    }
+
+    fn looped_with(estimator: Box<dyn JacobianEstimator>, rules: LoopRules) -> ServoLoop {
         ServoLoop::new(
-            Box::new(ThreeProbe::new()),
+            estimator,
             // The full Gauss-Newton step, all but undamped: steps are e / J.
             Box::new(DampedLeastSquares::new(
                 DlsParams {
@@ -511,11 +506,12 @@ mod tests {
     }
 
     #[test]
-    fn the_gate_keeps_a_motion_unlike_the_prediction_from_the_estimator() {
-        let mut l = looped(LoopRules {
-            outlier_px: Some(10.0),
+    fn a_motion_unlike_the_prediction_is_the_estimators_guard_to_reject() {
+        let rules = LoopRules {
+            implausible_px: Some(10.0),
             ..rules()
-        });
+        };
+        let mut l = looped_with(Box::new(Broyden::default()), rules);
         probed(&mut l);
         let ServoStep::Move { .. } = l.servo(goal(&[10.0, 0.0, 0.0])) else {
             panic!("a step");
@@ -523,9 +519,12 @@ mod tests {
         // Predicted 10 px along x; measured 25 px off in y.
         let seen = v(&[110.0, 100.0, 125.0]);
         assert!(l.unlike_prediction(&seen));
-        assert_eq!(l.learn((), &seen), None);
-        assert_eq!(l.counts().gated, 1);
-        assert!(l.counts().updates.is_empty());
+        let before = l.jacobian().cloned();
+        // The estimator's guard (8 px plus the predicted length) rejects it;
+        // the loop counts the estimator's answer and J stays as it was.
+        assert_eq!(l.learn((), &seen), Some(Update::RejectedOutlier));
+        assert_eq!(l.counts().updates.get("rejected-outlier"), Some(&1));
+        assert_eq!(l.jacobian().cloned(), before);
     }
 
     #[test]

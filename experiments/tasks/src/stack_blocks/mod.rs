@@ -215,7 +215,7 @@ impl StackBlocks {
                 within_px: params.settle_px,
                 moves: params.settle_moves,
             }),
-            outlier_px: Some(params.outlier_px),
+            implausible_px: Some(params.outlier_px),
         };
         Self {
             servo: ServoLoop::new(estimator, law, rules),

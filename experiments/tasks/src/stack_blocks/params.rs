@@ -76,11 +76,12 @@ pub struct StackBlocksParams {
     /// in the view). Larger: a held block merged with the tower in an image
     /// passes for the held block alone.
     pub max_held_scale: f64,
-    /// A measured image motion of the hand feature farther than this (plus
-    /// the predicted motion's length) from J's prediction is a mismeasured
-    /// feature, not a motion: it is not learnt from, and a hand point made
-    /// from a lone fingertip that far off is not taken, pixels. A zed check
-    /// pairs fingertips within twice this of the reference motion.
+    /// A hand point made from a lone fingertip farther than this (plus the
+    /// predicted motion's length) from where J predicts the last move took
+    /// the hand is a mismeasured feature and is not taken, pixels; a zed
+    /// check pairs fingertips within twice this of the reference motion.
+    /// (Whether a move is learnt from is the estimator's own outlier gate,
+    /// `guards.outlier_px` of the group's estimator.)
     pub outlier_px: f64,
     /// A fingertip whose fit residual is above this is not cleanly fitted
     /// (merged with a block, or a sliver beside its finger), pixels. A clean
