@@ -7,7 +7,9 @@
 //!
 //! The adaptive ones ([`Broyden`], [`Rls`], [`Kalman`]) are each an
 //! [`UpdateRule`] inside the shared [`Adaptive`] wrapper, which owns J, the
-//! [`Guards`] every move is screened by, and the ill-conditioning check.
+//! [`Guards`] every move is screened by, and the ill-conditioning check; so is
+//! [`Robust`], which refits J to a window of recent moves by iteratively
+//! reweighted least squares.
 //!
 //! Adding an estimator: implement [`UpdateRule`] (an adaptive one) or
 //! [`JacobianEstimator`] in one file and register its config in the
@@ -18,6 +20,7 @@ mod broyden;
 mod guards;
 mod kalman;
 mod rls;
+mod robust;
 mod three_probe;
 
 pub use adaptive::{Adaptive, UpdateRule};
@@ -25,6 +28,7 @@ pub use broyden::{Broyden, BroydenParams, BroydenRule};
 pub use guards::Guards;
 pub use kalman::{Kalman, KalmanParams, KalmanRule};
 pub use rls::{Rls, RlsParams, RlsRule};
+pub use robust::{Loss, Robust, RobustParams, RobustRule};
 pub use three_probe::ThreeProbe;
 
 use nalgebra::{DMatrix, DVector};

@@ -15,7 +15,8 @@ use uvs_controllers::{
     DampedLeastSquares, Decoupled, DecoupledParams, DlsParams, QpLaw, QpParams, ServoLaw,
 };
 use uvs_estimators::{
-    Broyden, BroydenParams, JacobianEstimator, Kalman, KalmanParams, Rls, RlsParams, ThreeProbe,
+    Broyden, BroydenParams, JacobianEstimator, Kalman, KalmanParams, Rls, RlsParams, Robust,
+    RobustParams, ThreeProbe,
 };
 use uvs_vision::{FeatureExtractor, TriangleTipExtractor};
 
@@ -97,6 +98,11 @@ impl Registry {
         r.add_estimator("kalman", |p: KalmanParams, _| {
             p.validate()?;
             Ok(Box::new(Kalman::new(p)))
+        });
+        // Its window must hold twice the motors for robust weights to start.
+        r.add_estimator("robust", |p: RobustParams, c| {
+            p.validate_for(c.motors)?;
+            Ok(Box::new(Robust::new(p)))
         });
         r.add_law("decoupled", |p: DecoupledParams, c| {
             p.validate(c.features)?;
