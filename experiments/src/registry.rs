@@ -15,7 +15,8 @@ use uvs_controllers::{
     DampedLeastSquares, Decoupled, DecoupledParams, DlsParams, QpLaw, QpParams, ServoLaw,
 };
 use uvs_estimators::{
-    Broyden, BroydenParams, JacobianEstimator, Kalman, KalmanParams, Rls, RlsParams, ThreeProbe,
+    Broyden, BroydenParams, JacobianEstimator, Kalman, KalmanParams, Rls, RlsParams, Robust,
+    RobustParams, ThreeProbe,
 };
 use uvs_vision::{FeatureExtractor, TriangleTipExtractor};
 
@@ -92,6 +93,10 @@ impl Registry {
         });
         r.add_estimator("kalman", |p: KalmanParams, _| {
             Ok(Box::new(Kalman::new(p.check(())?)))
+        });
+        // Its window must hold twice the motors for robust weights to start.
+        r.add_estimator("robust", |p: RobustParams, c| {
+            Ok(Box::new(Robust::new(p.check(c.motors)?)))
         });
         r.add_law("decoupled", |p: DecoupledParams, c| {
             Ok(Box::new(Decoupled::new(p.check(c.features)?)))
