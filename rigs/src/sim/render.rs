@@ -1,14 +1,22 @@
 //! Renders plates into 8-bit grey images the way a CCD camera would: exact
 //! area coverage at the edges (anti-aliasing), a Gaussian blur for the lens,
 //! additive Gaussian sensor noise, rounding to whole grey levels.
+//!
+//! Speed (issue 22): only a box around the drawn objects (plus the blur's
+//! reach) is drawn and blurred in `f32`; outside it the image is the flat
+//! background, which a blur leaves flat. The noise is added row by row while
+//! quantising, from a table of normal quantiles indexed by 16 random bits
+//! (see [`NORMAL_TABLE`]).
 
 use super::camera::Camera;
 use super::scene::Plate;
 use image::GrayImage;
 use nalgebra::{Point2, Point3, Vector2, Vector3};
-use rand::Rng;
-use rand_distr::{Distribution, StandardNormal};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::sync::LazyLock;
 
 /// How images are degraded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,28 +41,12 @@ impl Default for RenderConfig {
     }
 }
 
-/// A triangle projected into one camera's ideal (undistorted) pixel plane.
-struct Projected {
-    corners: [Point2<f64>; 3],
-    grey: f64,
-}
+/// Pixel box (x0, y0, x1, y1), exclusive ends.
+type PixelBox = (usize, usize, usize, usize);
 
-impl Projected {
-    /// Signed distances (pixels, positive inside) of `q` to the three edges; the smallest.
-    fn inside_distance(&self, q: &Point2<f64>) -> f64 {
-        let [a, b, c] = self.corners;
-        let orientation = (b - a).perp(&(c - a)).signum();
-        [(a, b), (b, c), (c, a)]
-            .iter()
-            .map(|(s, e)| {
-                let edge = e - s;
-                orientation * edge.perp(&(q - s)) / edge.norm()
-            })
-            .fold(f64::INFINITY, f64::min)
-    }
-}
-
-/// Render `plates` as seen by `camera` on a uniform `background`.
+/// Render `plates` as seen by `camera` on a uniform `background`: each pixel
+/// near an edge takes the fraction of its `supersample` x `supersample`
+/// sub-pixel centres inside the triangle; where plates overlap the brighter wins.
 pub fn render<R: Rng>(
     camera: &Camera,
     plates: &[Plate],
@@ -62,52 +54,54 @@ pub fn render<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
-    let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut buf = vec![background as f32; w * h];
-    // The region that differs from the background, for a cheaper blur.
-    let mut dirty: Option<(usize, usize, usize, usize)> = None;
-    for plate in plates {
-        let Some(corners) = project_all(camera, plate) else {
-            continue;
-        };
-        let tri = Projected {
-            corners,
-            grey: plate.grey,
-        };
-        let Some((x0, y0, x1, y1)) = pixel_bounds(camera, plate, 2.0) else {
-            continue;
-        };
-        dirty = Some(match dirty {
-            None => (x0, y0, x1, y1),
-            Some((a, b, c, d)) => (a.min(x0), b.min(y0), c.max(x1), d.max(y1)),
-        });
-        let n = config.supersample.max(1);
-        let step = 1.0 / f64::from(n);
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let centre = Point2::new(x as f64 + 0.5, y as f64 + 0.5);
-                let d = tri.inside_distance(&camera.undistort(&centre));
-                let coverage = if d > 1.0 {
+    let triangles: Vec<(ProjectedFace, PixelBox)> = plates
+        .iter()
+        .filter_map(|plate| {
+            let face = ProjectedFace::new(&project_all(camera, plate)?, plate.grey)?;
+            Some((face, pixel_bounds(camera, plate, 2.0)?))
+        })
+        .collect();
+    let mut canvas = Canvas::new(camera, triangles.iter().map(|t| t.1), background, config);
+    let n = config.supersample.max(1) as usize;
+    // Sub-pixel centres' offsets in a pixel, row by row.
+    let offsets: Vec<(f64, f64)> = (0..n * n)
+        .map(|i| {
+            let step = 1.0 / n as f64;
+            (((i % n) as f64 + 0.5) * step, ((i / n) as f64 + 0.5) * step)
+        })
+        .collect();
+    let (mut samples, mut inside) = (Vec::new(), Vec::new());
+    let mut near = Vec::with_capacity(3);
+    for (tri, (x0, y0, x1, y1)) in &triangles {
+        for y in *y0..*y1 {
+            for x in *x0..*x1 {
+                let (fx, fy) = (x as f64, y as f64);
+                let centre = Point2::new(fx + 0.5, fy + 0.5);
+                near.clear();
+                let Some(count) = tri.near_edges(&camera.undistort(&centre), &mut near) else {
+                    continue;
+                };
+                let coverage = if count == 0 {
                     1.0
-                } else if d < -1.0 {
-                    0.0
                 } else {
-                    let mut hits = 0u32;
-                    for sy in 0..n {
-                        for sx in 0..n {
-                            let s = Point2::new(
-                                x as f64 + (f64::from(sx) + 0.5) * step,
-                                y as f64 + (f64::from(sy) + 0.5) * step,
-                            );
-                            if tri.inside_distance(&camera.undistort(&s)) > 0.0 {
-                                hits += 1;
-                            }
+                    samples.clear();
+                    samples.extend(
+                        offsets
+                            .iter()
+                            .map(|(dx, dy)| camera.undistort(&Point2::new(fx + dx, fy + dy))),
+                    );
+                    // Edge by edge over all sub-pixels: loops the compiler vectorises.
+                    inside.clear();
+                    inside.resize(samples.len(), true);
+                    for (m, c) in &near {
+                        for (hit, q) in inside.iter_mut().zip(&samples) {
+                            *hit &= m.x * q.x + m.y * q.y - c > 0.0;
                         }
                     }
-                    f64::from(hits) / f64::from(n * n)
+                    inside.iter().filter(|&&hit| hit).count() as f64 / (n * n) as f64
                 };
                 if coverage > 0.0 {
-                    let px = &mut buf[y * w + x];
+                    let px = canvas.at(x, y);
                     let value = background + (tri.grey - background) * coverage;
                     // White on white: the brighter wins (silhouettes of one grey).
                     *px = px.max(value as f32);
@@ -115,37 +109,241 @@ pub fn render<R: Rng>(
             }
         }
     }
-    finish(buf, dirty, camera, config, rng)
+    canvas.finish(camera, background, config, rng)
 }
 
-/// Blur the region that differs from the background, add sensor noise, round.
-fn finish<R: Rng>(
-    mut buf: Vec<f32>,
-    dirty: Option<(usize, usize, usize, usize)>,
-    camera: &Camera,
-    config: &RenderConfig,
-    rng: &mut R,
-) -> GrayImage {
-    let (w, h) = (camera.width as usize, camera.height as usize);
-    if let Some((x0, y0, x1, y1)) = dirty
-        && config.blur_sigma_px > 0.0
-    {
-        blur_region(&mut buf, w, h, config.blur_sigma_px, (x0, y0, x1, y1));
+/// The part of an image a render draws into, in `f32`: the union of the
+/// objects' pixel boxes grown by the blur's radius, clipped to the image.
+/// Outside it the image is the flat background, before and after the blur.
+struct Canvas {
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+    /// `pixels` holds the canvas, row-major.
+    scratch: Scratch,
+}
+
+/// Buffers kept from render to render on each thread. Why: allocating them
+/// per image cost ~20% of a frame in page faults (measured), as the
+/// allocator hands the freed megabytes back to the system each frame.
+#[derive(Default)]
+struct Scratch {
+    pixels: Vec<f32>,
+    across: Vec<f32>,
+    padded: Vec<f32>,
+    index: Vec<u16>,
+    flat: Vec<u8>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::default();
+}
+
+impl Canvas {
+    /// A canvas of `background` covering `boxes` and the blur's reach around them.
+    fn new(
+        camera: &Camera,
+        boxes: impl Iterator<Item = PixelBox>,
+        background: f64,
+        config: &RenderConfig,
+    ) -> Self {
+        let r = blur_radius(config.blur_sigma_px);
+        let union = boxes
+            .reduce(|(a, b, c, d), (x0, y0, x1, y1)| (a.min(x0), b.min(y0), c.max(x1), d.max(y1)));
+        let (x0, y0, x1, y1) = union.map_or((0, 0, 0, 0), |(x0, y0, x1, y1)| {
+            let (w, h) = (camera.width as usize, camera.height as usize);
+            (
+                x0.saturating_sub(r),
+                y0.saturating_sub(r),
+                (x1 + r).min(w),
+                (y1 + r).min(h),
+            )
+        });
+        let (w, h) = (x1 - x0, y1 - y0);
+        let mut scratch = SCRATCH.take();
+        scratch.pixels.clear();
+        scratch.pixels.resize(w * h, background as f32);
+        Self {
+            x0,
+            y0,
+            w,
+            h,
+            scratch,
+        }
     }
-    let sigma = config.noise_sigma as f32;
-    let pixels = buf
-        .into_iter()
-        .map(|v| {
-            let noise: f32 = if sigma > 0.0 {
-                StandardNormal.sample(rng)
-            } else {
-                0.0
-            };
-            (v + sigma * noise).round().clamp(0.0, 255.0) as u8
-        })
+
+    /// The pixel at image position (x, y), which must lie inside the canvas.
+    fn at(&mut self, x: usize, y: usize) -> &mut f32 {
+        &mut self.scratch.pixels[(y - self.y0) * self.w + (x - self.x0)]
+    }
+
+    /// Blur, add sensor noise, round and clamp to grey levels: the whole image.
+    fn finish<R: Rng>(
+        self,
+        camera: &Camera,
+        background: f64,
+        config: &RenderConfig,
+        rng: &mut R,
+    ) -> GrayImage {
+        let Self {
+            x0,
+            y0,
+            w: cw,
+            h: ch,
+            mut scratch,
+        } = self;
+        let s = &mut scratch;
+        if config.blur_sigma_px > 0.0 && cw > 0 && ch > 0 {
+            blur(
+                &mut s.pixels,
+                cw,
+                config.blur_sigma_px,
+                &mut s.across,
+                &mut s.padded,
+            );
+        }
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let sigma = config.noise_sigma as f32;
+        let table: &[f32; TABLE_LEN] = &NORMAL_TABLE;
+        let flat = flat_levels(&mut s.flat, background as f32, sigma);
+        let mut out = vec![0u8; w * h];
+        // A row of table indices, 16 random bits each; none drawn without
+        // noise (index 0, times sigma 0). The bits come from a xoshiro256++
+        // seeded from `rng` per image: rand's named generator (its algorithm
+        // fixed by name), ~3x ChaCha8's speed, where ChaCha8 for every bit
+        // cost ~17% of a frame.
+        let mut bits = (sigma > 0.0).then(|| Xoshiro256PlusPlus::from_rng(rng));
+        s.index.clear();
+        s.index.resize(w, 0);
+        let index = &mut s.index[..];
+        for (y, row) in out.chunks_exact_mut(w).enumerate() {
+            if let Some(bits) = &mut bits {
+                bits.fill(&mut index[..]);
+            }
+            if !(y0..y0 + ch).contains(&y) {
+                background_noise(row, index, flat);
+                continue;
+            }
+            let k = (y - y0) * cw;
+            let drawn = &s.pixels[k..k + cw];
+            let x1 = x0 + cw;
+            background_noise(&mut row[..x0], &index[..x0], flat);
+            for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
+                *px = quantise(v + sigma * table[usize::from(i)]);
+            }
+            background_noise(&mut row[x1..], &index[x1..], flat);
+        }
+        SCRATCH.set(scratch);
+        GrayImage::from_raw(camera.width, camera.height, out)
+            .expect("buffer has width * height pixels")
+    }
+}
+
+/// The noisy grey level of a background pixel at each table index, in
+/// `levels`. Background pixels are most of the image and their level
+/// depends on the random index alone, so one byte load replaces a float
+/// load, a multiply-add and a conversion. The table is sorted, so the
+/// levels rise with the index: filled run by run, each run's end found by
+/// bisection (a few dozen runs, not 65536 conversions per image).
+fn flat_levels(levels: &mut Vec<u8>, background: f32, sigma: f32) -> &[u8; TABLE_LEN] {
+    let table: &[f32; TABLE_LEN] = &NORMAL_TABLE;
+    let level = |z: &f32| quantise(background + sigma * z);
+    levels.clear();
+    while levels.len() < TABLE_LEN {
+        let g = level(&table[levels.len()]);
+        let run = table[levels.len()..].partition_point(|z| level(z) <= g);
+        levels.resize(levels.len() + run, g);
+    }
+    levels[..].try_into().expect("one level per table entry")
+}
+
+/// Round to the nearest grey level and clamp to 0..=255. `as u8` saturates
+/// (negative and NaN to 0, above 255 to 255) and truncates, so adding 0.5
+/// rounds half up: one conversion instead of `round` (a libm call, not
+/// inlined without SSE4.1: 19% of a frame) and `clamp`.
+fn quantise(v: f32) -> u8 {
+    (v + 0.5) as u8
+}
+
+/// Noisy background pixels: the grey level at each pixel's table index.
+fn background_noise(out: &mut [u8], index: &[u16], flat: &[u8; TABLE_LEN]) {
+    for (px, &i) in out.iter_mut().zip(index) {
+        *px = flat[usize::from(i)];
+    }
+}
+
+/// Entries of [`NORMAL_TABLE`]: one per value of 16 random bits.
+const TABLE_LEN: usize = 1 << 16;
+
+/// N(0, 1) noise as a table: the quantiles at the centres of 2^16 equally
+/// likely bins, mirrored to be exactly symmetric and scaled to unit variance.
+/// A pixel's noise is the entry at 16 bits of the noise generator, so pixels
+/// stay independent and each is drawn from this distribution, which differs
+/// from the normal only beyond its largest entry (4.3 sigma; a true normal
+/// lies beyond that with probability 1.6e-5, ~7 pixels an image). Why: rand_distr's
+/// `StandardNormal` (already a ziggurat) cost ~6 ms per stereo frame and
+/// a 64-bit draw per pixel; the table costs a load and two random bytes.
+static NORMAL_TABLE: LazyLock<Box<[f32; TABLE_LEN]>> = LazyLock::new(|| {
+    let half: Vec<f64> = (0..TABLE_LEN / 2)
+        .map(|i| inverse_normal_cdf((i as f64 + 0.5) / TABLE_LEN as f64))
         .collect();
-    GrayImage::from_raw(camera.width, camera.height, pixels)
-        .expect("buffer has width * height pixels")
+    let variance = half.iter().map(|z| z * z).sum::<f64>() / half.len() as f64;
+    let scale = variance.sqrt().recip();
+    let mut table = Box::new([0.0f32; TABLE_LEN]);
+    for (i, z) in half.iter().enumerate() {
+        table[i] = (z * scale) as f32;
+        table[TABLE_LEN - 1 - i] = (-z * scale) as f32;
+    }
+    table
+});
+
+/// The standard normal quantile at `p` in (0, 1), by Acklam's rational
+/// approximation (relative error below 1.2e-9, far below what f32 keeps).
+fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.38357751867269e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    let poly = |c: &[f64], x: f64| c.iter().fold(0.0, |acc, k| acc * x + k);
+    let tail = |p: f64| {
+        let q = (-2.0 * p.ln()).sqrt();
+        poly(&C, q) / (poly(&D, q) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail(p)
+    } else if p > 1.0 - 0.02425 {
+        -tail(1.0 - p)
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        poly(&A, r) * q / (poly(&B, r) * r + 1.0)
+    }
 }
 
 /// A flat convex polygon of a [`Solid`], with its grey level.
@@ -214,51 +412,77 @@ impl Solid {
     }
 }
 
-/// A front face projected into the ideal pixel plane: inward edge normals and offsets.
+/// A half-plane in the ideal pixel plane: inward unit normal `n` and offset
+/// `c`; `n . q - c` is the signed distance of `q`, positive inside.
+type Edge = (Vector2<f64>, f64);
+
+/// A convex polygon projected into the ideal pixel plane: its edges and the
+/// box of its corners, with its grey level.
 struct ProjectedFace {
-    edges: Vec<(Vector2<f64>, f64)>,
+    edges: Vec<Edge>,
+    lo: Point2<f64>,
+    hi: Point2<f64>,
     grey: f64,
 }
 
 impl ProjectedFace {
-    /// Signed distance (pixels, positive inside) of `q` to the nearest edge.
-    fn inside_distance(&self, q: &Point2<f64>) -> f64 {
-        self.edges
-            .iter()
-            .map(|(n, c)| n.dot(&q.coords) - c)
-            .fold(f64::INFINITY, f64::min)
-    }
-
-    /// The area of `poly` (a convex polygon) inside this face: `poly` clipped
-    /// by each edge's half-plane (Sutherland-Hodgman), `scratch` reused.
-    fn clipped_area(
-        &self,
-        poly: &[Point2<f64>],
-        a: &mut Vec<Point2<f64>>,
-        b: &mut Vec<Point2<f64>>,
-    ) -> f64 {
-        a.clear();
-        a.extend_from_slice(poly);
-        for (n, c) in &self.edges {
-            b.clear();
-            let k = a.len();
-            for i in 0..k {
-                let (p, q) = (a[i], a[(i + 1) % k]);
-                let (dp, dq) = (n.dot(&p.coords) - c, n.dot(&q.coords) - c);
-                if dp >= 0.0 {
-                    b.push(p);
-                }
-                if (dp >= 0.0) != (dq >= 0.0) {
-                    b.push(p + (q - p) * (dp / (dp - dq)));
-                }
+    /// How `q` lies to this face: `None` if outside it by more than a pixel
+    /// (its box or an edge), else the number of edges within a pixel of `q`,
+    /// appended to `near` (0: more than a pixel inside). A pixel's corners and
+    /// sub-pixels lie within a pixel of its centre, so an edge farther away
+    /// leaves them all on one side: only the near ones need testing or clipping.
+    fn near_edges(&self, q: &Point2<f64>, near: &mut Vec<Edge>) -> Option<usize> {
+        if q.x < self.lo.x - 1.0
+            || q.y < self.lo.y - 1.0
+            || q.x > self.hi.x + 1.0
+            || q.y > self.hi.y + 1.0
+        {
+            return None;
+        }
+        let start = near.len();
+        for &(n, c) in &self.edges {
+            let d = n.dot(&q.coords) - c;
+            if d < -1.0 {
+                near.truncate(start);
+                return None;
             }
-            std::mem::swap(a, b);
-            if a.len() < 3 {
-                return 0.0;
+            if d <= 1.0 {
+                near.push((n, c));
             }
         }
-        polygon_area(a)
+        Some(near.len() - start)
     }
+}
+
+/// The area of `poly` (a convex polygon) inside the half-planes `edges`: `poly`
+/// clipped by each (Sutherland-Hodgman), `a` and `b` reused.
+fn clipped_area(
+    poly: &[Point2<f64>],
+    edges: &[Edge],
+    a: &mut Vec<Point2<f64>>,
+    b: &mut Vec<Point2<f64>>,
+) -> f64 {
+    a.clear();
+    a.extend_from_slice(poly);
+    for (n, c) in edges {
+        b.clear();
+        let k = a.len();
+        for i in 0..k {
+            let (p, q) = (a[i], a[(i + 1) % k]);
+            let (dp, dq) = (n.dot(&p.coords) - c, n.dot(&q.coords) - c);
+            if dp >= 0.0 {
+                b.push(p);
+            }
+            if (dp >= 0.0) != (dq >= 0.0) {
+                b.push(p + (q - p) * (dp / (dp - dq)));
+            }
+        }
+        std::mem::swap(a, b);
+        if a.len() < 3 {
+            return 0.0;
+        }
+    }
+    polygon_area(a)
 }
 
 /// Area of a simple polygon (shoelace), unsigned.
@@ -269,6 +493,44 @@ fn polygon_area(p: &[Point2<f64>]) -> f64 {
         .sum::<f64>()
         / 2.0)
         .abs()
+}
+
+impl ProjectedFace {
+    /// The convex polygon `pts` (ideal pixel plane, either orientation) as
+    /// inward edge normals and offsets; `None` if it has no area.
+    fn new(pts: &[Point2<f64>], grey: f64) -> Option<Self> {
+        let k = pts.len();
+        let area: f64 = (0..k)
+            .map(|i| pts[i].coords.perp(&pts[(i + 1) % k].coords))
+            .sum();
+        if area.abs() < 1e-9 {
+            return None;
+        }
+        let orientation = area.signum();
+        let edges = (0..k)
+            .filter_map(|i| {
+                let (s, e) = (pts[i], pts[(i + 1) % k]);
+                let edge = e - s;
+                let len = edge.norm();
+                (len > 1e-12).then(|| {
+                    let n = Vector2::new(-edge.y, edge.x) * (orientation / len);
+                    (n, n.dot(&s.coords))
+                })
+            })
+            .collect();
+        let lo = pts
+            .iter()
+            .fold(pts[0], |m, p| Point2::new(m.x.min(p.x), m.y.min(p.y)));
+        let hi = pts
+            .iter()
+            .fold(pts[0], |m, p| Point2::new(m.x.max(p.x), m.y.max(p.y)));
+        Some(Self {
+            edges,
+            lo,
+            hi,
+            grey,
+        })
+    }
 }
 
 /// The faces of `solid` that face `camera`, projected; `None` if any corner
@@ -287,53 +549,39 @@ fn front_faces(camera: &Camera, solid: &Solid) -> Option<Vec<ProjectedFace>> {
             .iter()
             .map(|c| camera.project_ideal(c))
             .collect::<Option<Vec<_>>>()?;
-        let k = pts.len();
-        let area: f64 = (0..k)
-            .map(|i| pts[i].coords.perp(&pts[(i + 1) % k].coords))
-            .sum();
-        if area.abs() < 1e-9 {
-            continue;
-        }
-        let orientation = area.signum();
-        let edges = (0..k)
-            .filter_map(|i| {
-                let (s, e) = (pts[i], pts[(i + 1) % k]);
-                let edge = e - s;
-                let len = edge.norm();
-                (len > 1e-12).then(|| {
-                    let n = Vector2::new(-edge.y, edge.x) * (orientation / len);
-                    (n, n.dot(&s.coords))
-                })
-            })
-            .collect();
-        out.push(ProjectedFace {
-            edges,
-            grey: face.grey,
-        });
+        out.extend(ProjectedFace::new(&pts, face.grey));
     }
     Some(out)
 }
 
-/// Pixel box (x0, y0, x1, y1), exclusive ends, holding the solid's distorted
-/// image plus `margin` pixels, clipped; `None` if off-image or behind the camera.
-fn solid_bounds(
+/// Pixel box holding the solid's distorted image plus `margin` pixels,
+/// clipped; `None` if off-image or behind the camera.
+fn solid_bounds(camera: &Camera, solid: &Solid, margin: f64) -> Option<PixelBox> {
+    let samples = solid.faces.iter().flat_map(|face| {
+        let k = face.corners.len();
+        (0..k).flat_map(move |i| {
+            let (s, e) = (face.corners[i], face.corners[(i + 1) % k]);
+            (0..8).map(move |t| s + (e - s) * (f64::from(t) / 8.0))
+        })
+    });
+    sampled_bounds(camera, samples, margin)
+}
+
+/// Pixel box holding the images of `points` (samples along an object's
+/// edges: distortion bends edges, so corners alone would not do) plus
+/// `margin` pixels, clipped to the image; `None` if off-image or a point is
+/// behind the camera.
+fn sampled_bounds(
     camera: &Camera,
-    solid: &Solid,
+    points: impl Iterator<Item = Point3<f64>>,
     margin: f64,
-) -> Option<(usize, usize, usize, usize)> {
+) -> Option<PixelBox> {
     let mut lo = Point2::new(f64::INFINITY, f64::INFINITY);
     let mut hi = Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
-    for face in &solid.faces {
-        let k = face.corners.len();
-        for i in 0..k {
-            let (s, e) = (face.corners[i], face.corners[(i + 1) % k]);
-            // Distortion bends edges: bound sampled edge points.
-            for t in 0..8 {
-                let q = camera.project(&(s + (e - s) * (f64::from(t) / 8.0)))?;
-                lo = Point2::new(lo.x.min(q.x), lo.y.min(q.y));
-                hi = Point2::new(hi.x.max(q.x), hi.y.max(q.y));
-            }
-        }
+    for p in points {
+        let q = camera.project(&p)?;
+        lo = Point2::new(lo.x.min(q.x), lo.y.min(q.y));
+        hi = Point2::new(hi.x.max(q.x), hi.y.max(q.y));
     }
     let clip = |v: f64, max: u32| v.clamp(0.0, f64::from(max)) as usize;
     let b = (
@@ -471,40 +719,37 @@ pub fn render_solids<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
-    let w = camera.width as usize;
-    let mut buf = vec![background as f32; w * camera.height as usize];
-    let mut dirty: Option<(usize, usize, usize, usize)> = None;
+    // Far to near, each with its front faces and pixel box.
+    let painted: Vec<(Vec<ProjectedFace>, PixelBox)> = paint_order(camera, solids)
+        .into_iter()
+        .filter_map(|i| {
+            let faces = front_faces(camera, &solids[i])?;
+            let bounds = solid_bounds(camera, &solids[i], 2.0)?;
+            (!faces.is_empty()).then_some((faces, bounds))
+        })
+        .collect();
+    let mut canvas = Canvas::new(camera, painted.iter().map(|p| p.1), background, config);
     let (mut scratch_a, mut scratch_b) = (Vec::with_capacity(16), Vec::with_capacity(16));
-    let mut touching: Vec<usize> = Vec::with_capacity(8);
-    for i in paint_order(camera, solids) {
-        let solid = &solids[i];
-        let Some(faces) = front_faces(camera, solid) else {
-            continue;
-        };
-        if faces.is_empty() {
-            continue;
-        }
-        let Some((x0, y0, x1, y1)) = solid_bounds(camera, solid, 2.0) else {
-            continue;
-        };
-        dirty = Some(match dirty {
-            None => (x0, y0, x1, y1),
-            Some((a, b, c, d)) => (a.min(x0), b.min(y0), c.max(x1), d.max(y1)),
-        });
+    let (mut touching, mut near) = (Vec::with_capacity(8), Vec::with_capacity(16));
+    for (faces, (x0, y0, x1, y1)) in &painted {
+        let (x0, y0, x1, y1) = (*x0, *y0, *x1, *y1);
         for y in y0..y1 {
             for x in x0..x1 {
                 let (fx, fy) = (x as f64, y as f64);
                 let centre = camera.undistort(&Point2::new(fx + 0.5, fy + 0.5));
                 let mut full = None;
+                // (face, its near edges in `near`)
                 touching.clear();
+                near.clear();
                 for (k, f) in faces.iter().enumerate() {
-                    let d = f.inside_distance(&centre);
-                    if d > 1.0 {
-                        full = Some(f.grey);
-                        break;
-                    }
-                    if d >= -1.0 {
-                        touching.push(k);
+                    let start = near.len();
+                    match f.near_edges(&centre, &mut near) {
+                        None => {}
+                        Some(0) => {
+                            full = Some(f.grey);
+                            break;
+                        }
+                        Some(_) => touching.push((k, start..near.len())),
                     }
                 }
                 let (coverage, grey) = match full {
@@ -515,10 +760,15 @@ pub fn render_solids<R: Rng>(
                             .map(|(dx, dy)| camera.undistort(&Point2::new(fx + dx, fy + dy)));
                         let whole = polygon_area(&square);
                         let (mut area, mut sum) = (0.0, 0.0);
-                        for &k in &touching {
-                            let a = faces[k].clipped_area(&square, &mut scratch_a, &mut scratch_b);
+                        for (k, edges) in &touching {
+                            let a = clipped_area(
+                                &square,
+                                &near[edges.clone()],
+                                &mut scratch_a,
+                                &mut scratch_b,
+                            );
                             area += a;
-                            sum += a * faces[k].grey;
+                            sum += a * faces[*k].grey;
                         }
                         if area <= 0.0 || whole <= 0.0 {
                             continue;
@@ -526,12 +776,12 @@ pub fn render_solids<R: Rng>(
                         ((area / whole).min(1.0), sum / area)
                     }
                 };
-                let px = &mut buf[y * w + x];
+                let px = canvas.at(x, y);
                 *px = (f64::from(*px) * (1.0 - coverage) + grey * coverage) as f32;
             }
         }
     }
-    finish(buf, dirty, camera, config, rng)
+    canvas.finish(camera, background, config, rng)
 }
 
 fn project_all(camera: &Camera, plate: &Plate) -> Option<[Point2<f64>; 3]> {
@@ -543,41 +793,31 @@ fn project_all(camera: &Camera, plate: &Plate) -> Option<[Point2<f64>; 3]> {
     ])
 }
 
-/// Pixel box (x0, y0, x1, y1), exclusive ends, that holds the plate's distorted
-/// image plus `margin` pixels, clipped to the image; `None` if off-image.
-fn pixel_bounds(
-    camera: &Camera,
-    plate: &Plate,
-    margin: f64,
-) -> Option<(usize, usize, usize, usize)> {
-    let mut lo = Point2::new(f64::INFINITY, f64::INFINITY);
-    let mut hi = Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
-    // Distortion bends edges, so bound sampled edge points, not only corners.
-    for p in plate.edge_samples(16) {
-        let q = camera.project(&p)?;
-        lo = Point2::new(lo.x.min(q.x), lo.y.min(q.y));
-        hi = Point2::new(hi.x.max(q.x), hi.y.max(q.y));
-    }
-    let clip = |v: f64, max: u32| v.clamp(0.0, f64::from(max)) as usize;
-    let b = (
-        clip((lo.x - margin).floor(), camera.width),
-        clip((lo.y - margin).floor(), camera.height),
-        clip((hi.x + margin).ceil(), camera.width),
-        clip((hi.y + margin).ceil(), camera.height),
-    );
-    (b.0 < b.2 && b.1 < b.3).then_some(b)
+/// Pixel box holding the plate's distorted image plus `margin` pixels,
+/// clipped to the image; `None` if off-image.
+fn pixel_bounds(camera: &Camera, plate: &Plate, margin: f64) -> Option<PixelBox> {
+    sampled_bounds(camera, plate.edge_samples(16), margin)
 }
 
-/// Separable Gaussian blur of a box grown by the kernel radius; outside it the
-/// image is uniform, and a blur leaves a uniform image unchanged.
-fn blur_region(
-    buf: &mut [f32],
-    w: usize,
-    h: usize,
-    sigma: f64,
-    region: (usize, usize, usize, usize),
-) {
-    let radius = (3.0 * sigma).ceil() as usize;
+/// The Gaussian kernel's radius: 3 sigma, whole pixels (0 without blur).
+fn blur_radius(sigma: f64) -> usize {
+    if sigma > 0.0 {
+        (3.0 * sigma).ceil() as usize
+    } else {
+        0
+    }
+}
+
+/// Separable Gaussian blur (kernel to 3 sigma, normalised) of a row-major
+/// canvas `w` wide, reading past its sides as their nearest pixel. That
+/// equals blurring the whole image with its edges clamped: where the canvas
+/// ends inside the image, the pixels past it and its own outer `radius`
+/// pixels are all background. Each pass adds one tap at a time over a whole
+/// row (an axpy the compiler vectorises), in the same order as a per-pixel
+/// sum. Why not imageproc's `gaussian_blur_f32`: its kernel stops at 2 sigma
+/// (a different blur) and it works on whole images.
+fn blur(pixels: &mut [f32], w: usize, sigma: f64, across: &mut Vec<f32>, padded: &mut Vec<f32>) {
+    let radius = blur_radius(sigma);
     let kernel: Vec<f32> = {
         let k: Vec<f64> = (0..=2 * radius)
             .map(|i| {
@@ -588,36 +828,29 @@ fn blur_region(
         let sum: f64 = k.iter().sum();
         k.iter().map(|v| (v / sum) as f32).collect()
     };
-    let x0 = region.0.saturating_sub(radius);
-    let y0 = region.1.saturating_sub(radius);
-    let x1 = (region.2 + radius).min(w);
-    let y1 = (region.3 + radius).min(h);
-    let sample = |buf: &[f32], x: isize, y: isize| {
-        let x = x.clamp(0, w as isize - 1) as usize;
-        let y = y.clamp(0, h as isize - 1) as usize;
-        buf[y * w + x]
-    };
-    let mut tmp = buf.to_vec();
-    for y in y0..y1 {
-        for x in x0..x1 {
-            tmp[y * w + x] = kernel
-                .iter()
-                .enumerate()
-                .map(|(i, k)| {
-                    k * sample(buf, x as isize + i as isize - radius as isize, y as isize)
-                })
-                .sum();
+    let h = pixels.len() / w;
+    // Rows: each padded with copies of its end pixels.
+    across.clear();
+    across.resize(w * h, 0.0);
+    padded.resize(w + 2 * radius, 0.0);
+    for (src, dst) in pixels.chunks_exact(w).zip(across.chunks_exact_mut(w)) {
+        padded[..radius].fill(src[0]);
+        padded[radius..radius + w].copy_from_slice(src);
+        padded[radius + w..].fill(src[w - 1]);
+        for (i, k) in kernel.iter().enumerate() {
+            for (d, s) in dst.iter_mut().zip(&padded[i..i + w]) {
+                *d += k * s;
+            }
         }
     }
-    for y in y0..y1 {
-        for x in x0..x1 {
-            buf[y * w + x] = kernel
-                .iter()
-                .enumerate()
-                .map(|(i, k)| {
-                    k * sample(&tmp, x as isize, y as isize + i as isize - radius as isize)
-                })
-                .sum();
+    // Columns: whole rows at a time, row indices clamped to the canvas.
+    for (y, dst) in pixels.chunks_exact_mut(w).enumerate() {
+        dst.fill(0.0);
+        for (i, k) in kernel.iter().enumerate() {
+            let sy = (y + i).saturating_sub(radius).min(h - 1);
+            for (d, s) in dst.iter_mut().zip(&across[sy * w..(sy + 1) * w]) {
+                *d += k * s;
+            }
         }
     }
 }
