@@ -217,22 +217,47 @@ impl Canvas {
         s.index.clear();
         s.index.resize(w, 0);
         let index = &mut s.index[..];
+        let x1 = x0 + cw;
         for (y, row) in out.chunks_exact_mut(w).enumerate() {
             if let Some(bits) = &mut bits {
                 bits.fill(&mut index[..]);
             }
-            if !(y0..y0 + ch).contains(&y) {
-                background_noise(row, index, flat);
+            // The canvas's part of this row, if any.
+            let drawn = (y0..y0 + ch)
+                .contains(&y)
+                .then(|| &s.pixels[(y - y0) * cw..(y - y0 + 1) * cw]);
+            match drawn {
+                None => background_noise(row, index, flat),
+                Some(drawn) => {
+                    background_noise(&mut row[..x0], &index[..x0], flat);
+                    for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
+                        *px = quantise(v + sigma * table[usize::from(i)]);
+                    }
+                    background_noise(&mut row[x1..], &index[x1..], flat);
+                }
+            }
+            // The table's outermost bins are wide in z (beyond 3.3 sigma):
+            // their pixels (0.1%) draw again, exactly within their bin.
+            let Some(bits) = &mut bits else {
                 continue;
+            };
+            // Chunk by chunk: the test over a chunk is a loop the compiler
+            // vectorises, and 94% of 64-pixel chunks have no such pixel.
+            for (c, chunk) in index.chunks(64).enumerate() {
+                if !chunk.iter().fold(false, |any, &i| any | in_tail(i)) {
+                    continue;
+                }
+                for (k, &i) in chunk.iter().enumerate() {
+                    let x = 64 * c + k;
+                    if in_tail(i) {
+                        let v = match drawn {
+                            Some(drawn) if (x0..x1).contains(&x) => drawn[x - x0],
+                            _ => background as f32,
+                        };
+                        row[x] = quantise(v + sigma * tail_normal(i, bits.next_u32()));
+                    }
+                }
             }
-            let k = (y - y0) * cw;
-            let drawn = &s.pixels[k..k + cw];
-            let x1 = x0 + cw;
-            background_noise(&mut row[..x0], &index[..x0], flat);
-            for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
-                *px = quantise(v + sigma * table[usize::from(i)]);
-            }
-            background_noise(&mut row[x1..], &index[x1..], flat);
         }
         SCRATCH.set(scratch);
         GrayImage::from_raw(camera.width, camera.height, out)
@@ -277,26 +302,43 @@ fn background_noise(out: &mut [u8], index: &[u16], flat: &[u8; TABLE_LEN]) {
 const TABLE_LEN: usize = 1 << 16;
 
 /// N(0, 1) noise as a table: the quantiles at the centres of 2^16 equally
-/// likely bins, mirrored to be exactly symmetric and scaled to unit variance.
-/// A pixel's noise is the entry at 16 bits of the noise generator, so pixels
-/// stay independent and each is drawn from this distribution, which differs
-/// from the normal only beyond its largest entry (4.3 sigma; a true normal
-/// lies beyond that with probability 1.6e-5, ~7 pixels an image). Why: rand_distr's
-/// `StandardNormal` (already a ziggurat) cost ~6 ms per stereo frame and
-/// a 64-bit draw per pixel; the table costs a load and two random bytes.
+/// likely bins, mirrored to be exactly symmetric. A pixel's noise is the
+/// entry at 16 bits of the noise generator, so pixels stay independent. In
+/// the bulk a bin is at most 0.009 wide in z (a 0.009 sigma step, far below
+/// a grey level at any usable sigma); the outer [`TAIL`] bins at each end are
+/// wider and draw exactly ([`tail_normal`]), so the tails are a true normal's.
+/// Why: rand_distr's `StandardNormal` (already a ziggurat) cost ~6 ms of an
+/// 18 ms stereo frame and a 64-bit draw per pixel; the table costs a load
+/// and 16 random bits.
 static NORMAL_TABLE: LazyLock<Box<[f32; TABLE_LEN]>> = LazyLock::new(|| {
-    let half: Vec<f64> = (0..TABLE_LEN / 2)
-        .map(|i| inverse_normal_cdf((i as f64 + 0.5) / TABLE_LEN as f64))
-        .collect();
-    let variance = half.iter().map(|z| z * z).sum::<f64>() / half.len() as f64;
-    let scale = variance.sqrt().recip();
     let mut table = Box::new([0.0f32; TABLE_LEN]);
-    for (i, z) in half.iter().enumerate() {
-        table[i] = (z * scale) as f32;
-        table[TABLE_LEN - 1 - i] = (-z * scale) as f32;
+    for i in 0..TABLE_LEN / 2 {
+        let z = inverse_normal_cdf((i as f64 + 0.5) / TABLE_LEN as f64);
+        table[i] = z as f32;
+        table[TABLE_LEN - 1 - i] = -z as f32;
     }
     table
 });
+
+/// Bins at each end of [`NORMAL_TABLE`] (below z = -3.3, above 3.3) whose
+/// pixels draw their noise exactly: 0.1% of the pixels.
+const TAIL: u16 = 32;
+
+/// Whether table bin `i` is one of the outer [`TAIL`] at either end.
+fn in_tail(i: u16) -> bool {
+    // Below TAIL wraps round to the top, with the top TAIL.
+    i.wrapping_sub(TAIL) > u16::MAX - 2 * TAIL
+}
+
+/// An exact normal draw within the table's bin `i`, one of the outer [`TAIL`]
+/// at either end: the inverse CDF at a uniform point of the bin, placed by
+/// 32 more random bits `u`.
+fn tail_normal(i: u16, u: u32) -> f32 {
+    let within = (f64::from(u) + 0.5) / 2f64.powi(32);
+    let low = |bin: u16| inverse_normal_cdf((f64::from(bin) + within) / TABLE_LEN as f64);
+    // The upper bins mirror the lower ones.
+    (if i < TAIL { low(i) } else { -low(u16::MAX - i) }) as f32
+}
 
 /// The standard normal quantile at `p` in (0, 1), by Acklam's rational
 /// approximation (relative error below 1.2e-9, far below what f32 keeps).
@@ -886,5 +928,478 @@ mod tests {
         );
         // The tip is white-ish, far corners of the image are background.
         assert_eq!(img.get_pixel(0, 0).0[0], 25);
+    }
+
+    /// A camera 1000 mm from the plane x = 0, looking along +x, with a focal
+    /// length of 1000 pixels: pixel (u, v) sees the point (0, 384 - u, 288 - v).
+    fn square_on_camera() -> Camera {
+        Camera::looking_at(
+            Point3::new(-1000.0, 0.0, 0.0),
+            Point3::origin(),
+            1000.0,
+            768,
+            576,
+        )
+    }
+
+    /// The point on the plane x = 0 that `square_on_camera` sees at pixel (u, v).
+    fn on_plane(u: f64, v: f64) -> Point3<f64> {
+        Point3::new(0.0, 384.0 - u, 288.0 - v)
+    }
+
+    fn sharp() -> RenderConfig {
+        RenderConfig {
+            blur_sigma_px: 0.0,
+            noise_sigma: 0.0,
+            ..RenderConfig::default()
+        }
+    }
+
+    /// Standard normal CDF (Abramowitz and Stegun 7.1.26, error below 1.5e-7).
+    fn normal_cdf(z: f64) -> f64 {
+        let x = z.abs() / std::f64::consts::SQRT_2;
+        let t = 1.0 / (1.0 + 0.3275911 * x);
+        let poly = [
+            0.254829592,
+            -0.284496736,
+            1.421413741,
+            -1.453152027,
+            1.061405429,
+        ]
+        .iter()
+        .rev()
+        .fold(0.0, |acc, a| (acc + a) * t);
+        let erf = 1.0 - poly * (-x * x).exp();
+        if z >= 0.0 {
+            0.5 * (1.0 + erf)
+        } else {
+            0.5 * (1.0 - erf)
+        }
+    }
+
+    /// Grey levels minus `background` of an image of background alone.
+    fn flat_noise(background: f64, sigma: f64, seed: u64) -> Vec<f64> {
+        let config = RenderConfig {
+            noise_sigma: sigma,
+            ..RenderConfig::default()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let img = render(&square_on_camera(), &[], background, &config, &mut rng);
+        img.pixels()
+            .map(|p| f64::from(p.0[0]) - background)
+            .collect()
+    }
+
+    fn mean_sd(d: &[f64]) -> (f64, f64) {
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, var.sqrt())
+    }
+
+    /// Correlation of `a[i]` with `b[i]` over the pairs given.
+    fn correlation(pairs: impl Iterator<Item = (f64, f64)> + Clone) -> f64 {
+        let n = pairs.clone().count() as f64;
+        let (ma, mb) = pairs
+            .clone()
+            .fold((0.0, 0.0), |(sa, sb), (a, b)| (sa + a / n, sb + b / n));
+        let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+        for (a, b) in pairs {
+            sab += (a - ma) * (b - mb);
+            saa += (a - ma).powi(2);
+            sbb += (b - mb).powi(2);
+        }
+        sab / (saa * sbb).sqrt()
+    }
+
+    #[test]
+    fn the_normal_table_is_sorted_symmetric_and_fine_in_the_bulk() {
+        let t: &[f32; TABLE_LEN] = &NORMAL_TABLE;
+        assert!(
+            t.windows(2).all(|w| w[0] < w[1]),
+            "sorted (flat_levels relies on it)"
+        );
+        assert!((0..TABLE_LEN).all(|i| t[i] == -t[TABLE_LEN - 1 - i]));
+        // The bulk's bins are narrow; the outer TAIL bins draw exactly.
+        let bulk = &t[usize::from(TAIL)..TABLE_LEN - usize::from(TAIL)];
+        let widest = bulk.windows(2).map(|w| w[1] - w[0]).fold(0.0, f32::max);
+        assert!(widest < 0.009, "widest bulk bin {widest}");
+        assert!(
+            (3.1..3.3).contains(&bulk[bulk.len() - 1]),
+            "bulk ends at {}",
+            bulk[bulk.len() - 1]
+        );
+        for (i, u) in [
+            (0, 0),
+            (0, u32::MAX),
+            (31, 7),
+            (u16::MAX, 0),
+            (u16::MAX - 31, u32::MAX),
+        ] {
+            let z = tail_normal(i, u);
+            assert!(
+                z.abs() > 3.29 && z.abs() < 8.0 && (z < 0.0) == (i < TAIL),
+                "bin {i}: {z}"
+            );
+        }
+        for k in [1.0, 2.0, 3.0] {
+            let within = t.iter().filter(|z| f64::from(z.abs()) < k).count() as f64;
+            let expected = 2.0 * normal_cdf(k) - 1.0;
+            assert!(
+                (within / TABLE_LEN as f64 - expected).abs() < 1e-4,
+                "within {k} sigma"
+            );
+        }
+    }
+
+    #[test]
+    fn flat_levels_equal_quantising_each_table_entry() {
+        let mut levels = Vec::new();
+        for (background, sigma) in [
+            (25.0, 2.0),
+            (100.0, 6.0),
+            (2.0, 6.0),
+            (250.0, 40.0),
+            (7.3, 0.0),
+        ] {
+            let flat = flat_levels(&mut levels, background, sigma);
+            for (i, z) in NORMAL_TABLE.iter().enumerate() {
+                assert_eq!(
+                    flat[i],
+                    quantise(background + sigma * z),
+                    "{background} {sigma} {i}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn noise_on_a_flat_image_is_gaussian_with_the_configured_sigma() {
+        for sigma in [2.0, 6.0] {
+            let d = flat_noise(100.0, sigma, 7);
+            let n = d.len() as f64;
+            let (mean, sd) = mean_sd(&d);
+            // Rounding to whole levels adds a uniform error: variance 1/12 (Sheppard).
+            let expected_sd = (sigma * sigma + 1.0 / 12.0_f64).sqrt();
+            assert!(
+                mean.abs() < 4.0 * expected_sd / n.sqrt(),
+                "sigma {sigma}: mean {mean}"
+            );
+            assert!(
+                (sd / expected_sd - 1.0).abs() < 0.005,
+                "sigma {sigma}: sd {sd} vs {expected_sd}"
+            );
+            // Fractions within 1 and 2 sigma, of whole levels: |round(s z)| <= k
+            // exactly when |s z| < k + 1/2.
+            for k in [sigma, 2.0 * sigma] {
+                let within = d.iter().filter(|x| x.abs() <= k).count() as f64 / n;
+                let expected = 2.0 * normal_cdf((k + 0.5) / sigma) - 1.0;
+                assert!(
+                    (within - expected).abs() < 0.003,
+                    "sigma {sigma}: within {k}: {within} vs {expected}"
+                );
+            }
+            // The whole histogram: chi-square over each level to 4 sigma and
+            // the two tails beyond.
+            let edge = (4.0 * sigma) as i64;
+            let mut chi2 = 0.0;
+            let mut bins = 0;
+            for k in -edge - 1..=edge + 1 {
+                let (lo, hi) = match k {
+                    k if k < -edge => (f64::NEG_INFINITY, -edge as f64 - 0.5),
+                    k if k > edge => (edge as f64 + 0.5, f64::INFINITY),
+                    k => (k as f64 - 0.5, k as f64 + 0.5),
+                };
+                let p = normal_cdf(hi / sigma) - normal_cdf(lo / sigma);
+                let observed = d.iter().filter(|&&x| x > lo && x < hi).count() as f64;
+                chi2 += (observed - n * p).powi(2) / (n * p);
+                bins += 1;
+            }
+            let dof = f64::from(bins - 1);
+            assert!(
+                chi2 < dof + 5.0 * (2.0 * dof).sqrt(),
+                "sigma {sigma}: chi-square {chi2} over {bins} bins"
+            );
+        }
+    }
+
+    #[test]
+    fn noise_is_independent_between_neighbours_and_images() {
+        let (w, h) = (768, 576);
+        let config = RenderConfig::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let cam = square_on_camera();
+        let [a, b] = [0, 1].map(|_| render(&cam, &[], 100.0, &config, &mut rng));
+        let px =
+            |img: &GrayImage, x: usize, y: usize| f64::from(img.get_pixel(x as u32, y as u32).0[0]);
+        let limit = 5.0 / ((w * h) as f64).sqrt();
+        // Neighbours along a row (lags 1 to 4 share or straddle a 64-bit draw).
+        for lag in 1..=4 {
+            let pairs = (0..h).flat_map(|y| (0..w - lag).map(move |x| (x, y)));
+            let r = correlation(pairs.map(|(x, y)| (px(&a, x, y), px(&a, x + lag, y))));
+            assert!(r.abs() < limit, "lag {lag} along rows: {r}");
+        }
+        let pairs = (0..h - 1).flat_map(|y| (0..w).map(move |x| (x, y)));
+        let r = correlation(pairs.map(|(x, y)| (px(&a, x, y), px(&a, x, y + 1))));
+        assert!(r.abs() < limit, "down columns: {r}");
+        let pairs = (0..h).flat_map(|y| (0..w).map(move |x| (x, y)));
+        let r = correlation(pairs.map(|(x, y)| (px(&a, x, y), px(&b, x, y))));
+        assert!(r.abs() < limit, "between successive images: {r}");
+    }
+
+    #[test]
+    fn noise_rounds_and_clamps_at_black_and_white() {
+        let sigma = 6.0;
+        let n = (768 * 576) as f64;
+        let black = flat_noise(2.0, sigma, 11);
+        let zeros = black.iter().filter(|&&x| x == -2.0).count() as f64 / n;
+        let expected = normal_cdf((0.5 - 2.0) / sigma);
+        assert!(
+            (zeros - expected).abs() < 0.003,
+            "at 0: {zeros} vs {expected}"
+        );
+        assert!(black.iter().all(|&x| x >= -2.0));
+        let white = flat_noise(253.0, sigma, 12);
+        let full = white.iter().filter(|&&x| x == 2.0).count() as f64 / n;
+        let expected = 1.0 - normal_cdf((254.5 - 253.0) / sigma);
+        assert!(
+            (full - expected).abs() < 0.003,
+            "at 255: {full} vs {expected}"
+        );
+    }
+
+    /// A triangle whose left edge runs down the whole image at slope 0.23
+    /// px per row, the rest of it far off to the right.
+    fn slanted_plate() -> (Plate, impl Fn(f64) -> f64) {
+        let edge_x = |v: f64| 200.37 + 0.23 * (v + 100.0);
+        let plate = Plate {
+            corners: [
+                on_plane(edge_x(-100.0), -100.0),
+                on_plane(2000.0, 250.0),
+                on_plane(edge_x(700.0), 700.0),
+            ],
+            thickness_mm: 1.0,
+            grey: 255.0,
+        };
+        (plate, edge_x)
+    }
+
+    /// The edge's position in row `y` from grey levels (0 outside, 255 inside):
+    /// the interior column `end` minus the coverage summed up to it.
+    fn measured_edge(img: &GrayImage, y: u32, end: u32) -> f64 {
+        let covered: f64 = (0..end)
+            .map(|x| f64::from(img.get_pixel(x, y).0[0]) / 255.0)
+            .sum();
+        f64::from(end) - covered
+    }
+
+    #[test]
+    fn triangle_edges_match_the_old_supersampling_and_the_geometry() {
+        let cam = square_on_camera();
+        let (plate, edge_x) = slanted_plate();
+        let config = sharp();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let img = render(&cam, &[plate], 0.0, &config, &mut rng);
+        // The renderer before the canvas and the near-edge tests: every
+        // sub-pixel against every edge, through the same rules.
+        let [a, b, c] = project_all(&cam, &plate).expect("in front");
+        let orientation = (b - a).perp(&(c - a)).signum();
+        let distance = |q: Point2<f64>| {
+            [(a, b), (b, c), (c, a)]
+                .iter()
+                .map(|(s, e)| orientation * (e - s).perp(&(q - s)) / (e - s).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let n = config.supersample;
+        let step = 1.0 / f64::from(n);
+        let (mut differ, mut worst, mut sum) = (0, 0.0_f64, 0.0);
+        for y in 20..556 {
+            for x in 0..768 {
+                let (fx, fy) = (f64::from(x), f64::from(y));
+                let d = distance(Point2::new(fx + 0.5, fy + 0.5));
+                let coverage = if d > 1.0 {
+                    1.0
+                } else if d < -1.0 {
+                    0.0
+                } else {
+                    let hits = (0..n * n)
+                        .filter(|i| {
+                            let s = Point2::new(
+                                fx + (f64::from(i % n) + 0.5) * step,
+                                fy + (f64::from(i / n) + 0.5) * step,
+                            );
+                            distance(s) > 0.0
+                        })
+                        .count();
+                    hits as f64 / f64::from(n * n)
+                };
+                let old = ((255.0 * coverage) as f32).round() as u8;
+                differ += usize::from(img.get_pixel(x, y).0[0] != old);
+            }
+            let y_mid = f64::from(y) + 0.5;
+            let end = (edge_x(y_mid) + 20.0) as u32;
+            let error = measured_edge(&img, y, end) - edge_x(y_mid);
+            worst = worst.max(error.abs());
+            sum += error;
+        }
+        assert_eq!(differ, 0, "pixels unlike the old renderer's");
+        // 8 x 8 sub-pixels: each of a row's 8 sub-rows places the edge to 1/8
+        // px; over many rows the errors average out.
+        let mean = sum / 536.0;
+        assert!(worst < 0.07, "worst row {worst} px");
+        assert!(mean.abs() < 2e-3, "mean {mean} px");
+    }
+
+    #[test]
+    fn solid_edges_match_the_geometry() {
+        let cam = square_on_camera();
+        let (plate, edge_x) = slanted_plate();
+        let mut corners = plate.corners.to_vec();
+        let face = |corners: &[Point3<f64>]| Face {
+            corners: corners.to_vec(),
+            grey: 255.0,
+        };
+        // Counter-clockwise seen from outside, i.e. facing the camera.
+        if face(&corners).normal().dot(&(cam.centre - corners[0])) < 0.0 {
+            corners.reverse();
+        }
+        let solid = Solid {
+            faces: vec![face(&corners)],
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let img = render_solids(&cam, &[solid], 0.0, &sharp(), &mut rng);
+        let (mut worst, mut sum) = (0.0_f64, 0.0);
+        for y in 20..556 {
+            let y_mid = f64::from(y) + 0.5;
+            let end = (edge_x(y_mid) + 20.0) as u32;
+            let error = measured_edge(&img, y, end) - edge_x(y_mid);
+            worst = worst.max(error.abs());
+            sum += error;
+        }
+        // Exact areas: what is left is rounding to whole grey levels, at most
+        // half a level (1/510 px) on each of the row's two edge pixels.
+        assert!(worst < 0.004, "worst row {worst} px");
+        assert!((sum / 536.0).abs() < 1e-3, "mean {} px", sum / 536.0);
+    }
+
+    #[test]
+    fn the_canvas_blur_equals_a_whole_image_blur() {
+        let (w, h) = (60, 40);
+        let sigma = 1.3;
+        let r = blur_radius(sigma);
+        let background = 25.0f32;
+        // Canvases in the middle and in a corner (where the image edge clamps).
+        for (x0, y0, cw, ch) in [(20, 10, 25, 18), (0, 0, 17, 12), (40, 25, 20, 15)] {
+            let mut image = vec![background; w * h];
+            let mut canvas = vec![background; cw * ch];
+            // Drawn pixels keep the blur radius from the canvas's inner sides.
+            let (ix0, iy0) = (if x0 == 0 { 0 } else { r }, if y0 == 0 { 0 } else { r });
+            let (ix1, iy1) = (
+                cw - if x0 + cw == w { 0 } else { r },
+                ch - if y0 + ch == h { 0 } else { r },
+            );
+            for y in iy0..iy1 {
+                for x in ix0..ix1 {
+                    let v = ((x * 37 + y * 91) % 200) as f32;
+                    canvas[y * cw + x] = v;
+                    image[(y0 + y) * w + x0 + x] = v;
+                }
+            }
+            let (mut across, mut padded) = (Vec::new(), Vec::new());
+            blur(&mut canvas, cw, sigma, &mut across, &mut padded);
+            // Reference: per pixel, clamped to the whole image, rows then columns.
+            let kernel: Vec<f64> = {
+                let k: Vec<f64> = (0..=2 * r)
+                    .map(|i| (-((i as f64 - r as f64).powi(2)) / (2.0 * sigma * sigma)).exp())
+                    .collect();
+                let sum: f64 = k.iter().sum();
+                k.iter().map(|v| v / sum).collect()
+            };
+            let at = |img: &[f32], x: isize, y: isize| {
+                f64::from(
+                    img[y.clamp(0, h as isize - 1) as usize * w
+                        + x.clamp(0, w as isize - 1) as usize],
+                )
+            };
+            let rows: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as isize, (i / w) as isize);
+                    (0..=2 * r)
+                        .map(|k| kernel[k] * at(&image, x + k as isize - r as isize, y))
+                        .sum::<f64>() as f32
+                })
+                .collect();
+            for y in 0..h {
+                for x in 0..w {
+                    let want: f64 = (0..=2 * r)
+                        .map(|k| {
+                            kernel[k] * at(&rows, x as isize, y as isize + k as isize - r as isize)
+                        })
+                        .sum();
+                    let inside = (x0..x0 + cw).contains(&x) && (y0..y0 + ch).contains(&y);
+                    let got = if inside {
+                        f64::from(canvas[(y - y0) * cw + x - x0])
+                    } else {
+                        f64::from(background)
+                    };
+                    assert!(
+                        (got - want).abs() < 1e-3,
+                        "canvas at {x0},{y0}: ({x}, {y}) {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A triangle-scene and a blocks-like scene, for the determinism tests.
+    fn scenes() -> (Camera, Vec<Plate>, Vec<Solid>) {
+        let aim = Point3::new(380.0, 0.0, 140.0);
+        let cam = nominal_pair(&CamerasConfig::default(), aim)[0].clone();
+        let plates = vec![
+            Plate::vertical(Point3::new(380.0, 0.0, 150.0), 50.0, -50.0, 0.0, 3.0, 230.0),
+            Plate::vertical(
+                Point3::new(360.0, 60.0, 120.0),
+                -60.0,
+                40.0,
+                0.3,
+                3.0,
+                200.0,
+            ),
+        ];
+        let cube = super::super::blocks::Cuboid {
+            centre: Point3::new(380.0, -40.0, 20.0),
+            half: nalgebra::Vector3::new(20.0, 20.0, 20.0),
+            yaw: 0.4,
+        };
+        (cam, plates, vec![cube.solid(220.0)])
+    }
+
+    #[test]
+    fn rendering_is_deterministic_for_a_seed_on_any_thread() {
+        let (cam, plates, solids) = scenes();
+        let config = RenderConfig::default();
+        let frames = |seed: u64| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            (
+                render(&cam, &plates, 25.0, &config, &mut rng),
+                render_solids(&cam, &solids, 25.0, &config, &mut rng),
+                render(&cam, &plates[1..], 25.0, &config, &mut rng),
+            )
+        };
+        let first = frames(5);
+        assert_eq!(first, frames(5), "same seed, same thread");
+        assert_ne!(first.0, frames(6).0, "another seed");
+        // Other threads (fresh scratch buffers), two at once, after other
+        // renders of other sizes: the same images.
+        let (a, b) = std::thread::scope(|s| {
+            let a = s.spawn(|| frames(5));
+            let b = s.spawn(|| {
+                let _ = frames(9);
+                frames(5)
+            });
+            (a.join().expect("renders"), b.join().expect("renders"))
+        });
+        assert_eq!(first, a);
+        assert_eq!(first, b);
     }
 }
