@@ -2,8 +2,8 @@
 //! area coverage at the edges (anti-aliasing), a Gaussian blur for the lens,
 //! additive Gaussian sensor noise, rounding to whole grey levels.
 //!
-//! Speed (issue 22): only a box around the drawn objects (plus the blur's
-//! reach) is drawn and blurred in `f32`; outside it the image is the flat
+//! Speed (issue 22): only boxes around the drawn objects (plus the blur's
+//! reach) are drawn and blurred in `f32`; outside them the image is the flat
 //! background, which a blur leaves flat. The noise is added row by row while
 //! quantising, from a table of normal quantiles indexed by 16 random bits
 //! (see [`NORMAL_TABLE`]).
@@ -72,9 +72,10 @@ pub fn render<R: Rng>(
         .collect();
     let (mut samples, mut inside) = (Vec::new(), Vec::new());
     let mut near = Vec::with_capacity(3);
-    for (tri, (x0, y0, x1, y1)) in &triangles {
-        for y in *y0..*y1 {
-            for x in *x0..*x1 {
+    for (tri, b) in &triangles {
+        let (part, (x0, y0, x1, y1)) = (canvas.part(b), *b);
+        for y in y0..y1 {
+            for x in x0..x1 {
                 let (fx, fy) = (x as f64, y as f64);
                 let centre = Point2::new(fx + 0.5, fy + 0.5);
                 near.clear();
@@ -101,7 +102,7 @@ pub fn render<R: Rng>(
                     inside.iter().filter(|&&hit| hit).count() as f64 / (n * n) as f64
                 };
                 if coverage > 0.0 {
-                    let px = canvas.at(x, y);
+                    let px = canvas.at(part, x, y);
                     let value = background + (tri.grey - background) * coverage;
                     // White on white: the brighter wins (silhouettes of one grey).
                     *px = px.max(value as f32);
@@ -112,15 +113,17 @@ pub fn render<R: Rng>(
     canvas.finish(camera, background, config, rng)
 }
 
-/// The part of an image a render draws into, in `f32`: the union of the
-/// objects' pixel boxes grown by the blur's radius, clipped to the image.
-/// Outside it the image is the flat background, before and after the blur.
+/// What a render draws into, in `f32`: boxes around the objects, each
+/// object's pixel box grown by the blur's radius (clipped to the image), the
+/// overlapping ones merged, so that no blur reaches from one part into
+/// another. Outside the parts the image is the flat background, before and
+/// after the blur. Why parts and not one box: objects far apart (the hand
+/// and the target) would span a box mostly background, drawn and blurred
+/// for nothing.
 struct Canvas {
-    x0: usize,
-    y0: usize,
-    w: usize,
-    h: usize,
-    /// `pixels` holds the canvas, row-major.
+    /// Disjoint boxes, left to right, each with the start of its pixels
+    /// (row-major) in `scratch.pixels`.
+    parts: Vec<(PixelBox, usize)>,
     scratch: Scratch,
 }
 
@@ -149,33 +152,51 @@ impl Canvas {
         config: &RenderConfig,
     ) -> Self {
         let r = blur_radius(config.blur_sigma_px);
-        let union = boxes
-            .reduce(|(a, b, c, d), (x0, y0, x1, y1)| (a.min(x0), b.min(y0), c.max(x1), d.max(y1)));
-        let (x0, y0, x1, y1) = union.map_or((0, 0, 0, 0), |(x0, y0, x1, y1)| {
-            let (w, h) = (camera.width as usize, camera.height as usize);
-            (
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let overlap = |a: &PixelBox, b: &PixelBox| a.0 < b.2 && b.0 < a.2 && a.1 < b.3 && b.1 < a.3;
+        let mut merged: Vec<PixelBox> = Vec::new();
+        for (x0, y0, x1, y1) in boxes {
+            let mut b = (
                 x0.saturating_sub(r),
                 y0.saturating_sub(r),
                 (x1 + r).min(w),
                 (y1 + r).min(h),
-            )
-        });
-        let (w, h) = (x1 - x0, y1 - y0);
+            );
+            // Parts stay disjoint: the new one swallows any it overlaps.
+            while let Some(k) = merged.iter().position(|m| overlap(m, &b)) {
+                let m = merged.swap_remove(k);
+                b = (b.0.min(m.0), b.1.min(m.1), b.2.max(m.2), b.3.max(m.3));
+            }
+            merged.push(b);
+        }
+        merged.sort_unstable();
         let mut scratch = SCRATCH.take();
         scratch.pixels.clear();
-        scratch.pixels.resize(w * h, background as f32);
-        Self {
-            x0,
-            y0,
-            w,
-            h,
-            scratch,
-        }
+        let parts = merged
+            .into_iter()
+            .map(|b| {
+                let start = scratch.pixels.len();
+                scratch
+                    .pixels
+                    .resize(start + (b.2 - b.0) * (b.3 - b.1), background as f32);
+                (b, start)
+            })
+            .collect();
+        Self { parts, scratch }
     }
 
-    /// The pixel at image position (x, y), which must lie inside the canvas.
-    fn at(&mut self, x: usize, y: usize) -> &mut f32 {
-        &mut self.scratch.pixels[(y - self.y0) * self.w + (x - self.x0)]
+    /// The part holding `b`, one of the boxes the canvas was made for.
+    fn part(&self, b: &PixelBox) -> usize {
+        self.parts
+            .iter()
+            .position(|((x0, y0, x1, y1), _)| *x0 <= b.0 && *y0 <= b.1 && b.2 <= *x1 && b.3 <= *y1)
+            .expect("every box lies in a part")
+    }
+
+    /// The pixel at image position (x, y), which must lie in `part`.
+    fn at(&mut self, part: usize, x: usize, y: usize) -> &mut f32 {
+        let ((x0, y0, x1, _), start) = self.parts[part];
+        &mut self.scratch.pixels[start + (y - y0) * (x1 - x0) + (x - x0)]
     }
 
     /// Blur, add sensor noise, round and clamp to grey levels: the whole image.
@@ -186,22 +207,19 @@ impl Canvas {
         config: &RenderConfig,
         rng: &mut R,
     ) -> GrayImage {
-        let Self {
-            x0,
-            y0,
-            w: cw,
-            h: ch,
-            mut scratch,
-        } = self;
+        let Self { parts, mut scratch } = self;
         let s = &mut scratch;
-        if config.blur_sigma_px > 0.0 && cw > 0 && ch > 0 {
-            blur(
-                &mut s.pixels,
-                cw,
-                config.blur_sigma_px,
-                &mut s.across,
-                &mut s.padded,
-            );
+        if config.blur_sigma_px > 0.0 {
+            for &((x0, y0, x1, y1), start) in &parts {
+                let part = &mut s.pixels[start..start + (x1 - x0) * (y1 - y0)];
+                blur(
+                    part,
+                    x1 - x0,
+                    config.blur_sigma_px,
+                    &mut s.across,
+                    &mut s.padded,
+                );
+            }
         }
         let (w, h) = (camera.width as usize, camera.height as usize);
         let sigma = config.noise_sigma as f32;
@@ -216,26 +234,28 @@ impl Canvas {
         let mut bits = (sigma > 0.0).then(|| Xoshiro256PlusPlus::from_rng(rng));
         s.index.clear();
         s.index.resize(w, 0);
-        let index = &mut s.index[..];
-        let x1 = x0 + cw;
+        let (index, pixels) = (&mut s.index[..], &s.pixels[..]);
         for (y, row) in out.chunks_exact_mut(w).enumerate() {
             if let Some(bits) = &mut bits {
                 bits.fill(&mut index[..]);
             }
-            // The canvas's part of this row, if any.
-            let drawn = (y0..y0 + ch)
-                .contains(&y)
-                .then(|| &s.pixels[(y - y0) * cw..(y - y0 + 1) * cw]);
-            match drawn {
-                None => background_noise(row, index, flat),
-                Some(drawn) => {
-                    background_noise(&mut row[..x0], &index[..x0], flat);
-                    for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
-                        *px = quantise(v + sigma * table[usize::from(i)]);
-                    }
-                    background_noise(&mut row[x1..], &index[x1..], flat);
+            // The parts' pieces of this row, left to right: (x0, x1, pixels).
+            let pieces = parts
+                .iter()
+                .filter(|((_, y0, _, y1), _)| (*y0..*y1).contains(&y))
+                .map(|&((x0, y0, x1, _), start)| {
+                    let k = start + (y - y0) * (x1 - x0);
+                    (x0, x1, &pixels[k..k + (x1 - x0)])
+                });
+            let mut x = 0;
+            for (x0, x1, drawn) in pieces.clone() {
+                background_noise(&mut row[x..x0], &index[x..x0], flat);
+                for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
+                    *px = quantise(v + sigma * table[usize::from(i)]);
                 }
+                x = x1;
             }
+            background_noise(&mut row[x..], &index[x..], flat);
             // The table's outermost bins are wide in z (beyond 3.3 sigma):
             // their pixels (0.1%) draw again, exactly within their bin.
             let Some(bits) = &mut bits else {
@@ -250,10 +270,10 @@ impl Canvas {
                 for (k, &i) in chunk.iter().enumerate() {
                     let x = 64 * c + k;
                     if in_tail(i) {
-                        let v = match drawn {
-                            Some(drawn) if (x0..x1).contains(&x) => drawn[x - x0],
-                            _ => background as f32,
-                        };
+                        let v = pieces
+                            .clone()
+                            .find(|(x0, x1, _)| (*x0..*x1).contains(&x))
+                            .map_or(background as f32, |(x0, _, drawn)| drawn[x - x0]);
                         row[x] = quantise(v + sigma * tail_normal(i, bits.next_u32()));
                     }
                 }
@@ -773,8 +793,8 @@ pub fn render_solids<R: Rng>(
     let mut canvas = Canvas::new(camera, painted.iter().map(|p| p.1), background, config);
     let (mut scratch_a, mut scratch_b) = (Vec::with_capacity(16), Vec::with_capacity(16));
     let (mut touching, mut near) = (Vec::with_capacity(8), Vec::with_capacity(16));
-    for (faces, (x0, y0, x1, y1)) in &painted {
-        let (x0, y0, x1, y1) = (*x0, *y0, *x1, *y1);
+    for (faces, b) in &painted {
+        let (part, (x0, y0, x1, y1)) = (canvas.part(b), *b);
         for y in y0..y1 {
             for x in x0..x1 {
                 let (fx, fy) = (x as f64, y as f64);
@@ -818,7 +838,7 @@ pub fn render_solids<R: Rng>(
                         ((area / whole).min(1.0), sum / area)
                     }
                 };
-                let px = canvas.at(x, y);
+                let px = canvas.at(part, x, y);
                 *px = (f64::from(*px) * (1.0 - coverage) + grey * coverage) as f32;
             }
         }
@@ -851,10 +871,10 @@ fn blur_radius(sigma: f64) -> usize {
 }
 
 /// Separable Gaussian blur (kernel to 3 sigma, normalised) of a row-major
-/// canvas `w` wide, reading past its sides as their nearest pixel. That
-/// equals blurring the whole image with its edges clamped: where the canvas
-/// ends inside the image, the pixels past it and its own outer `radius`
-/// pixels are all background. Each pass adds one tap at a time over a whole
+/// canvas part `w` wide, reading past its sides as their nearest pixel. That
+/// equals blurring the whole image with its edges clamped: where the part
+/// ends inside the image, the pixels past it (up to `radius` away) and its
+/// own outer `radius` pixels are all background. Each pass adds one tap at a time over a whole
 /// row (an axpy the compiler vectorises), in the same order as a per-pixel
 /// sum. Why not imageproc's `gaussian_blur_f32`: its kernel stops at 2 sigma
 /// (a different blur) and it works on whole images.
@@ -1401,5 +1421,37 @@ mod tests {
         });
         assert_eq!(first, a);
         assert_eq!(first, b);
+    }
+
+    #[test]
+    fn objects_in_separate_canvas_parts_render_as_if_alone() {
+        let cam = square_on_camera();
+        let tri = |u: f64, v: f64| Plate {
+            corners: [
+                on_plane(u, v),
+                on_plane(u + 40.0, v + 7.0),
+                on_plane(u + 13.0, v + 35.0),
+            ],
+            thickness_mm: 1.0,
+            grey: 230.0,
+        };
+        // Far apart (own parts, one at the image's corner) and 7 px apart
+        // (blur radius 3 each side: one merged part).
+        let config = RenderConfig {
+            noise_sigma: 0.0,
+            ..RenderConfig::default()
+        };
+        for (a, b) in [
+            (tri(0.2, 0.3), tri(500.5, 300.2)),
+            (tri(100.5, 100.5), tri(147.5, 101.0)),
+        ] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let mut alone = |plates: &[Plate]| render(&cam, plates, 25.0, &config, &mut rng);
+            let (only_a, only_b, both) = (alone(&[a]), alone(&[b]), alone(&[a, b]));
+            for ((pa, pb), p) in only_a.pixels().zip(only_b.pixels()).zip(both.pixels()) {
+                let want = if pa.0[0] != 25 { pa } else { pb };
+                assert_eq!(p, want);
+            }
+        }
     }
 }
