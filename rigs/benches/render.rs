@@ -1,6 +1,14 @@
 //! Rendering one 768 x 576 stereo frame (both cameras) of the default
 //! triangle scene and of the default blocks scene, through `SimRig::capture`
 //! as the trial loop calls it.
+//!
+//! Measured back to back on the project's 2-core machine (shared, load ~3.5),
+//! the renderer before issue 22's rewrite (commit 4b71410) against the
+//! rewrite: triangles 16.2 -> 2.5 ms, blocks 25.1 -> 4.2 ms (criterion
+//! medians, wall time). CPU time of the rewrite (perf task-clock, 300
+//! frames): triangles ~1.75 ms, blocks ~4.0 ms a stereo frame. To compare
+//! again: `cargo bench -p uvs-rigs --bench render -- --save-baseline old` on
+//! the old code, then `-- --baseline old` on the new.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
