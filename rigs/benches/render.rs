@@ -1,0 +1,44 @@
+//! Rendering one 768 x 576 stereo frame (both cameras) of the default
+//! triangle scene and of the default blocks scene, through `SimRig::capture`
+//! as the trial loop calls it.
+//!
+//! Measured back to back on the project's 2-core machine (shared, load ~3.5),
+//! the renderer before issue 22's rewrite (commit 4b71410) against the
+//! rewrite: triangles 16.2 -> 2.5 ms, blocks 25.1 -> 4.2 ms (criterion
+//! medians, wall time). CPU time of the rewrite (perf task-clock, 300
+//! frames): triangles ~1.75 ms, blocks ~4.0 ms a stereo frame. To compare
+//! again: `cargo bench -p uvs-rigs --bench render -- --save-baseline old` on
+//! the old code, then `-- --baseline old` on the new.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::hint::black_box;
+use uvs_rigs::sim::blocks::BlocksConfig;
+use uvs_rigs::{Rig, SimConfig, SimRig};
+
+fn rig(config: SimConfig, seed: u64) -> SimRig {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    SimRig::new(config, &mut rng, seed).expect("the scene sets up")
+}
+
+fn benches(c: &mut Criterion) {
+    let mut triangles = rig(SimConfig::default(), 0);
+    c.bench_function("stereo frame/triangles", |b| {
+        b.iter(|| black_box(triangles.capture().expect("sim capture")))
+    });
+    let blocks_config = SimConfig {
+        motors: ["shoulder", "elbow", "zed", "yaw"]
+            .map(String::from)
+            .to_vec(),
+        blocks: Some(BlocksConfig::default()),
+        ..SimConfig::default()
+    };
+    let mut blocks = rig(blocks_config, 0);
+    c.bench_function("stereo frame/blocks", |b| {
+        b.iter(|| black_box(blocks.capture().expect("sim capture")))
+    });
+}
+
+criterion_group!(render, benches);
+criterion_main!(render);
