@@ -1195,6 +1195,38 @@ mod tests {
     }
 
     #[test]
+    fn scene_ranges_load_and_a_bad_range_names_its_key_and_line() {
+        let text = include_str!("../configs/scene-variety.toml");
+        let c = load(text, "scene-variety.toml", &[]).expect("shipped config loads");
+        let RigConfig::Sim(sim) = &c.rig else {
+            panic!("a sim rig")
+        };
+        let vary = sim.vary.as_ref().expect("[rig.vary]");
+        assert_eq!(vary.elevation_deg, Some([20.0, 50.0]));
+        assert_eq!(c.groups.len(), 3);
+        let base = "experiment = \"x\"\n[rig]\nkind = \"sim\"\n\n[rig.vary]\n";
+        let group = "\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";
+        for (line, key) in [
+            ("elevation_deg = [50.0, 20.0]", "rig.vary.elevation_deg"),
+            ("noise_sigma = [-1.0, 3.0]", "rig.vary.noise_sigma"),
+            ("white = [100.0, 300.0]", "rig.vary.white"),
+        ] {
+            let msg = load(&format!("{base}{line}\n{group}"), "f.toml", &[])
+                .expect_err("bad range")
+                .to_string();
+            assert!(msg.contains(key) && msg.contains("f.toml:6"), "{msg}");
+        }
+        let msg = load(
+            &format!("{base}elevaton_deg = [20.0, 30.0]\n{group}"),
+            "f.toml",
+            &[],
+        )
+        .expect_err("typo")
+        .to_string();
+        assert!(msg.contains("elevaton_deg"), "{msg}");
+    }
+
+    #[test]
     fn overrides_set_nested_values_and_are_checked() {
         let c = load(
             DEFAULT_CONFIG,

@@ -85,6 +85,10 @@ pub struct TrialRecord {
     /// kind (`not-found`, `ambiguous`, `invalid-image`, `invalid-params`).
     #[serde(default)]
     pub vision: BTreeMap<String, usize>,
+    /// The set-up values drawn from `[rig.vary]` for this trial, by key
+    /// (`elevation_deg`, `noise_sigma`, ...; absent without the table).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub scene: BTreeMap<String, f64>,
 }
 
 /// JSON has no NaN: serde_json writes it as null; read null back as NaN.
@@ -120,6 +124,7 @@ impl TrialRecord {
             law_statuses: BTreeMap::new(),
             estimator_updates: BTreeMap::new(),
             vision: BTreeMap::new(),
+            scene: BTreeMap::new(),
         }
     }
 }
@@ -147,21 +152,24 @@ pub fn sim_rig(
         RigConfig::Sim(sim) => sim,
         RigConfig::Rtx(rtx) => &rtx.sim,
     };
-    sim_rig_from(sim, config.seed, trial)
+    sim_rig_from(sim, config.seed, trial).1
 }
 
+/// Trial `trial`'s rig and the values drawn from `[rig.vary]` for it (kept
+/// when set-up fails too: those are the set-ups a user wants to see).
 fn sim_rig_from(
     sim: &SimConfig,
     master_seed: u64,
     trial: usize,
-) -> Result<SimRig, uvs_rigs::sim::SetupError> {
+) -> (
+    BTreeMap<String, f64>,
+    Result<SimRig, uvs_rigs::sim::SetupError>,
+) {
     let seed = trial_seed(master_seed, trial);
     let mut scene_rng = ChaCha8Rng::seed_from_u64(seed);
-    SimRig::new(
-        sim.clone(),
-        &mut scene_rng,
-        splitmix(seed ^ 0x0123_4567_89AB_CDEF),
-    )
+    let (sim, drawn) = sim.draw_varied(&mut scene_rng);
+    let rig = SimRig::new(sim, &mut scene_rng, splitmix(seed ^ 0x0123_4567_89AB_CDEF));
+    (drawn, rig)
 }
 
 /// What the trial loop needs of a rig beyond [`Rig`]: the recorder's ground
@@ -268,12 +276,16 @@ pub fn run_with_observer(
 ) -> TrialRecord {
     let mut record = TrialRecord::empty(group, trial, trial_seed(config.seed, trial));
     match &config.rig {
-        RigConfig::Sim(_) => match sim_rig(config, trial) {
-            Ok(mut rig) => {
+        RigConfig::Sim(sim) => match sim_rig_from(sim, config.seed, trial) {
+            (drawn, Ok(mut rig)) => {
+                record.scene = drawn;
                 record.setup_redraws = rig.setup_redraws;
                 run_on(config, &mut rig, None, task, &mut record, observer);
             }
-            Err(e) => record.detail = e.to_string(),
+            (drawn, Err(e)) => {
+                record.scene = drawn;
+                record.detail = e.to_string();
+            }
         },
         RigConfig::Rtx(rtx) => run_rtx(config, rtx, trial, task, &mut record, observer),
     }
@@ -306,7 +318,9 @@ fn run_rtx(
     };
     let interrupt = Some(&rtx.interrupt);
     if rtx.is_emulator() {
-        let sim = match sim_rig_from(&rtx.sim, config.seed, trial) {
+        let (drawn, sim) = sim_rig_from(&rtx.sim, config.seed, trial);
+        record.scene = drawn;
+        let sim = match sim {
             Ok(sim) => sim,
             Err(e) => {
                 record.detail = e.to_string();

@@ -132,7 +132,11 @@ fn the_shipped_configs_satisfy_the_schema_and_typos_do_not() {
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
         .collect();
     files.sort();
-    assert!(files.len() >= 6, "{files:?}");
+    assert!(files.len() >= 8, "{files:?}");
+    assert!(
+        files.iter().any(|f| f.ends_with("scene-variety.toml")),
+        "{files:?}"
+    );
     for file in &files {
         let text = std::fs::read_to_string(file).expect("read");
         if let Err(e) = schemas.validate(&json(&text), index) {
@@ -152,6 +156,14 @@ fn the_shipped_configs_satisfy_the_schema_and_typos_do_not() {
         ("kind = \"three-probe\"", "kind = \"four-probe\""),
         ("descend_fraction = 0.5", "descend_fractoin = 0.5"),
         ("kind = \"sim\"", "kind = \"sim\"\nnoise = 3"),
+        (
+            "kind = \"sim\"",
+            "kind = \"sim\"\nvary = { elevaton_deg = [20, 40] }",
+        ),
+        (
+            "kind = \"sim\"",
+            "kind = \"sim\"\nvary = { elevation_deg = 30 }",
+        ),
     ] {
         assert!(base.contains(from), "{from}");
         let bad = base.replace(from, to);

@@ -26,6 +26,9 @@ pub struct CamerasConfig {
     /// Each camera stands this far either side of the robot's front axis, degrees
     /// (left at +azimuth, right at -azimuth, seen from above around the aim point).
     pub azimuth_deg: f64,
+    /// Each camera turns about its optical axis by this, degrees (the image
+    /// content turns clockwise for positive values; 0 = level horizon).
+    pub roll_deg: f64,
     /// Height above the table of the point the cameras aim at, mm.
     pub aim_height_mm: f64,
     /// Uniform jitter of each camera position, per axis, mm.
@@ -49,6 +52,7 @@ impl Default for CamerasConfig {
             distance_mm: 1200.0,
             elevation_deg: 30.0,
             azimuth_deg: 40.0,
+            roll_deg: 0.0,
             aim_height_mm: 155.0,
             jitter_position_mm: 30.0,
             jitter_angle_deg: 1.5,
@@ -185,6 +189,11 @@ pub fn nominal_pair(config: &CamerasConfig, aim: Point3<f64>) -> [Camera; 2] {
             config.height,
         );
         cam.k1 = config.radial_k1;
+        // Only a real roll touches the pose, so unrolled cameras stay bit-identical.
+        if config.roll_deg != 0.0 {
+            let roll = Vector3::new(0.0, 0.0, config.roll_deg.to_radians());
+            cam = cam.perturbed(Vector3::zeros(), roll);
+        }
         cam
     };
     [
@@ -237,6 +246,37 @@ mod tests {
             assert!(
                 above.y < c.y,
                 "a point above must appear higher (smaller row)"
+            );
+        }
+    }
+
+    #[test]
+    fn roll_turns_the_image_about_its_centre() {
+        let aim = Point3::new(380.0, 0.0, 140.0);
+        let level = nominal_pair(&CamerasConfig::default(), aim);
+        let rolled = nominal_pair(
+            &CamerasConfig {
+                roll_deg: 90.0,
+                ..CamerasConfig::default()
+            },
+            aim,
+        );
+        let above = aim + Vector3::new(0.0, 0.0, 50.0);
+        for (l, r) in level.iter().zip(&rolled) {
+            let (a, b) = (
+                l.project(&above).expect("in front"),
+                r.project(&above).expect("in front"),
+            );
+            let (da, db) = (a - l.principal, b - r.principal);
+            // Clockwise by 90 degrees (y down): up in the level image is right here.
+            assert!(
+                (db.x + da.y).abs() < 1e-6 && (db.y - da.x).abs() < 1e-6,
+                "{da} {db}"
+            );
+            let centre = r.project(&aim).expect("in front") - r.principal;
+            assert!(
+                centre.norm() < 1e-9,
+                "the aim stays at the centre: {centre}"
             );
         }
     }

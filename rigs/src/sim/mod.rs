@@ -7,6 +7,7 @@ pub mod camera;
 pub mod render;
 pub mod scene;
 mod stacking;
+pub mod vary;
 
 use crate::{
     CheckedMove, Collision, GripperCommand, GroundTruth, MotorSpec, Rig, RigError, StereoFrame,
@@ -20,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use render::{RenderConfig, render};
 use scene::{Plate, SceneConfig, plate_contact};
 use serde::{Deserialize, Serialize};
+use vary::{Limit, VaryConfig};
 
 /// Everything the simulated rig needs; every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +55,10 @@ pub struct SimConfig {
     /// scene is blocks and a gripper instead of the two triangles.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blocks: Option<BlocksConfig>,
+    /// Ranges each trial's set-up is drawn from (TOML `[rig.vary]`); absent,
+    /// every trial uses the fixed values and no extra draw is made.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vary: Option<VaryConfig>,
 }
 
 /// Which camera.
@@ -107,6 +113,7 @@ impl Default for SimConfig {
             collision_tolerance_mm: 0.2,
             bump: BumpConfig::default(),
             blocks: None,
+            vary: None,
         }
     }
 }
@@ -178,6 +185,18 @@ impl SimConfig {
                     c.azimuth_deg
                 ),
             );
+        }
+        for (key, v, limit) in [
+            ("rig.cameras.roll_deg", c.roll_deg, Limit::Turn),
+            ("rig.scene.background", self.scene.background, Limit::Grey),
+            ("rig.scene.white", self.scene.white, Limit::Grey),
+        ] {
+            if let Some(why) = limit.check(v) {
+                return bad(key, why);
+            }
+        }
+        if let Some(v) = &self.vary {
+            v.validate()?;
         }
         if self.render.supersample == 0 {
             return bad("rig.render.supersample", "must be at least 1".into());
@@ -289,12 +308,18 @@ impl SimRig {
     /// (at grasp height, square to it, and above a tower of all blocks), every
     /// block and both pads are inside both images (at the start and with the
     /// hand over each block) and the blocks' silhouettes are apart in both
-    /// images; each redraw is counted in `setup_redraws`.
+    /// images; each redraw is counted in `setup_redraws`. A `[rig.vary]`
+    /// table is drawn first (see [`SimConfig::draw_varied`]).
     pub fn new<R: Rng>(
         config: SimConfig,
         scene_rng: &mut R,
         noise_seed: u64,
     ) -> Result<Self, SetupError> {
+        let config = if config.vary.is_some() {
+            config.draw_varied(scene_rng).0
+        } else {
+            config
+        };
         if config.blocks.is_some() {
             return Self::new_blocks(config, scene_rng, noise_seed);
         }
