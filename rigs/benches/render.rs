@@ -15,11 +15,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use uvs_rigs::sim::blocks::BlocksConfig;
-use uvs_rigs::{Rig, SimConfig, SimRig};
+use uvs_rigs::{ParamGuard, Rig, SimConfig, SimRig};
 
 fn rig(config: SimConfig, seed: u64) -> SimRig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    SimRig::new(config, &mut rng, seed).expect("the scene sets up")
+    SimRig::new(config.check(()).expect("a valid config"), &mut rng, seed)
+        .expect("the scene sets up")
 }
 
 fn benches(c: &mut Criterion) {
