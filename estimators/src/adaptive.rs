@@ -12,6 +12,7 @@
 
 use crate::{Guards, JacobianEstimator, Update};
 use nalgebra::{DMatrix, DVector};
+use uvs_params::{Checked, ParamGuard};
 
 /// How one adaptive estimator learns J from a move that passed the guards.
 ///
@@ -48,6 +49,37 @@ pub struct Adaptive<R> {
     jacobian: Option<DMatrix<f64>>,
     guards: Guards,
     rule: R,
+}
+
+/// An update rule made from a parameter set that also holds the guards (its
+/// config table): what [`Adaptive::new`] and `Default` build an estimator from.
+pub trait RuleParams: UpdateRule + Sized {
+    /// The rule's parameters, the guards among them.
+    type Params: ParamGuard;
+
+    /// The rule with the settings of `params` (the guards go to [`Adaptive`]).
+    fn from_params(params: &Self::Params) -> Self;
+
+    /// The guards in `params`.
+    fn guards(params: &Self::Params) -> &Guards;
+}
+
+impl<R: RuleParams> Adaptive<R> {
+    /// An estimator from `params` (checked once, by [`ParamGuard::check`]),
+    /// empty until initialised.
+    pub fn new(params: Checked<R::Params>) -> Self {
+        Self::from_rule(R::from_params(&params), R::guards(&params).clone())
+    }
+}
+
+impl<R: RuleParams> Default for Adaptive<R>
+where
+    R::Params: ParamGuard<Context = ()> + Default,
+{
+    /// The estimator with the default parameters (which its tests show are valid).
+    fn default() -> Self {
+        Self::new(Checked::defaults())
+    }
 }
 
 impl<R: UpdateRule> Adaptive<R> {

@@ -2,10 +2,10 @@
 //! J <- J + alpha (dp - J dm) dm^T / (dm^T dm). With alpha = 1 the new J maps
 //! the last move exactly onto the observed feature change (the secant condition).
 
-use crate::{Adaptive, Guards, Update, UpdateRule};
+use crate::{Adaptive, Guards, RuleParams, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use uvs_params::{Checked, ParamError, ParamGuard};
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the Broyden estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,17 +70,14 @@ impl UpdateRule for BroydenRule {
 /// The Broyden estimator: [`BroydenRule`] behind the shared [`Adaptive`] wrapper.
 pub type Broyden = Adaptive<BroydenRule>;
 
-impl Default for Broyden {
-    /// The estimator with the default parameters (which its tests show are valid).
-    fn default() -> Self {
-        Self::new(Checked::defaults())
-    }
-}
+impl RuleParams for BroydenRule {
+    type Params = BroydenParams;
 
-impl Broyden {
-    /// A Broyden estimator, empty until initialised.
-    /// (`params` checked once, by [`ParamGuard::check`].)
-    pub fn new(params: Checked<BroydenParams>) -> Self {
-        Adaptive::from_rule(BroydenRule { step: params.step }, params.guards.clone())
+    fn from_params(params: &BroydenParams) -> Self {
+        BroydenRule { step: params.step }
+    }
+
+    fn guards(params: &BroydenParams) -> &Guards {
+        &params.guards
     }
 }

@@ -5,10 +5,10 @@
 //! Mahalanobis distance as well as by the common guards.
 
 use crate::rls::clamp_spd;
-use crate::{Adaptive, Guards, Update, UpdateRule};
+use crate::{Adaptive, Guards, RuleParams, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use uvs_params::{Checked, ParamError, ParamGuard};
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the Kalman estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -109,20 +109,19 @@ impl KalmanRule {
 /// The Kalman estimator: [`KalmanRule`] behind the shared [`Adaptive`] wrapper.
 pub type Kalman = Adaptive<KalmanRule>;
 
-impl Default for Kalman {
-    /// The estimator with the default parameters (which its tests show are valid).
-    fn default() -> Self {
-        Self::new(Checked::defaults())
+impl RuleParams for KalmanRule {
+    type Params = KalmanParams;
+
+    fn from_params(params: &KalmanParams) -> Self {
+        KalmanRule::new(params)
+    }
+
+    fn guards(params: &KalmanParams) -> &Guards {
+        &params.guards
     }
 }
 
 impl Kalman {
-    /// A Kalman estimator, empty until initialised.
-    /// (`params` checked once, by [`ParamGuard::check`].)
-    pub fn new(params: Checked<KalmanParams>) -> Self {
-        Adaptive::from_rule(KalmanRule::new(&params), params.guards.clone())
-    }
-
     /// The state covariance (nk x nk, over vec(J) in column-major order).
     pub fn covariance(&self) -> &DMatrix<f64> {
         self.rule().covariance()

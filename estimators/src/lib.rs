@@ -23,7 +23,7 @@ mod rls;
 mod robust;
 mod three_probe;
 
-pub use adaptive::{Adaptive, UpdateRule};
+pub use adaptive::{Adaptive, RuleParams, UpdateRule};
 pub use broyden::{Broyden, BroydenParams, BroydenRule};
 pub use guards::Guards;
 pub use kalman::{Kalman, KalmanParams, KalmanRule};

@@ -4,10 +4,10 @@
 //! see the same regressor dm). Its eigenvalues are kept within bounds, so P
 //! cannot wind up when the moves stop exciting some direction.
 
-use crate::{Adaptive, Guards, Update, UpdateRule};
+use crate::{Adaptive, Guards, RuleParams, Update, UpdateRule};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use uvs_params::{Checked, ParamError, ParamGuard};
+use uvs_params::{ParamError, ParamGuard};
 
 /// Parameters of the RLS estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,20 +104,19 @@ impl RlsRule {
 /// The RLS estimator: [`RlsRule`] behind the shared [`Adaptive`] wrapper.
 pub type Rls = Adaptive<RlsRule>;
 
-impl Default for Rls {
-    /// The estimator with the default parameters (which its tests show are valid).
-    fn default() -> Self {
-        Self::new(Checked::defaults())
+impl RuleParams for RlsRule {
+    type Params = RlsParams;
+
+    fn from_params(params: &RlsParams) -> Self {
+        RlsRule::new(params)
+    }
+
+    fn guards(params: &RlsParams) -> &Guards {
+        &params.guards
     }
 }
 
 impl Rls {
-    /// An RLS estimator, empty until initialised.
-    /// (`params` checked once, by [`ParamGuard::check`].)
-    pub fn new(params: Checked<RlsParams>) -> Self {
-        Adaptive::from_rule(RlsRule::new(&params), params.guards.clone())
-    }
-
     /// The current covariance P (k x k).
     pub fn covariance(&self) -> &DMatrix<f64> {
         self.rule().covariance()

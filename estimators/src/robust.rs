@@ -42,13 +42,13 @@
 //! or, when its R is numerically singular (only possible with
 //! `prior_weight = 0`), the SVD's minimum-norm correction to J0.
 
-use crate::{Adaptive, Guards, Update, UpdateRule};
+use crate::{Adaptive, Guards, RuleParams, Update, UpdateRule};
 use faer::Mat;
 use faer::linalg::solvers::SolveLstsq;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
-use uvs_params::{Checked, ParamError, ParamGuard};
+use uvs_params::{ParamError, ParamGuard};
 
 /// The M-estimator's weight function.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -186,14 +186,19 @@ pub struct RobustRule {
 /// The robust windowed estimator: [`RobustRule`] behind the shared [`Adaptive`] wrapper.
 pub type Robust = Adaptive<RobustRule>;
 
-impl Robust {
-    /// A robust windowed estimator, empty until initialised.
-    /// (`params` checked once, for the rig's motors, by [`ParamGuard::check`].)
-    pub fn new(params: Checked<RobustParams>) -> Self {
-        let guards = params.guards.clone();
-        Adaptive::from_rule(RobustRule::new(params.into_inner()), guards)
+impl RuleParams for RobustRule {
+    type Params = RobustParams;
+
+    fn from_params(params: &RobustParams) -> Self {
+        RobustRule::new(params.clone())
     }
 
+    fn guards(params: &RobustParams) -> &Guards {
+        &params.guards
+    }
+}
+
+impl Robust {
     /// The robust weight of each pair in the window at the last fit, oldest first.
     pub fn weights(&self) -> &[f64] {
         self.rule().weights()
