@@ -435,18 +435,19 @@ mod tests {
         (rng, truth, start)
     }
 
+    /// A robust estimator with `params`, checked for up to 4 motors.
+    fn robust(params: RobustParams) -> Robust {
+        Robust::new(params.check(4).expect("valid parameters"))
+    }
+
     #[test]
     fn recovers_a_known_jacobian_exactly_from_noise_free_moves() {
         let (mut rng, truth, start) = problem(1, 3, 3);
         for (prior_weight, tol) in [(0.0, 1e-9), (RobustParams::default().prior_weight, 1e-3)] {
-            let mut est = Robust::new(
-                RobustParams {
-                    prior_weight,
-                    ..Default::default()
-                }
-                .check(4)
-                .expect("valid parameters"),
-            );
+            let mut est = robust(RobustParams {
+                prior_weight,
+                ..Default::default()
+            });
             est.initialize(start.clone());
             assert!(relative_error(&start, &truth) > 0.05);
             for _ in 0..40 {
@@ -465,14 +466,10 @@ mod tests {
     fn gaussian_noise_leaves_j_close_to_the_truth() {
         for loss in [Loss::Tukey, Loss::Huber] {
             let (mut rng, truth, start) = problem(2, 3, 4);
-            let mut est = Robust::new(
-                RobustParams {
-                    loss,
-                    ..Default::default()
-                }
-                .check(4)
-                .expect("valid parameters"),
-            );
+            let mut est = robust(RobustParams {
+                loss,
+                ..Default::default()
+            });
             est.initialize(start);
             let mut worst: f64 = 0.0;
             for step in 0..200 {
@@ -549,14 +546,10 @@ mod tests {
     #[test]
     fn a_stream_with_every_third_pair_wrong_reports_them_and_keeps_j() {
         let (mut rng, truth, start) = problem(4, 3, 3);
-        let mut est = Robust::new(
-            RobustParams {
-                guards: open_guards(),
-                ..Default::default()
-            }
-            .check(4)
-            .expect("valid parameters"),
-        );
+        let mut est = robust(RobustParams {
+            guards: open_guards(),
+            ..Default::default()
+        });
         let mut rls = Rls::new(
             RlsParams {
                 guards: open_guards(),
@@ -602,15 +595,11 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let j0 = random_jacobian(&mut rng, 3, 3);
             let drift = DMatrix::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0)) * 0.004;
-            let mut est = Robust::new(
-                RobustParams {
-                    window: 40,
-                    forgetting,
-                    ..Default::default()
-                }
-                .check(4)
-                .expect("valid parameters"),
-            );
+            let mut est = robust(RobustParams {
+                window: 40,
+                forgetting,
+                ..Default::default()
+            });
             est.initialize(j0.clone());
             let mut truth = j0.clone();
             for _ in 0..150 {
@@ -636,14 +625,10 @@ mod tests {
         let (mut rng, truth, start) = problem(6, 3, 3);
         // Ridge (QR) and no ridge (SVD), from one pair to a full window.
         for prior_weight in [RobustParams::default().prior_weight, 0.0] {
-            let mut est = Robust::new(
-                RobustParams {
-                    prior_weight,
-                    ..Default::default()
-                }
-                .check(4)
-                .expect("valid parameters"),
-            );
+            let mut est = robust(RobustParams {
+                prior_weight,
+                ..Default::default()
+            });
             est.initialize(start.clone());
             for step in 0..30 {
                 let dm = DVector::from_vec(vec![rng.random_range(20.0..60.0), 0.0, 0.0]);
@@ -667,7 +652,7 @@ mod tests {
 
     #[test]
     fn guards_apply_before_the_window() {
-        let mut est = Robust::new(RobustParams::default().check(4).expect("valid parameters"));
+        let mut est = robust(RobustParams::default());
         let dm = DVector::from_vec(vec![30.0, 0.0, 0.0]);
         assert_eq!(est.observe(&dm, &dm), Update::NoEstimate);
         let j = DMatrix::identity(3, 3) * 0.5;
