@@ -6,6 +6,7 @@
 //! rerun recordings (`experiments/recording`).
 
 pub mod config;
+pub mod frames;
 pub mod output;
 pub mod registry;
 pub mod replay;

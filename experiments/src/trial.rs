@@ -157,7 +157,7 @@ pub fn sim_rig(
 
 /// Trial `trial`'s rig and the values drawn from `[rig.vary]` for it (kept
 /// when set-up fails too: those are the set-ups a user wants to see).
-fn sim_rig_from(
+pub(crate) fn sim_rig_from(
     sim: &SimConfig,
     master_seed: u64,
     trial: usize,

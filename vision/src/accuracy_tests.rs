@@ -255,7 +255,9 @@ fn tips_passing_each_other() {
     );
     assert!(all.rms() < 0.15, "rms {}", all.rms());
     assert!(all.max() < 0.4, "max {}", all.max());
-    assert!(all.merged >= 38, "only {} merged scenes", all.merged);
+    // Cut at their mid level, tips that pass with a lateral gap stay two
+    // blobs; the test still needs the split path taken often.
+    assert!(all.merged >= 30, "only {} merged scenes", all.merged);
 }
 
 #[test]
@@ -268,7 +270,8 @@ fn merged_hourglass_at_noise_5() {
         s.merged
     );
     assert!(s.rms() < 0.25, "rms {}", s.rms());
-    assert!(s.merged >= 10, "only {} merged", s.merged);
+    // Tips 1-2 px apart only merge where noise bridges them at mid level.
+    assert!(s.merged >= 5, "only {} merged", s.merged);
 }
 
 /// A fixed scene: hand tip 80 px above and 30 px left of the target tip.
@@ -407,8 +410,15 @@ fn quality_is_reported() {
         rh.edge_points,
         rh.sides[0].edge_points + rh.sides[1].edge_points
     );
+    // Detected above the noise (background 25, sigma 2), well below the
+    // triangles' mid level.
     assert!(
-        (120..=130).contains(&report.threshold),
+        (report.background - 25.0).abs() <= 1.0,
+        "{}",
+        report.background
+    );
+    assert!(
+        (35..=60).contains(&report.threshold),
         "{}",
         report.threshold
     );

@@ -121,6 +121,50 @@ pub fn edge_crossing(
     Some(p + n * (0.5 * (lo + hi)))
 }
 
+/// Standard deviation of a normal distribution per unit of its interquartile range.
+const SIGMA_PER_IQR: f64 = 1.0 / 1.348_979_5;
+
+/// The blur of the edge crossed by the line `p + t n` (`n` from bright to
+/// dark), `t` in `[-inside, outside]`: the distance between the profile's
+/// 75 % and 25 % levels (between its two end levels) over that of a
+/// Gaussian edge, i.e. the edge's Gaussian sigma (camera blur, pixel area
+/// and interpolation together). `None` if the profile leaves the image, has
+/// less than `min_contrast` or is not a single edge.
+pub fn edge_sigma(
+    s: &Sampler<'_>,
+    p: Point2<f64>,
+    n: Vector2<f64>,
+    inside: f64,
+    outside: f64,
+    min_contrast: f64,
+) -> Option<f64> {
+    const STEP: f64 = 0.25;
+    let steps = ((inside + outside) / STEP).round() as usize;
+    if !(8..=256).contains(&steps) {
+        return None;
+    }
+    let mut prof = [0.0f64; 257];
+    for (k, v) in prof.iter_mut().enumerate().take(steps + 1) {
+        *v = s.at(p + n * (-inside + k as f64 * STEP))?;
+    }
+    let prof = &prof[..=steps];
+    let ends = 4;
+    let hi = prof[..ends].iter().sum::<f64>() / ends as f64;
+    let lo = prof[steps + 1 - ends..].iter().sum::<f64>() / ends as f64;
+    if hi - lo < min_contrast {
+        return None;
+    }
+    // Where the profile last stays above a level, walking outwards.
+    let cross = |frac: f64| -> Option<f64> {
+        let level = lo + frac * (hi - lo);
+        let k = prof.iter().rposition(|&v| v > level)?;
+        let (a, b) = (prof[k], *prof.get(k + 1)?);
+        Some(-inside + (k as f64 + (a - level) / (a - b)) * STEP)
+    };
+    let width = cross(0.25)? - cross(0.75)?;
+    (width > 0.0).then_some(width * SIGMA_PER_IQR)
+}
+
 /// An infinite straight line through `point` with unit direction `dir`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Line2 {

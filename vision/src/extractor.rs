@@ -1,11 +1,12 @@
 //! [`TriangleTipExtractor`]: finds the hand's and the target's triangle tips.
 
-use crate::blobs::{Rect, find_blobs};
+use crate::blobs::{Blob, Rect, find_blobs};
 use crate::edges::{EdgeSearch, Sampler};
 use crate::orientation::orient;
 use crate::params::TriangleTipParams;
-use crate::threshold::{Levels, levels};
-use crate::tip::{TipFit, TipSearch, fit_tip};
+use crate::segment::at_mid_level;
+use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
+use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
 use crate::{
     ExtractorReport, FeatureExtractor, HAND_TIP, Observation, PointFeature, SearchKind, TARGET_TIP,
@@ -21,6 +22,17 @@ use uvs_params::Checked;
 const REFINE_PASSES: usize = 2;
 /// A second candidate at least this fraction of the largest one's area makes the choice ambiguous.
 const AMBIGUOUS_AREA_RATIO: f64 = 0.5;
+/// Blur assumed for a triangle whose edges gave no clean blur profile (px).
+const DEFAULT_BLUR_PX: f64 = 1.0;
+/// An edge search profile reaches this far plus `PROFILE_BLURS` blur sigmas
+/// to either side of the edge: its end levels are then within 2 % of flat,
+/// and as both ends are equally far from the edge, their mid level is
+/// still the edge's.
+const PROFILE_BASE_PX: f64 = 1.0;
+/// See `PROFILE_BASE_PX`.
+const PROFILE_BLURS: f64 = 2.0;
+/// Profiles keep this many blur sigmas clear of other edges.
+const CLEARANCE_BLURS: f64 = 1.0;
 /// Smallest image side accepted (px).
 const MIN_IMAGE_SIDE: u32 = 16;
 
@@ -157,11 +169,24 @@ impl TriangleTipExtractor {
         self.last = None;
         let p = &self.params;
         let rect_arr = [rect.x0, rect.y0, rect.x1, rect.y1];
-        let lv: Levels =
-            levels(image, rect, p.fixed_threshold).ok_or_else(|| VisionError::NotFound {
-                feature: HAND_TIP,
-                reason: "no bright objects: the searched area has a single grey level class".into(),
-            })?;
+        let hist = histogram_in(image, rect);
+        let noise = background(&hist).map_or(0.5, |b| b.noise_sigma);
+        let detected = match p.fixed_threshold {
+            Some(t) => class_means(&hist, t).map(|(background, foreground)| {
+                let lv = Levels {
+                    threshold: t,
+                    background,
+                    foreground,
+                };
+                (lv, false)
+            }),
+            None => detection_levels(&hist, p.detection_sigmas, p.min_contrast)
+                .map(|(lv, _)| (lv, true)),
+        };
+        let (lv, recut_blobs) = detected.ok_or_else(|| VisionError::NotFound {
+            feature: HAND_TIP,
+            reason: "no bright objects: the searched area has a single grey level class".into(),
+        })?;
         let mut report = ExtractionReport {
             threshold: lv.threshold,
             background: lv.background,
@@ -187,13 +212,14 @@ impl TriangleTipExtractor {
                 ),
             });
         }
-        let blobs = find_blobs(
-            image,
-            lv.threshold,
-            rect,
+        let (min_area, max_area) = (
             p.min_area_px.ceil() as usize,
             p.max_area_px.floor() as usize,
         );
+        let mut blobs = find_blobs(image, lv.threshold, rect, min_area, max_area);
+        if recut_blobs {
+            blobs = recut(image, &blobs, rect, noise, min_area, max_area);
+        }
         let (shapes, mut rejected) = find_triangles(&blobs, rect, p);
         let oriented = orient(&shapes, p);
         rejected.extend(oriented.rejected);
@@ -201,7 +227,7 @@ impl TriangleTipExtractor {
         report.rejected = rejected;
         report.roll_deg = oriented.roll_deg;
         report.orientation_margin = oriented.margin;
-        let mut result = self.refine(image, &lv, &oriented.candidates, &mut report);
+        let mut result = self.refine(image, &lv, noise, &oriented.candidates, &mut report);
         let doubtful = oriented.margin.filter(|&m| m < p.min_orientation_margin);
         if let (Some(m), true) = (doubtful, result.is_ok()) {
             // A missing triangle is the more basic error; the refined tips
@@ -223,6 +249,7 @@ impl TriangleTipExtractor {
         &self,
         image: &GrayImage,
         lv: &Levels,
+        noise: f64,
         cands: &[TriangleCandidate],
         report: &mut ExtractionReport,
     ) -> Result<Observation, VisionError> {
@@ -232,17 +259,29 @@ impl TriangleTipExtractor {
             select(cands, Pointing::Down, HAND_TIP, report),
             select(cands, Pointing::Up, TARGET_TIP, report),
         ];
-        let cfg = TipSearch {
+        let s = Sampler::new(image);
+        let edge_contrast = 0.5 * lv.contrast();
+        // Profiles and clearances as wide as each triangle's measured blur needs.
+        let blurs = [0, 1].map(|k| {
+            selected[k]
+                .as_ref()
+                .ok()
+                .and_then(|c| blur_sigma(&s, &c.corners(), edge_contrast))
+                .unwrap_or(DEFAULT_BLUR_PX)
+        });
+        let cfgs = blurs.map(|blur| TipSearch {
             edge: EdgeSearch {
-                half_width: p.edge_search_half_width_px,
-                min_contrast: 0.5 * lv.contrast(),
+                half_width: p
+                    .edge_search_half_width_px
+                    .max(PROFILE_BASE_PX + PROFILE_BLURS * blur),
+                min_contrast: edge_contrast,
             },
             spacing: p.edge_sample_spacing_px,
-            clearance: p.edge_clearance_px,
+            clearance: p.edge_clearance_px.max(CLEARANCE_BLURS * blur),
             min_points: p.min_edge_points,
+            min_fraction: p.min_edge_fraction,
             outlier_sigma: p.outlier_sigma,
-        };
-        let s = Sampler::new(image);
+        });
         // Current estimates [apex, base0, base1] of each triangle found; each
         // pass refits both, keeping clear of the other's previous estimate.
         let mut geo: [Option<[Point2<f64>; 3]>; 2] = [0, 1].map(|k| {
@@ -258,7 +297,7 @@ impl TriangleTipExtractor {
                 let Some([apex, b0, b1]) = prev[k] else {
                     continue;
                 };
-                fits[k] = fit_tip(&s, apex, [b0, b1], prev[1 - k].as_ref(), &cfg);
+                fits[k] = fit_tip(&s, apex, [b0, b1], prev[1 - k].as_ref(), &cfgs[k]);
                 if let Ok(f) = &fits[k] {
                     geo[k] = Some([
                         f.tip,
@@ -273,7 +312,10 @@ impl TriangleTipExtractor {
         for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
             let outcome = sel.and_then(|cand| {
                 fit.map_err(|e| format!("tip fit failed: {e}"))
-                    .and_then(|f| check_fit(&f, cand, p).map(|()| triangle_report(&f, cand)))
+                    .and_then(|f| {
+                        let scatter = edge_scatter_px(noise, blurs[k], lv.contrast());
+                        check_fit(&f, cand, scatter, p).map(|()| triangle_report(&f, cand))
+                    })
                     .map_err(|reason| VisionError::NotFound {
                         feature: names[k],
                         reason,
@@ -307,12 +349,53 @@ impl TriangleTipExtractor {
     }
 }
 
-/// Plausibility of a fitted tip against the polygon corners it started from.
-fn check_fit(f: &TipFit, cand: &TriangleCandidate, p: &TriangleTipParams) -> Result<(), String> {
+/// Every blob cut again at its own mid level ([`at_mid_level`]); a part
+/// that two blobs share (they merged at the lower level) is kept once.
+fn recut(
+    image: &GrayImage,
+    blobs: &[Blob],
+    rect: Rect,
+    noise_sigma: f64,
+    min_area: usize,
+    max_area: usize,
+) -> Vec<Blob> {
+    let mut out: Vec<Blob> = Vec::new();
+    for seed in blobs {
+        for part in at_mid_level(image, seed, rect, noise_sigma, min_area, max_area) {
+            if !out.iter().any(|b| b.runs == part.runs) {
+                out.push(part);
+            }
+        }
+    }
+    out.sort_by_key(|b| std::cmp::Reverse(b.area));
+    out
+}
+
+/// The standard deviation of an edge point's position that image noise
+/// `noise` (grey levels) explains on an edge of `contrast` blurred by
+/// `blur` px: the noise over the edge's steepest slope.
+fn edge_scatter_px(noise: f64, blur: f64, contrast: f64) -> f64 {
+    let slope = contrast.max(1.0) / (blur * (2.0 * std::f64::consts::PI).sqrt());
+    noise / slope
+}
+
+/// Residuals up to this many times the scatter that noise explains are
+/// accepted on top of `max_residual_px`.
+const RESIDUAL_SCATTERS: f64 = 1.5;
+
+/// Plausibility of a fitted tip against the polygon corners it started
+/// from; `scatter` is the edge points' expected scatter (px).
+fn check_fit(
+    f: &TipFit,
+    cand: &TriangleCandidate,
+    scatter: f64,
+    p: &TriangleTipParams,
+) -> Result<(), String> {
     let residual = f.residual_px();
-    if residual > p.max_residual_px {
+    let allowed = p.max_residual_px + RESIDUAL_SCATTERS * scatter;
+    if residual > allowed {
         return Err(format!(
-            "side lines fit badly: RMS residual {residual:.2} px > max_residual_px {}",
+            "side lines fit badly: RMS residual {residual:.2} px > {allowed:.2} (max_residual_px {} + what the noise explains)",
             p.max_residual_px
         ));
     }
@@ -538,7 +621,12 @@ mod report_tests {
         let r = ex.report();
         assert_eq!(r.search, Some(SearchKind::RoiThenFull));
         assert_eq!((r.blobs, r.max_residual_px), (0, None));
-        assert!(ex.last_report().is_none(), "no stale report");
+        // The report is this frame's: nothing found in it.
+        let last = ex.last_report();
+        assert!(
+            last.is_none_or(|r| r.blobs == 0 && r.hand.is_none() && r.target.is_none()),
+            "no stale report: {last:?}"
+        );
         // Not searched at all: nothing known.
         let err = ex.extract(&GrayImage::new(8, 8)).expect_err("too small");
         assert_eq!(err.kind(), "invalid-image");

@@ -11,11 +11,19 @@
 //!
 //! ## Pipeline (one module per step)
 //!
-//! 1. [`threshold`]: grey histogram and Otsu level (the image is bimodal).
-//! 2. [`blobs`]: run-length connected components of the foreground.
+//! 1. [`threshold`]: grey histogram; the background level and its noise,
+//!    and a detection level that noise alone rarely reaches (Otsu's level,
+//!    for the blocks, too).
+//! 2. [`blobs`]: run-length connected components of the foreground;
+//!    [`segment`]: each blob cut again at its own mid level (half-way
+//!    between its foreground and the background around it), so its outline
+//!    is where its edge is, whatever its contrast and blur.
 //! 3. [`contour`]: the outer boundary of a blob.
 //! 4. [`polygon`]: Douglas-Peucker approximation and the three dominant
-//!    corners of a boundary.
+//!    corners of a boundary; [`shape`]: whether the boundary is a triangle,
+//!    by straight lines fitted between those corners and tests relative to
+//!    the blob's own size and noise (discs, squares, bars and other
+//!    polygons fail them).
 //! 5. [`triangles`]: which blobs are triangles, and the splitting of a merged
 //!    "hourglass" blob (hand tip touching target tip) at any angle;
 //!    [`orientation`]: which corner of each is the apex and which way it
@@ -23,7 +31,9 @@
 //!    to about 50 degrees is no problem.
 //! 6. [`edges`]: sub-pixel edge points (mid-level crossings of intensity
 //!    profiles), total-least-squares lines and their intersections;
-//!    [`tip`]: the two sides next to an apex and their intersection.
+//!    [`tip`]: the blur of each triangle's edges, measured; the two sides
+//!    next to an apex, searched with profiles and clearances as wide as that
+//!    blur needs, and their intersection.
 //! 7. [`extractor`]: [`TriangleTipExtractor`], which chains the steps and
 //!    implements [`FeatureExtractor`].
 //!
@@ -47,6 +57,8 @@ pub mod extractor;
 pub mod orientation;
 pub mod params;
 pub mod polygon;
+pub mod segment;
+pub mod shape;
 pub mod threshold;
 pub mod tip;
 pub mod triangles;
@@ -55,6 +67,8 @@ pub mod triangles;
 mod accuracy_tests;
 #[cfg(test)]
 mod roll_tests;
+#[cfg(test)]
+mod scale_tests;
 #[cfg(test)]
 mod synth;
 

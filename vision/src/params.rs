@@ -13,15 +13,22 @@ pub struct TriangleTipParams {
     pub min_area_px: f64,
     /// Blobs with more foreground pixels than this are ignored (px²).
     pub max_area_px: f64,
-    /// Fixed binarisation level (foreground = grey > level); `None` uses the Otsu level of each image.
+    /// Fixed binarisation level (foreground = grey > level); `None` detects
+    /// blobs above the background noise and cuts each at its own mid level.
     pub fixed_threshold: Option<u8>,
-    /// Smallest accepted difference between mean foreground and background grey levels.
+    /// Blobs are detected where the image is brighter than the background by
+    /// this many noise standard deviations (both measured in each image), or
+    /// by half of `min_contrast`, whichever is more.
+    pub detection_sigmas: f64,
+    /// Smallest accepted difference between the median bright level and the background level.
     pub min_contrast: f64,
     /// Douglas-Peucker tolerance of the boundary polygon approximation (px).
     pub polygon_epsilon_px: f64,
-    /// Smallest accepted ratio blob area / area of its three-corner polygon.
+    /// Smallest accepted ratio blob area / area of the triangle of its side
+    /// lines (fitted to the boundary between the corners; the corners' blur
+    /// rounding takes a few percent off).
     pub triangle_fill_min: f64,
-    /// Largest accepted ratio blob area / area of its three-corner polygon.
+    /// Largest accepted ratio blob area / area of the triangle of its side lines.
     pub triangle_fill_max: f64,
     /// Largest accepted tilt of a triangle's apex axis (apex minus base midpoint) from the image vertical, degrees: camera roll plus perspective. A triangle whose best reading is tilted more is rejected, not read the other way up.
     pub max_axis_tilt_deg: f64,
@@ -29,17 +36,25 @@ pub struct TriangleTipParams {
     pub min_orientation_margin: f64,
     /// A blob that is not a triangle is split across its narrowest one-pixel slice (perpendicular to the line through its two halves) when that slice is at most this fraction as wide as the widest slices on either side.
     pub waist_ratio: f64,
-    /// Half length of the intensity profile searched across a side for its edge (px).
+    /// Smallest half length of the intensity profile searched across a side
+    /// for its edge (px); it grows with the blur measured on each triangle
+    /// (1 px + 2 blur sigmas).
     pub edge_search_half_width_px: f64,
     /// Spacing of the edge samples along a side (px).
     pub edge_sample_spacing_px: f64,
-    /// Clearance kept between a search profile and any other edge: corners, the other triangle (px).
+    /// Smallest clearance kept between a search profile and any other edge:
+    /// corners, the other triangle (px); it grows with the measured blur (1 sigma).
     pub edge_clearance_px: f64,
     /// Smallest number of edge points on each of the two sides next to the apex.
     pub min_edge_points: usize,
+    /// Smallest fraction of the profiles along each of those sides that must
+    /// give a clean edge point on its line.
+    pub min_edge_fraction: f64,
     /// Edge points farther than this many robust standard deviations from their line are dropped.
     pub outlier_sigma: f64,
-    /// A tip whose RMS line-fit residual exceeds this is rejected (px).
+    /// A tip whose RMS line-fit residual exceeds this, plus 1.5 times the
+    /// edge points' scatter that the measured noise, blur and contrast
+    /// explain, is rejected (px).
     pub max_residual_px: f64,
     /// Margin around the previous detections searched first in the next frame (px); 0 disables the region of interest.
     pub roi_margin_px: f64,
@@ -48,20 +63,22 @@ pub struct TriangleTipParams {
 impl Default for TriangleTipParams {
     fn default() -> Self {
         Self {
-            min_area_px: 200.0,
+            min_area_px: 30.0,
             max_area_px: 60_000.0,
             fixed_threshold: None,
-            min_contrast: 40.0,
+            detection_sigmas: 5.0,
+            min_contrast: 25.0,
             polygon_epsilon_px: 2.0,
             triangle_fill_min: 0.8,
-            triangle_fill_max: 1.3,
+            triangle_fill_max: 1.15,
             max_axis_tilt_deg: 55.0,
             min_orientation_margin: 0.25,
             waist_ratio: 0.35,
-            edge_search_half_width_px: 4.0,
+            edge_search_half_width_px: 2.5,
             edge_sample_spacing_px: 1.0,
-            edge_clearance_px: 2.5,
-            min_edge_points: 8,
+            edge_clearance_px: 1.0,
+            min_edge_points: 3,
+            min_edge_fraction: 0.5,
             outlier_sigma: 3.0,
             max_residual_px: 0.6,
             roi_margin_px: 40.0,
@@ -102,6 +119,11 @@ impl ParamGuard for TriangleTipParams {
                 self.min_area_px, self.max_area_px
             )
         })?;
+        check(
+            self.detection_sigmas.is_finite() && self.detection_sigmas >= 1.0,
+            "detection_sigmas",
+            || format!("must be finite and >= 1, got {}", self.detection_sigmas),
+        )?;
         check(
             self.min_contrast.is_finite() && (0.0..=255.0).contains(&self.min_contrast),
             "min_contrast",
@@ -160,6 +182,11 @@ impl ParamGuard for TriangleTipParams {
         check(self.min_edge_points >= 2, "min_edge_points", || {
             format!("must be >= 2, got {}", self.min_edge_points)
         })?;
+        check(
+            self.min_edge_fraction.is_finite() && (0.0..=1.0).contains(&self.min_edge_fraction),
+            "min_edge_fraction",
+            || format!("must be in [0, 1], got {}", self.min_edge_fraction),
+        )?;
         positive(self.outlier_sigma, "outlier_sigma")?;
         positive(self.max_residual_px, "max_residual_px")?;
         check(

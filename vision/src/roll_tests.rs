@@ -274,7 +274,8 @@ fn rolled_merged_at_noise_5() {
         (r.uniform(-1.0, 1.0), r.uniform(1.0, 2.0))
     });
     assert_good(&o, "rolled merged, noise 5", 0.25, 0.8);
-    assert!(o.stats.merged >= 10, "only {} merged", o.stats.merged);
+    // Tips 1-2 px apart only merge where noise bridges them at mid level.
+    assert!(o.stats.merged >= 5, "only {} merged", o.stats.merged);
 }
 
 #[test]

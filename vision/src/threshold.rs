@@ -132,6 +132,105 @@ pub fn levels(image: &GrayImage, rect: Rect, fixed: Option<u8>) -> Option<Levels
     })
 }
 
+/// The background grey level of a region and the noise on it, read from its
+/// histogram: the most common level (the background covers most of any
+/// searched region) and the spread of the levels below it, which no bright
+/// object reaches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Background {
+    /// The most common grey level (the histogram smoothed over 5 levels).
+    pub level: f64,
+    /// Robust standard deviation of the background, from the darker half of
+    /// its distribution; at least 0.5 (the quantisation of 8-bit levels).
+    pub noise_sigma: f64,
+}
+
+/// Fraction of a normal distribution within one standard deviation of its mean.
+const ONE_SIGMA_MASS: f64 = 0.682_689_5;
+
+/// The background of a histogram (`None` for an empty one).
+pub fn background(hist: &[u32; 256]) -> Option<Background> {
+    let smooth = |g: usize| -> u64 {
+        (g.saturating_sub(2)..=(g + 2).min(255))
+            .map(|k| u64::from(hist[k]))
+            .sum()
+    };
+    let coarse = (0..256).max_by_key(|&g| (smooth(g), std::cmp::Reverse(g)))?;
+    if smooth(coarse) == 0 {
+        return None;
+    }
+    // The most common single level near the smoothed peak.
+    let mode = (coarse.saturating_sub(2)..=(coarse + 2).min(255))
+        .max_by_key(|&g| (hist[g], std::cmp::Reverse(g)))?;
+    // Half of the mode's own bin belongs to the darker half.
+    let below: f64 =
+        hist[..mode].iter().map(|&h| f64::from(h)).sum::<f64>() + 0.5 * f64::from(hist[mode]);
+    let want = ONE_SIGMA_MASS * below;
+    let mut acc = 0.5 * f64::from(hist[mode]);
+    let mut sigma = 0.0;
+    for g in (0..mode).rev() {
+        if acc >= want {
+            break;
+        }
+        let h = f64::from(hist[g]);
+        // Interpolate inside bin g: its mass spreads over [g - 0.5, g + 0.5].
+        let need = want - acc;
+        if h >= need {
+            sigma = (mode - g) as f64 - 0.5 + need / h;
+            break;
+        }
+        acc += h;
+        sigma = (mode - g) as f64 + 0.5;
+    }
+    Some(Background {
+        level: mode as f64,
+        noise_sigma: sigma.max(0.5),
+    })
+}
+
+/// Detection levels of a region whose objects are brighter than its
+/// background: the background and its noise ([`background`]), the level
+/// `threshold` = background + the larger of `sigmas` noise sigmas and half of
+/// `min_contrast` (so noise alone rarely reaches it), and as foreground the
+/// median of the pixels above it (the background when there are none).
+pub fn detection_levels(
+    hist: &[u32; 256],
+    sigmas: f64,
+    min_contrast: f64,
+) -> Option<(Levels, Background)> {
+    let bg = background(hist)?;
+    let above = (sigmas * bg.noise_sigma).max(0.5 * min_contrast);
+    let threshold = (bg.level + above).round().clamp(0.0, 254.0) as u8;
+    let foreground = quantile_above(hist, threshold, 0.5).unwrap_or(bg.level);
+    Some((
+        Levels {
+            threshold,
+            background: bg.level,
+            foreground,
+        },
+        bg,
+    ))
+}
+
+/// The grey level below which `fraction` of the histogram's pixels `> above` lie
+/// (`None` if no pixel is brighter than `above`).
+pub fn quantile_above(hist: &[u32; 256], above: u8, fraction: f64) -> Option<f64> {
+    let start = usize::from(above) + 1;
+    let total: u64 = hist[start..].iter().map(|&h| u64::from(h)).sum();
+    if total == 0 {
+        return None;
+    }
+    let want = fraction.clamp(0.0, 1.0) * total as f64;
+    let mut acc = 0.0;
+    for (g, &h) in hist.iter().enumerate().skip(start) {
+        acc += f64::from(h);
+        if acc >= want {
+            return Some(g as f64);
+        }
+    }
+    Some(255.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -167,6 +266,44 @@ mod tests {
         assert_eq!(h.iter().sum::<u32>(), 61 * 37);
         let direct = img.pixels().filter(|p| p.0[0] == 20).count() as u32;
         assert_eq!(h[20], direct);
+    }
+
+    #[test]
+    fn background_level_and_noise_of_a_noisy_frame() {
+        // A background of 60 with Gaussian noise of sigma 4 (Box-Muller from a
+        // fixed LCG), 3 % of the pixels a bright object at 200.
+        let mut state = 7u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        for sigma in [1.0, 4.0, 6.0] {
+            let img = GrayImage::from_fn(200, 150, |x, y| {
+                let n = (-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos();
+                let base = if x < 30 && y < 30 { 200.0 } else { 60.0 };
+                Luma([(base + sigma * n).round().clamp(0.0, 255.0) as u8])
+            });
+            let bg = background(&histogram(&img)).expect("background");
+            assert!(
+                (bg.level - 60.0).abs() <= 1.0,
+                "sigma {sigma}: level {}",
+                bg.level
+            );
+            assert!(
+                (bg.noise_sigma - sigma).abs() < 0.15 * sigma + 0.1,
+                "sigma {sigma}: noise {}",
+                bg.noise_sigma
+            );
+            let fg =
+                quantile_above(&histogram(&img), (60.0 + 6.0 * sigma) as u8, 0.5).expect("bright");
+            assert!((fg - 200.0).abs() <= 2.0, "{fg}");
+        }
+        let flat = GrayImage::from_pixel(10, 10, Luma([25]));
+        let bg = background(&histogram(&flat)).expect("flat");
+        assert_eq!((bg.level, bg.noise_sigma), (25.0, 0.5));
+        assert_eq!(quantile_above(&histogram(&flat), 25, 0.5), None);
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! * profiles with a second mid-level crossing or too little contrast are
 //!   dropped by [`edge_crossing`].
 
-use crate::edges::{EdgeSearch, Line2, Sampler, edge_crossing, fit_line_robust};
+use crate::edges::{EdgeSearch, Line2, Sampler, edge_crossing, edge_sigma, fit_line_robust};
 use crate::polygon::distance_to_triangle;
 use nalgebra::{Point2, Vector2};
 
@@ -27,6 +27,9 @@ pub struct TipSearch {
     pub clearance: f64,
     /// Smallest number of inlier edge points per side.
     pub min_points: usize,
+    /// Smallest fraction of the profiles along a side that must give a
+    /// clean edge point (and be inliers of its line).
+    pub min_fraction: f64,
     /// Outlier cut in robust standard deviations.
     pub outlier_sigma: f64,
 }
@@ -106,6 +109,7 @@ fn fit_side(
     let s0 = need / sin_angle(apex, end, other).max(MIN_SIN);
     let s1 = len - need / sin_angle(end, apex, other).max(MIN_SIN);
     let mut points = Vec::new();
+    let mut tried = 0usize;
     let mut t = s0;
     while t <= s1 {
         let p = apex + d * t;
@@ -113,20 +117,23 @@ fn fit_side(
         if avoid.is_some_and(|tri| distance_to_triangle(p, tri) < need) {
             continue;
         }
+        tried += 1;
         if let Some(e) = edge_crossing(s, p, n, &cfg.edge) {
             points.push(e);
         }
     }
-    if points.len() < cfg.min_points {
+    let need_points = cfg
+        .min_points
+        .max((cfg.min_fraction * tried as f64).ceil() as usize);
+    if points.len() < need_points {
         return Err(format!(
-            "only {} clean edge points on a {len:.0} px side (need {})",
+            "only {} clean edge points of {tried} profiles on a {len:.0} px side (need {need_points})",
             points.len(),
-            cfg.min_points
         ));
     }
     let fit = fit_line_robust(&points, cfg.outlier_sigma)
         .ok_or_else(|| "edge points do not define a line".to_string())?;
-    if fit.inliers.len() < cfg.min_points {
+    if fit.inliers.len() < need_points {
         return Err(format!(
             "only {} of {} edge points are on a line",
             fit.inliers.len(),
@@ -159,4 +166,51 @@ pub fn fit_tip(
         .intersect(&b.line, MIN_SIN_INTERSECTION)
         .ok_or_else(|| "side lines are nearly parallel".to_string())?;
     Ok(TipFit { tip, sides: [a, b] })
+}
+
+/// Profiles for the blur estimate reach this far outside an edge (px): the
+/// dark level is flat there for any blur up to about 2.5 px.
+const BLUR_PROFILE_OUTSIDE_PX: f64 = 6.0;
+/// Positions along each side (fractions of its length) of the blur profiles.
+const BLUR_PROFILE_AT: [f64; 3] = [0.35, 0.5, 0.65];
+
+/// The blur (Gaussian sigma, px) of the triangle `corners`' edges: the
+/// median of [`edge_sigma`] over profiles across the middles of its sides,
+/// each reaching inside no farther than the triangle is wide there. `None`
+/// when no profile is clean.
+pub fn blur_sigma(s: &Sampler<'_>, corners: &[Point2<f64>; 3], min_contrast: f64) -> Option<f64> {
+    let [a, b, c] = *corners;
+    let perimeter = (b - a).norm() + (c - b).norm() + (a - c).norm();
+    let inradius = 2.0 * crate::polygon::triangle_area(a, b, c) / perimeter.max(1e-9);
+    let inside = (1.2 * inradius).clamp(1.5, BLUR_PROFILE_OUTSIDE_PX);
+    let mut sigmas = Vec::with_capacity(9);
+    for k in 0..3 {
+        let (p, q, other) = (corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]);
+        let len = (q - p).norm();
+        if len < 1.0 {
+            continue;
+        }
+        let d = (q - p) / len;
+        let mut n = Vector2::new(-d.y, d.x);
+        if n.dot(&(other - p)) > 0.0 {
+            n = -n;
+        }
+        for f in BLUR_PROFILE_AT {
+            if let Some(sigma) = edge_sigma(
+                s,
+                p + (q - p) * f,
+                n,
+                inside,
+                BLUR_PROFILE_OUTSIDE_PX,
+                min_contrast,
+            ) {
+                sigmas.push(sigma);
+            }
+        }
+    }
+    if sigmas.is_empty() {
+        return None;
+    }
+    sigmas.sort_by(f64::total_cmp);
+    Some(sigmas[sigmas.len() / 2])
 }

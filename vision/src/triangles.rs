@@ -17,7 +17,7 @@
 use crate::blobs::{Blob, Rect, Run};
 use crate::contour::outer_boundary;
 use crate::params::TriangleTipParams;
-use crate::polygon::{approximate_closed, distance_to_segment, dominant_triangle, triangle_area};
+use crate::shape::{ShapeTest, fit_triangle};
 use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -112,35 +112,13 @@ pub fn triangle_from_runs(
     if boundary.len() < 8 {
         return Err(format!("boundary too short ({} px)", boundary.len()));
     }
-    let poly = approximate_closed(&boundary, params.polygon_epsilon_px);
-    let corners = dominant_triangle(&poly)
-        .ok_or_else(|| format!("boundary polygon has {} vertices", poly.len()))?;
-    let tri_area = triangle_area(corners[0], corners[1], corners[2]);
-    let fill = area as f64 / tri_area.max(1.0);
-    if !(params.triangle_fill_min..=params.triangle_fill_max).contains(&fill) {
-        return Err(format!(
-            "area {area} px is {fill:.2} x that of its 3-corner polygon"
-        ));
-    }
-    let longest = (0..3)
-        .map(|k| (corners[k] - corners[(k + 1) % 3]).norm())
-        .fold(0.0, f64::max);
-    let tolerance = 1.5 * params.polygon_epsilon_px + 0.05 * longest;
-    let deviation = boundary
-        .iter()
-        .filter(|p| cut.is_none_or(|(c, margin)| c.offset(**p).abs() >= margin))
-        .map(|&p| {
-            distance_to_segment(p, corners[0], corners[1])
-                .min(distance_to_segment(p, corners[1], corners[2]))
-                .min(distance_to_segment(p, corners[2], corners[0]))
-        })
-        .fold(0.0, f64::max);
-    if deviation > tolerance {
-        return Err(format!(
-            "boundary strays {deviation:.1} px from its 3-corner polygon (tolerance {tolerance:.1})"
-        ));
-    }
-    Ok(corners)
+    let test = ShapeTest {
+        epsilon_px: params.polygon_epsilon_px,
+        fill_min: params.triangle_fill_min,
+        fill_max: params.triangle_fill_max,
+    };
+    let near_cut = |p: Point2<f64>| cut.is_some_and(|(c, margin)| c.offset(p).abs() < margin);
+    fit_triangle(&boundary, area, near_cut, &test).map(|f| f.corners)
 }
 
 /// An hourglass blob cut at its waist.

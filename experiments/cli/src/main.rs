@@ -94,6 +94,28 @@ enum Command {
         )]
         start: Vec<i32>,
     },
+    /// Export the first rendered stereo frame of each of N trials' set-ups as
+    /// PNGs, with the true tip positions in frames.json, for other vision tools.
+    Frames {
+        /// The experiment config (TOML). Default: the built-in one.
+        config: Option<PathBuf>,
+        /// Override a config value.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// How many set-ups (trials 0..N of the config's seed).
+        #[arg(long, default_value_t = 20)]
+        trials: usize,
+        /// Instead: every capture of this one trial, run with `--group`'s
+        /// components, with what the vision found in each (steps.json).
+        #[arg(long, conflicts_with = "trials")]
+        trial: Option<usize>,
+        /// The group (index from 0) that `--trial` runs.
+        #[arg(long, default_value_t = 0, requires = "trial")]
+        group: usize,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Plots (SVG and PNG) and a Markdown report from a finished run folder.
     Report {
         /// The run folder (summary.json, trials.jsonl, config.toml).
@@ -257,6 +279,35 @@ fn run(cli: Cli) -> Result<()> {
                 ..uvs_rigs::rtx::EmulatorConfig::default()
             })
             .context("serving the RTX emulator")?;
+        }
+        Command::Frames {
+            config,
+            set,
+            trials,
+            trial,
+            group,
+            out,
+        } => {
+            let cfg = load(&registry, config.as_ref(), &set)?;
+            if let Some(trial) = trial {
+                let (steps, outcome) =
+                    uvs_experiments::frames::export_trial(&registry, &cfg, group, trial, &out)?;
+                println!(
+                    "wrote {} captures and steps.json to {} ({outcome})",
+                    steps.len(),
+                    out.display()
+                );
+                return Ok(());
+            }
+            let done = uvs_experiments::frames::export(&cfg, trials, &out)?;
+            for (trial, why) in &done.skipped {
+                eprintln!("trial {trial}: no frame: {why}");
+            }
+            println!(
+                "wrote {} stereo frames and frames.json to {}",
+                done.records.len(),
+                out.display()
+            );
         }
         Command::Report { dir, out } => {
             let report = uvs_experiments::report::run(&dir, out.as_deref())?;

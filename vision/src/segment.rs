@@ -1,0 +1,197 @@
+//! Each detected blob segmented again at its own mid level.
+//!
+//! Blobs are first detected at a level safely above the background noise
+//! (see [`crate::threshold::background`]). That level is not where the
+//! blob's edge is: for a low-contrast blob it lies near its top and the blob
+//! comes out thin, for a bright blob near its foot and the blob comes out
+//! fat, by up to the blur width on every side. A small triangle loses or
+//! gains most of its area that way. So each blob's neighbourhood is cut
+//! again half-way between the blob's own foreground level and the
+//! background around it, on a 3 x 3 box-smoothed copy (a third of the noise,
+//! and straight edges stay where they are: the filter is symmetric).
+
+use crate::blobs::{Blob, Rect, Run, find_blobs};
+use image::GrayImage;
+
+/// Fraction of a blob's (smoothed) pixels darker than its foreground level:
+/// high enough to ignore the blurred rim, low enough to ignore highlights.
+const FOREGROUND_QUANTILE: f64 = 0.75;
+/// The cut stays this many (raw) noise sigmas above the local background:
+/// three sigmas of the smoothed copy.
+const MIN_LEVEL_SIGMAS: f64 = 1.0;
+
+/// The blob `seed` (found inside `search`) cut again at its mid level; the
+/// parts that overlap the seed, with `min_area..=max_area` pixels. Returns
+/// the seed itself when its neighbourhood has no contrast to cut at.
+pub fn at_mid_level(
+    image: &GrayImage,
+    seed: &Blob,
+    search: Rect,
+    noise_sigma: f64,
+    min_area: usize,
+    max_area: usize,
+) -> Vec<Blob> {
+    let size = (seed.x_max - seed.x_min).max(seed.y_max - seed.y_min) + 1;
+    // The cut can move an edge outwards by about the blur width; a blob that
+    // then reaches the crop's border gets a second, wider try.
+    let mut margin = 3 + size / 6;
+    for _ in 0..2 {
+        let crop = Rect {
+            x0: seed.x_min.saturating_sub(margin).max(search.x0),
+            y0: seed.y_min.saturating_sub(margin).max(search.y0),
+            x1: (seed.x_max + 1 + margin).min(search.x1),
+            y1: (seed.y_max + 1 + margin).min(search.y1),
+        };
+        let smooth = box3(image, crop);
+        let Some(level) = mid_level(&smooth, seed, crop, noise_sigma) else {
+            return vec![seed.clone()];
+        };
+        let local = Rect::full(smooth.width(), smooth.height());
+        let parts: Vec<Blob> = find_blobs(&smooth, level, local, min_area, max_area)
+            .into_iter()
+            .filter_map(|b| shifted(&b, crop.x0, crop.y0))
+            .filter(|b| overlaps(&b.runs, &seed.runs))
+            .collect();
+        // Touching the crop where it is not the searched area's border: too tight.
+        let cut_short = parts.iter().any(|b| {
+            (b.x_min <= crop.x0 && crop.x0 > search.x0)
+                || (b.y_min <= crop.y0 && crop.y0 > search.y0)
+                || (b.x_max + 1 >= crop.x1 && crop.x1 < search.x1)
+                || (b.y_max + 1 >= crop.y1 && crop.y1 < search.y1)
+        });
+        if !cut_short {
+            return parts;
+        }
+        margin *= 3;
+    }
+    vec![seed.clone()]
+}
+
+/// The level half-way between the seed's foreground and the median of the
+/// crop's border (the background around it), as a binarisation level.
+fn mid_level(smooth: &GrayImage, seed: &Blob, crop: Rect, noise_sigma: f64) -> Option<u8> {
+    let (w, h) = smooth.dimensions();
+    let at = |x: u32, y: u32| smooth.get_pixel(x, y).0[0];
+    let mut border: Vec<u8> = (0..w).flat_map(|x| [at(x, 0), at(x, h - 1)]).collect();
+    border.extend((1..h.saturating_sub(1)).flat_map(|y| [at(0, y), at(w - 1, y)]));
+    let mut inside: Vec<u8> = seed
+        .runs
+        .iter()
+        .flat_map(|r| (r.x0..r.x1).map(move |x| at(x - crop.x0, r.y - crop.y0)))
+        .collect();
+    let background = f64::from(median(&mut border)?);
+    let last = inside.len().checked_sub(1)?;
+    let k = ((last as f64 * FOREGROUND_QUANTILE).round() as usize).min(last);
+    let fg = *inside.select_nth_unstable(k).1;
+    let floor = background + MIN_LEVEL_SIGMAS * noise_sigma;
+    let mid = 0.5 * (background + f64::from(fg));
+    (f64::from(fg) > floor + 1.0).then(|| mid.max(floor).floor().clamp(0.0, 254.0) as u8)
+}
+
+fn median(v: &mut [u8]) -> Option<u8> {
+    if v.is_empty() {
+        return None;
+    }
+    let k = v.len() / 2;
+    Some(*v.select_nth_unstable(k).1)
+}
+
+/// The 3 x 3 box mean of `image` over `rect` (neighbours outside the image
+/// clamped to its border), as an image of the rect's size.
+fn box3(image: &GrayImage, rect: Rect) -> GrayImage {
+    let (w, h) = image.dimensions();
+    let raw = image.as_raw();
+    let stride = w as usize;
+    let cols = |x: u32| [x.saturating_sub(1), x, (x + 1).min(w - 1)].map(|c| c as usize);
+    let rows = |y: u32| [y.saturating_sub(1), y, (y + 1).min(h - 1)].map(|r| r as usize * stride);
+    GrayImage::from_fn(rect.x1 - rect.x0, rect.y1 - rect.y0, |i, j| {
+        let (x, y) = (rect.x0 + i, rect.y0 + j);
+        let xs = cols(x);
+        let sum: u32 = rows(y)
+            .iter()
+            .flat_map(|&r| xs.iter().map(move |&c| u32::from(raw[r + c])))
+            .sum();
+        image::Luma([((sum + 4) / 9) as u8])
+    })
+}
+
+/// `blob` moved by `(dx, dy)`.
+fn shifted(blob: &Blob, dx: u32, dy: u32) -> Option<Blob> {
+    Blob::from_runs(
+        blob.runs
+            .iter()
+            .map(|r| Run {
+                y: r.y + dy,
+                x0: r.x0 + dx,
+                x1: r.x1 + dx,
+            })
+            .collect(),
+    )
+}
+
+/// Whether two run lists (sorted by row, then column) share a pixel.
+fn overlaps(a: &[Run], b: &[Run]) -> bool {
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        let (p, q) = (a[i], b[j]);
+        if (p.y, p.x0) < (q.y, q.x0) {
+            if p.y == q.y && p.x1 > q.x0 {
+                return true;
+            }
+            i += 1;
+        } else {
+            if p.y == q.y && q.x1 > p.x0 {
+                return true;
+            }
+            j += 1;
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Luma;
+
+    /// A dark frame with a bright square whose edge ramps over `ramp` px.
+    fn ramp_square(ramp: f64, peak: f64) -> GrayImage {
+        GrayImage::from_fn(80, 80, |x, y| {
+            let d = |c: u32| (f64::from(c) + 0.5 - 40.0).abs();
+            let inside = 15.0 - d(x).max(d(y)); // > 0 inside the 30 px square
+            let t = (0.5 + inside / ramp).clamp(0.0, 1.0);
+            Luma([(20.0 + t * (peak - 20.0)).round() as u8])
+        })
+    }
+
+    #[test]
+    fn the_cut_is_at_the_edge_whatever_the_detection_level() {
+        let img = ramp_square(8.0, 220.0);
+        let full = Rect::full(80, 80);
+        // Detected near its foot (fat) and near its top (thin), the square
+        // is cut back to its 30 x 30 px at mid level.
+        for level in [30u8, 200] {
+            let seed = &find_blobs(&img, level, full, 1, 10_000)[0];
+            let parts = at_mid_level(&img, seed, full, 1.0, 1, 10_000);
+            assert_eq!(parts.len(), 1, "level {level}");
+            let b = &parts[0];
+            assert_eq!(
+                (b.x_min, b.x_max, b.y_min, b.y_max),
+                (25, 54, 25, 54),
+                "level {level}"
+            );
+        }
+    }
+
+    #[test]
+    fn overlap_of_runs() {
+        let r = |y, x0, x1| Run { y, x0, x1 };
+        assert!(overlaps(&[r(1, 0, 3)], &[r(1, 2, 5)]));
+        assert!(!overlaps(&[r(1, 0, 3)], &[r(1, 3, 5)]));
+        assert!(!overlaps(&[r(1, 0, 3)], &[r(2, 0, 3)]));
+        assert!(overlaps(
+            &[r(0, 9, 10), r(2, 4, 6)],
+            &[r(1, 0, 9), r(2, 5, 6)]
+        ));
+    }
+}
