@@ -54,6 +54,7 @@ impl Case {
             jacobian: &self.j,
             bounds: &self.bounds,
             limits: Some(&self.limits),
+            prediction_error: None,
         }
     }
 }

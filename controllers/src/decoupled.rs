@@ -133,6 +133,7 @@ mod tests {
                 jacobian: &j,
                 bounds: &wide(),
                 limits: None,
+                prediction_error: None,
             })
             .expect("invertible");
         assert_eq!(dm.status, StepStatus::Optimal);
@@ -157,6 +158,7 @@ mod tests {
                 jacobian: &wrong,
                 bounds: &wide(),
                 limits: None,
+                prediction_error: None,
             })
             .expect("invertible")
             .step;
@@ -178,6 +180,7 @@ mod tests {
             jacobian: &j,
             bounds: &tight,
             limits: None,
+            prediction_error: None,
         };
         let clamped = law.step(&input).expect("invertible");
         assert_eq!(clamped.status, StepStatus::Clamped);
@@ -203,6 +206,7 @@ mod tests {
             jacobian: &j,
             bounds: &wide(),
             limits: None,
+            prediction_error: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }

@@ -189,6 +189,7 @@ mod tests {
             jacobian: j,
             bounds: &wide(j.ncols()),
             limits: None,
+            prediction_error: None,
         })
         .expect("a step")
         .step
@@ -278,6 +279,7 @@ mod tests {
                 jacobian: &j,
                 bounds: &tight,
                 limits: None,
+                prediction_error: None,
             })
             .expect("a step");
         assert_eq!(clipped.status, StepStatus::Clamped);
@@ -290,6 +292,7 @@ mod tests {
                 jacobian: &j,
                 bounds: &wide(3),
                 limits: None,
+                prediction_error: None,
             })
             .expect("a step");
         assert_eq!(free.status, StepStatus::Optimal);
@@ -324,6 +327,7 @@ mod tests {
             jacobian: &DMatrix::zeros(3, 4),
             bounds: &wide(4),
             limits: None,
+            prediction_error: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }
@@ -362,6 +366,7 @@ mod tests {
             jacobian: &j3(),
             bounds: &wide(3),
             limits: None,
+            prediction_error: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 1, got: 3 }));
     }

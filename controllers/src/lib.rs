@@ -85,6 +85,11 @@ pub struct ServoInput<'a> {
     pub bounds: &'a StepBounds,
     /// Where the hand's features must stay (inside the images), if known.
     pub limits: Option<&'a FeatureLimits>,
+    /// How far off J's prediction of the last move's image motion was,
+    /// relative to that motion: |dp - J dm| / |J dm|, as the servo loop
+    /// measured it; `None` before a move was measured. A knocked camera or a
+    /// J gone stale shows here first.
+    pub prediction_error: Option<f64>,
 }
 
 /// Why a law could not give a step.

@@ -6,9 +6,17 @@
 //! - the image limits (when given), `limits.lower <= p + J dm <= limits.upper`;
 //! - no collision: until the hand is aligned over the target
 //!   (`|e_i| <= align_tolerance_px` for every align component) its predicted
-//!   height stays `clearance_px` above the target's,
-//!   `(p + J dm)[v] >= target[v] + clearance_px`; once aligned it may descend
-//!   to `target[v] - overshoot_px` but no lower.
+//!   height `h` above the target stays `clearance_px` above it; once aligned
+//!   it may descend to `-overshoot_px` but no lower. The motion J predicts
+//!   is only as good as J: with `eps` the relative error of its last
+//!   prediction (measured by the servo loop, [`ServoInput::prediction_error`];
+//!   `prior_prediction_error` before one is measured), a descent from `h0`
+//!   to `h` that also crosses the align error `a` may end `eps (h0 - h + a)`
+//!   lower than predicted, so the law asks `h - eps (h0 - h + a) >= margin`,
+//!   i.e. `h >= (margin + eps (h0 + a)) / (1 + eps)`.
+//!   An accurate J lands on the target in one move; a wrong one (a knocked
+//!   camera) comes down in steps that shrink with it, from above, like the
+//!   paper's descend-half law (which is `eps = 1`).
 //!
 //! With g = 1 the law takes the whole step the constraints allow: align and come
 //! down to the clearance height in one move, descend onto the target in the
@@ -63,6 +71,10 @@ pub struct QpParams {
     pub clearance_px: f64,
     /// Once aligned, the predicted hand may go at most this far below the target, pixels.
     pub overshoot_px: f64,
+    /// The relative error of J's predicted image motion assumed until the
+    /// servo loop has measured one (after the first servo move): it sets how
+    /// far short of the target height the first descent stays.
+    pub prior_prediction_error: f64,
     /// Damping of the fallback damped least-squares step, px^2/count^2 (see [`QpFallback`]).
     pub fallback_damping: f64,
     /// Refine Clarabel's answer to the exact optimum with active-set iterations (kept only
@@ -84,7 +96,8 @@ impl Default for QpParams {
             align_components: vec![0, 1],
             align_tolerance_px: 2.0,
             clearance_px: 10.0,
-            overshoot_px: 0.5,
+            overshoot_px: 0.0,
+            prior_prediction_error: 0.25,
             fallback_damping: 1e-3,
             polish: true,
             reuse_solver: true,
@@ -118,6 +131,7 @@ impl ParamGuard for QpParams {
         nonneg("align_tolerance_px", self.align_tolerance_px)?;
         nonneg("clearance_px", self.clearance_px)?;
         nonneg("overshoot_px", self.overshoot_px)?;
+        nonneg("prior_prediction_error", self.prior_prediction_error)?;
         if !(self.fallback_damping.is_finite() && self.fallback_damping > 0.0) {
             return Err(ParamError::new(
                 "fallback_damping",
@@ -224,6 +238,38 @@ struct Problem {
     boxed: usize,
 }
 
+/// The lowest predicted height above the target (pixels, along the
+/// vertical feature) a step may aim for: the margin (clearance before the
+/// hand is aligned, minus the overshoot after) plus what J's relative
+/// prediction error `eps` could take off a step that comes down from `h0`
+/// and crosses the align error `a`: `(margin + eps (h0 + a)) / (1 + eps)`.
+fn height_floor(params: &QpParams, input: &ServoInput<'_>, aligned: bool) -> f64 {
+    let margin = if aligned {
+        -params.overshoot_px
+    } else {
+        params.clearance_px
+    };
+    let eps = input
+        .prediction_error
+        .filter(|e| e.is_finite())
+        .unwrap_or(params.prior_prediction_error)
+        .clamp(0.0, MAX_PREDICTION_ERROR);
+    let h0 = (-input.error[params.vertical_component]).max(0.0);
+    // The step also crosses the align error, and a J turned by a knock
+    // turns some of that sideways motion into height.
+    let across = params
+        .align_components
+        .iter()
+        .map(|&i| input.error[i] * input.error[i])
+        .sum::<f64>()
+        .sqrt();
+    (margin + eps * (h0 + across)) / (1.0 + eps)
+}
+
+/// Beyond this relative prediction error J says nothing about the motion;
+/// at 1 the floor is the paper's descend-half.
+const MAX_PREDICTION_ERROR: f64 = 1.0;
+
 impl Problem {
     fn new(params: &QpParams, input: &ServoInput<'_>, aligned: bool) -> Self {
         let (j, e, f) = (input.jacobian, input.error, input.features);
@@ -254,15 +300,11 @@ impl Problem {
             r += 2 * n;
         }
         if params.avoid_collision {
-            // (p + J dm)[v] >= target[v] + c  <=>  -J[v] dm <= -(e[v] + c).
+            // h = (p + J dm - target)[v] = J[v] dm - e[v] >= floor
+            //   <=>  -J[v] dm <= -(e[v] + floor).
             let v = params.vertical_component;
-            let margin = if aligned {
-                -params.overshoot_px
-            } else {
-                params.clearance_px
-            };
             a.row_mut(r).copy_from(&(-j.row(v)));
-            b[r] = -(e[v] + margin);
+            b[r] = -(e[v] + height_floor(params, input, aligned));
         }
         Self {
             p,
@@ -736,11 +778,7 @@ mod tests {
                 .align_components
                 .iter()
                 .all(|&i| (target[i] - f[i]).abs() <= params.align_tolerance_px);
-            let floor = if aligned {
-                target[v] - params.overshoot_px
-            } else {
-                target[v] + params.clearance_px
-            };
+            let floor = target[v] + height_floor(params, input, aligned);
             // f[v] + J[v] dm >= floor.
             groups.push(vec![(-j.row(v).transpose(), f[v] - floor)]);
         }
@@ -824,6 +862,7 @@ mod tests {
         f: DVector<f64>,
         bounds: StepBounds,
         limits: Option<FeatureLimits>,
+        prediction_error: Option<f64>,
     }
 
     impl Case {
@@ -834,6 +873,7 @@ mod tests {
                 jacobian: &self.j,
                 bounds: &self.bounds,
                 limits: self.limits.as_ref(),
+                prediction_error: self.prediction_error,
             }
         }
     }
@@ -865,12 +905,19 @@ mod tests {
             lower: DVector::from_element(n, 20.0),
             upper: DVector::from_element(n, 620.0),
         });
+        // None (the prior), an exact J, or one that was off.
+        let prediction_error = match rng.random_range(0..3) {
+            0 => None,
+            1 => Some(0.0),
+            _ => Some(rng.random_range(0.0..0.6)),
+        };
         Case {
             j,
             e,
             f,
             bounds,
             limits,
+            prediction_error,
         }
     }
 
@@ -989,7 +1036,9 @@ mod tests {
             2 * (unconstrained + constrained)
         );
         assert!(
-            unconstrained >= 50 && constrained >= 300,
+            // A descent onto the target always meets the height floor, so
+            // unconstrained steps are the climbs (and the 1 in 3 exact Js).
+            unconstrained >= 30 && constrained >= 300,
             "both kinds must be exercised"
         );
         assert_eq!(
@@ -1039,12 +1088,14 @@ mod tests {
         let free = &f + &j * closed_form(&j, &e);
         assert!(free[2] < target[2] + 1.0 && (free[0] - f[0]).abs() > 50.0);
         let mut law = QpLaw::default();
+        // J's last prediction was exact.
         let input = ServoInput {
             error: &e,
             features: &f,
             jacobian: &j,
             bounds: &wide(3),
             limits: Some(&image()),
+            prediction_error: Some(0.0),
         };
         let LawStep { step: dm, status } = law.step(&input).expect("a step");
         assert_eq!(law.last_aligned(), Some(false));
@@ -1071,6 +1122,33 @@ mod tests {
         assert_eq!(law.last_aligned(), Some(true));
         let p2 = &f2 + &j * dm2;
         assert!((&p2 - &target).amax() < 0.01, "{p2} vs {target}");
+        // A J whose last prediction was 50 % off stays higher: of the 200 px
+        // descent and the 78 px across it may get half wrong,
+        // (10 + 0.5 x (200 + 78.1)) / 1.5 px above.
+        let unsure = ServoInput {
+            prediction_error: Some(0.5),
+            ..input
+        };
+        let dm = law.step(&unsure).expect("a step").step;
+        let h = (&f + &j * &dm)[2] - target[2];
+        let across = 60f64.hypot(50.0);
+        assert!(
+            (h - (10.0 + 0.5 * (200.0 + across)) / 1.5).abs() < 1e-6,
+            "{h}"
+        );
+        // Before any measured prediction the prior (0.25) stands in.
+        let dm = law
+            .step(&ServoInput {
+                prediction_error: None,
+                ..input
+            })
+            .expect("a step")
+            .step;
+        let h = (&f + &j * &dm)[2] - target[2];
+        assert!(
+            (h - (10.0 + 0.25 * (200.0 + across)) / 1.25).abs() < 1e-6,
+            "{h}"
+        );
     }
 
     #[test]
@@ -1089,6 +1167,7 @@ mod tests {
                 jacobian: &j,
                 bounds: &wide(3),
                 limits: Some(&limits),
+                prediction_error: None,
             })
             .expect("a step")
             .step;
@@ -1134,6 +1213,7 @@ mod tests {
                     jacobian: &j,
                     bounds,
                     limits: Some(&limits),
+                    prediction_error: None,
                 })
                 .expect("a fallback, not an error");
             assert_eq!(
@@ -1210,6 +1290,7 @@ mod tests {
             jacobian: &j,
             bounds: &wide(3),
             limits: Some(&image()),
+            prediction_error: Some(0.0),
         };
         let problem = Problem::new(&params, &input, false).relaxed();
         let (dm, scale) = shrunk_dls(&params, &input, &problem);
@@ -1253,6 +1334,7 @@ mod tests {
                 jacobian: jac,
                 bounds,
                 limits: None,
+                prediction_error: None,
             });
             assert!(matches!(r, Err(LawError::InvalidInput(_))), "{r:?}");
             assert_eq!(law.last_status(), &QpStatus::NoStep);
@@ -1274,6 +1356,7 @@ mod tests {
             jacobian: &j,
             bounds: &wide(3),
             limits: None,
+            prediction_error: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 4, got: 3 }));
     }
@@ -1320,6 +1403,7 @@ mod tests {
         let target = DVector::from_vec(vec![330.0, 300.0, 150.0]);
         let mut f = DVector::from_vec(vec![250.0, 230.0, 400.0]);
         let mut collided = false;
+        let mut prediction_error = None;
         for moves in 0..30 {
             let e = &target - &f;
             if e.norm() < 1.0 {
@@ -1332,11 +1416,16 @@ mod tests {
                     jacobian: estimate,
                     bounds: &wide(3),
                     limits: Some(&image()),
+                    prediction_error,
                 })
                 .expect("a step")
                 .step
                 .map(f64::round);
-            f += truth * dm;
+            let (moved, predicted) = (truth * &dm, estimate * &dm);
+            if predicted.norm() > 0.0 {
+                prediction_error = Some((&moved - &predicted).norm() / predicted.norm());
+            }
+            f += moved;
             let beside = (f[0] - target[0]).abs().max((f[1] - target[1]).abs()) > 2.0;
             collided |= beside && f[2] < target[2];
         }
@@ -1363,6 +1452,39 @@ mod tests {
             moves <= 5 && !collided,
             "estimated J: {moves} moves, collided {collided}"
         );
+    }
+
+    #[test]
+    fn a_j_gone_wrong_comes_down_from_above_in_shrinking_steps() {
+        // The camera was knocked: the true motion is the estimate's turned by
+        // 25 degrees in the image and 40 % larger vertically. The measured
+        // prediction error keeps every descent short of the target.
+        let estimate = j3();
+        let (c, s) = (25f64.to_radians().cos(), 25f64.to_radians().sin());
+        let knock = DMatrix::from_row_slice(3, 3, &[c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, 1.4 * c]);
+        let truth = &knock * &estimate;
+        let (moves, collided) = approach(&mut QpLaw::default(), &truth, &estimate);
+        assert!(!collided, "went below the target beside it ({moves} moves)");
+        // Assuming J exact instead (no error measured, none assumed), the same
+        // descent goes below the target.
+        let blind = QpParams {
+            prior_prediction_error: 0.0,
+            ..QpParams::default()
+        };
+        let mut unaware = QpLaw::new(blind.check(PAPER_FEATURES).expect("valid"));
+        let first = unaware
+            .step(&ServoInput {
+                error: &DVector::from_vec(vec![80.0, 70.0, -250.0]),
+                features: &DVector::from_vec(vec![250.0, 230.0, 400.0]),
+                jacobian: &estimate,
+                bounds: &wide(3),
+                limits: Some(&image()),
+                prediction_error: None,
+            })
+            .expect("a step")
+            .step;
+        let landed = DVector::from_vec(vec![250.0, 230.0, 400.0]) + &truth * &first;
+        assert!(landed[2] < 150.0 + 10.0 - 1.0, "{landed}");
     }
 
     #[test]

@@ -209,6 +209,7 @@ mod tests {
                 jacobian: &j,
                 bounds: &bounds,
                 limits: None,
+                prediction_error: None,
             };
             let dm = law.step(&input).expect("invertible J");
             assert_eq!(dm.status, StepStatus::Optimal, "wide bounds never clamp");
@@ -247,6 +248,7 @@ mod tests {
                 jacobian: j,
                 bounds,
                 limits: None,
+                prediction_error: None,
             }
         }
         let first = law.step(&input(&e, &j, &bounds)).expect("step");

@@ -82,6 +82,7 @@ pub(crate) fn law_step(
     jacobian: &DMatrix<f64>,
     bounds: &StepBounds,
     limits: &FeatureLimits,
+    prediction_error: Option<f64>,
 ) -> Result<Step, uvs_controllers::LawError> {
     let LawStep { step, status } = law.step(&ServoInput {
         error,
@@ -89,6 +90,7 @@ pub(crate) fn law_step(
         jacobian,
         bounds,
         limits: Some(limits),
+        prediction_error,
     })?;
     Ok(Step {
         violated: !bounds.contains(&step),

@@ -167,8 +167,15 @@ pub struct ServoLoop<F = (), K = ()> {
     damping: Damping<K>,
     /// The next step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
+    /// How far off J's prediction of the last measured move was, relative
+    /// to the predicted motion; for the law.
+    prediction_error: Option<f64>,
     counts: ServoCounts,
 }
+
+/// Predicted motions shorter than this (pixels) count as this long when the
+/// prediction error is taken relative to them.
+const MIN_PREDICTED_PX: f64 = 2.0;
 
 impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
     /// A loop with its estimator and law, probing first.
@@ -190,6 +197,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             error: None,
             damping: Damping::default(),
             step_limit_px: None,
+            prediction_error: None,
             counts: ServoCounts::default(),
         }
     }
@@ -263,11 +271,16 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             self.probes.1.push(dp);
             return None;
         }
-        self.estimator.jacobian()?;
+        let predicted = self.estimator.jacobian()? * &dm;
+        // Below MIN_PREDICTED_PX of motion the features' own noise (tenths
+        // of a pixel) would dominate the ratio.
+        self.prediction_error =
+            Some((&dp - &predicted).norm() / predicted.norm().max(MIN_PREDICTED_PX));
         let update = self.estimator.observe(&dm, &dp);
         self.counts.count_update(update);
         if self.estimator.ill_conditioned() && self.counts.reprobes < self.rules.max_reprobes {
             self.counts.reprobes += 1;
+            self.prediction_error = None;
             self.probing = true;
             self.probes = (Vec::new(), Vec::new());
         }
@@ -377,6 +390,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             &jacobian,
             &bounds,
             &limits,
+            self.prediction_error,
         ) {
             Ok(s) => s,
             Err(e) => {
