@@ -62,7 +62,9 @@ pub struct TrialRecord {
     /// move used, against the true local Jacobian where it was used (recorder only).
     #[serde(deserialize_with = "nulls_as_nan")]
     pub jacobian_error: Vec<f64>,
-    /// Camera placements redrawn at setup because something was out of view.
+    /// Set-up corrections: cameras re-aimed (and backed off) because their
+    /// rough placement did not show the whole workspace; stacking: layouts
+    /// redrawn.
     pub setup_redraws: u32,
     /// Steps the law proposed beyond a motor's range or per-move bound (each
     /// was clamped before it was sent; the rig refuses any that is not).

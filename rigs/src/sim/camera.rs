@@ -39,6 +39,12 @@ pub struct CamerasConfig {
     pub jitter_focal: f64,
     /// Radial distortion coefficient k1 (normalised coordinates), both cameras.
     pub radial_k1: f64,
+    /// Setup only: when a roughly placed camera does not show the whole
+    /// workspace, it is turned to the workspace's centre and backed off along
+    /// its view ray, but never farther than this from that centre, mm (the
+    /// far end of a 2 m bench); beyond it the set-up fails and says what to
+    /// move.
+    pub max_distance_mm: f64,
 }
 
 impl Default for CamerasConfig {
@@ -58,6 +64,7 @@ impl Default for CamerasConfig {
             jitter_angle_deg: 1.5,
             jitter_focal: 0.02,
             radial_k1: 0.0,
+            max_distance_mm: 2000.0,
         }
     }
 }
@@ -160,6 +167,91 @@ impl Camera {
             && q.y >= margin
             && q.x <= f64::from(self.width) - margin
             && q.y <= f64::from(self.height) - margin
+    }
+
+    /// The camera's optical axis (its z) in the world frame.
+    pub fn forward(&self) -> Vector3<f64> {
+        self.rotation.inverse() * Vector3::z()
+    }
+
+    /// How far the camera must move back along its optical axis for every
+    /// point of `points` to project (ideally, without distortion) inside the
+    /// image with `margin` pixels to spare, mm (0 when they already do).
+    ///
+    /// In camera coordinates a point (x, y, z) seen from `t` mm further back
+    /// is at (x, y, z + t), so it projects inside while
+    /// `f |x| / (z + t) <= room`, i.e. `t >= f |x| / room - z`: the largest
+    /// of these over the points and both axes, in closed form. `None` if
+    /// the image has no room left inside the margin.
+    pub fn back_off_to_see(&self, points: &[Point3<f64>], margin: f64) -> Option<f64> {
+        let room = self.room(margin)?;
+        let mut t: f64 = 0.0;
+        for p in points {
+            let c = self.to_camera(p);
+            for (offset, [low, high]) in [(c.x, [room[0], room[1]]), (c.y, [room[2], room[3]])] {
+                let room = if offset < 0.0 { low } else { high };
+                t = t.max(self.focal_px * offset.abs() / room - c.z);
+            }
+        }
+        Some(t)
+    }
+
+    /// The longest focal length, pixels, at which every point of `points`
+    /// projects (ideally) inside the image with `margin` pixels to spare from
+    /// where the camera stands; `None` if a point is behind the camera or the
+    /// image has no room inside the margin.
+    pub fn longest_focal_to_see(&self, points: &[Point3<f64>], margin: f64) -> Option<f64> {
+        let room = self.room(margin)?;
+        let mut f = f64::INFINITY;
+        for p in points {
+            let c = self.to_camera(p);
+            if c.z <= 1.0 {
+                return None;
+            }
+            for (offset, [low, high]) in [(c.x, [room[0], room[1]]), (c.y, [room[2], room[3]])] {
+                let room = if offset < 0.0 { low } else { high };
+                if offset != 0.0 {
+                    f = f.min(room * c.z / offset.abs());
+                }
+            }
+        }
+        Some(f)
+    }
+
+    /// Pixels from the principal point to each border less `margin`: left,
+    /// right, top, bottom; `None` if any is not positive.
+    fn room(&self, margin: f64) -> Option<[f64; 4]> {
+        let (w, h) = (f64::from(self.width), f64::from(self.height));
+        let room = [
+            self.principal.x - margin,
+            w - self.principal.x - margin,
+            self.principal.y - margin,
+            h - self.principal.y - margin,
+        ];
+        room.iter().all(|&r| r > 0.0).then_some(room)
+    }
+
+    /// The camera moved back along its optical axis by `t` mm.
+    pub fn backed_off(&self, t: f64) -> Self {
+        Self {
+            centre: self.centre - self.forward() * t,
+            ..self.clone()
+        }
+    }
+
+    /// The camera turned, where it stands, to look at `aim`, keeping how it
+    /// is turned (rolled and roughly aimed) relative to a camera that looks
+    /// straight at `was_aimed_at` from there: a person re-aiming a camera
+    /// turns it toward the new point by about as roughly as before.
+    pub fn reaimed(&self, was_aimed_at: Point3<f64>, aim: Point3<f64>) -> Self {
+        let look = |at: Point3<f64>| {
+            Self::looking_at(self.centre, at, self.focal_px, self.width, self.height).rotation
+        };
+        let rough = self.rotation * look(was_aimed_at).inverse();
+        Self {
+            rotation: rough * look(aim),
+            ..self.clone()
+        }
     }
 
     /// Move the camera by `offset` and turn it by small angles (radians) about its own axes.

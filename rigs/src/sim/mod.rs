@@ -44,7 +44,8 @@ pub struct SimConfig {
     /// Setup only: every object must be inside both images by this many pixels,
     /// at the start and at the goal, as a person setting up cameras would check.
     pub visibility_margin_px: f64,
-    /// Setup only: camera placements to draw before giving up on a trial.
+    /// Setup only: layouts (stacking scenes) to draw before giving up on a
+    /// trial.
     pub max_setup_attempts: u32,
     /// A plate penetrating another (or the table) deeper than this is a collision, mm
     /// (stacking scenes: a pad, finger, the palm or a held block penetrating the
@@ -152,6 +153,7 @@ impl ParamGuard for SimConfig {
             ("cameras.right_focal_mm", c.right_focal_mm),
             ("cameras.pixel_um", c.pixel_um),
             ("cameras.distance_mm", c.distance_mm),
+            ("cameras.max_distance_mm", c.max_distance_mm),
             ("scene.target_base_mm", self.scene.target_base_mm),
             ("scene.target_height_mm", self.scene.target_height_mm),
             ("scene.hand_base_mm", self.scene.hand_base_mm),
@@ -224,15 +226,69 @@ pub enum SetupError {
     /// The hand's start point is out of the arm's reach or joint ranges.
     #[error("the hand's start point {0:?} mm is out of the arm's reach or joint ranges")]
     Unreachable([f64; 3]),
-    /// No camera placement showed the whole scene.
+    /// No camera placement showed the whole scene (the image has no room
+    /// inside the visibility margin, or lens distortion pushes the
+    /// workspace out of a camera placed to see it).
     #[error("no camera placement in {0} attempts showed the hand and the target in both images")]
     NotVisible(u32),
+    /// A camera cannot show the whole workspace from within
+    /// `cameras.max_distance_mm`: what a person would have to move.
+    #[error("{0}")]
+    WorkspaceOutOfView(Box<OutOfView>),
     /// No draw of a stacking scene was reachable, visible and separated.
     #[error(
         "no blocks layout in {0} attempts had every block reachable, inside both images \
          and apart from the others"
     )]
     NoBlocksLayout(u32),
+}
+
+/// Why a camera cannot show the workspace, in the terms a person setting
+/// up the cameras would act on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutOfView {
+    /// Which camera ("left" or "right").
+    pub camera: &'static str,
+    /// The workspace's bounding box (the hand from its start to the goal,
+    /// and the target), x, y, z, mm.
+    pub workspace_mm: [f64; 3],
+    /// The camera's distance to the workspace's centre, mm.
+    pub distance_mm: f64,
+    /// Its focal length, mm.
+    pub focal_mm: f64,
+    /// What it sees at the workspace's distance inside the visibility
+    /// margin, width and height, mm.
+    pub sees_mm: [f64; 2],
+    /// The distance from the workspace's centre it would need, mm.
+    pub needs_distance_mm: f64,
+    /// The farthest the set-up may back it off to, mm.
+    pub max_distance_mm: f64,
+    /// The longest lens that would show the workspace from where it stands,
+    /// mm (`None` if the workspace is partly behind it).
+    pub longest_lens_mm: Option<f64>,
+}
+
+impl std::fmt::Display for OutOfView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [x, y, z] = self.workspace_mm;
+        let [w, h] = self.sees_mm;
+        write!(
+            f,
+            "the workspace spans {x:.0} x {y:.0} x {z:.0} mm (x, y, z) but the {} camera at \
+             {:.0} mm with a {:.1} mm lens sees {w:.0} mm wide and {h:.0} mm high there: move it back to at least \
+             {:.0} mm (the set-up backs a camera off to at most {:.0} mm, \
+             rig.cameras.max_distance_mm)",
+            self.camera,
+            self.distance_mm,
+            self.focal_mm,
+            self.needs_distance_mm,
+            self.max_distance_mm
+        )?;
+        if let Some(lens) = self.longest_lens_mm {
+            write!(f, " or use a lens of at most {lens:.1} mm")?;
+        }
+        Ok(())
+    }
 }
 
 /// What stands on the table.
@@ -298,7 +354,9 @@ pub struct SimRig {
     hand_facing: (f64, f64),
     collision: Option<Collision>,
     noise: ChaCha8Rng,
-    /// Setup draws that were rejected because something was not visible.
+    /// Setup corrections: cameras re-aimed (and backed off) because their
+    /// rough placement did not show the whole workspace; stacking: layouts
+    /// redrawn.
     pub setup_redraws: u32,
 }
 
@@ -399,14 +457,88 @@ impl SimRig {
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
             setup_redraws: 0,
         };
-        while !rig.scene_visible() {
-            rig.setup_redraws += 1;
-            if rig.setup_redraws >= rig.config.max_setup_attempts {
-                return Err(SetupError::NotVisible(rig.setup_redraws));
-            }
-            rig.cameras = jittered_pair(&rig.config.cameras, aim, scene_rng);
-        }
+        rig.place_cameras(aim)?;
         Ok(rig)
+    }
+
+    /// What must be inside both images: the hand plate at the start and at
+    /// the goal (its tip on the target's), and the target plate.
+    fn workspace_points(&self) -> Vec<Point3<f64>> {
+        let Objects::Triangles { target } = &self.objects else {
+            return Vec::new();
+        };
+        let start = self.hand_plate(&self.q_real());
+        let offset = target.tip() - start.tip();
+        let mut goal = start;
+        for c in &mut goal.corners {
+            *c += offset;
+        }
+        [&start, &goal, target]
+            .iter()
+            .flat_map(|p| p.corners.iter().copied())
+            .collect()
+    }
+
+    /// Set the roughly placed cameras (aimed at `aim`) up as a person would:
+    /// a camera that shows the whole workspace ([`Self::workspace_points`])
+    /// stays as it is; one that does not is turned to the centre of the
+    /// workspace's bounding box (keeping its rough aim and roll) and, if
+    /// the workspace does not fit at that distance, backed off along its
+    /// view ray by what the workspace's projected size requires
+    /// ([`Camera::back_off_to_see`]), but not farther than
+    /// `cameras.max_distance_mm` from that centre. Each camera so moved is
+    /// counted in `setup_redraws`. When no placement works the error says
+    /// what a person would have to move.
+    fn place_cameras(&mut self, aim: Point3<f64>) -> Result<(), SetupError> {
+        let points = self.workspace_points();
+        if points.is_empty() {
+            return Ok(());
+        }
+        let margin = self.config.visibility_margin_px;
+        let sees = |cam: &Camera| {
+            points
+                .iter()
+                .all(|c| cam.project(c).is_some_and(|q| cam.sees(&q, margin)))
+        };
+        let (mut lo, mut hi) = (points[0], points[0]);
+        for p in &points {
+            lo = lo.inf(p);
+            hi = hi.sup(p);
+        }
+        let centre = nalgebra::center(&lo, &hi);
+        let c = &self.config.cameras;
+        for (i, name) in ["left", "right"].into_iter().enumerate() {
+            if sees(&self.cameras[i]) {
+                continue;
+            }
+            self.setup_redraws += 1;
+            let turned = self.cameras[i].reaimed(aim, centre);
+            let distance = (turned.centre - centre).norm();
+            // A hundredth of a pixel inside the margin, so the point that
+            // limits the back-off is not lost to rounding on the margin.
+            let back = turned
+                .back_off_to_see(&points, margin + 0.01)
+                .ok_or(SetupError::NotVisible(self.setup_redraws))?;
+            let placed = turned.backed_off(back);
+            if distance + back <= c.max_distance_mm && sees(&placed) {
+                self.cameras[i] = placed;
+                continue;
+            }
+            let mm = |px: f64| px * c.pixel_um / 1000.0;
+            let (w, h) = (f64::from(c.width), f64::from(c.height));
+            let view = |px: f64| (px - 2.0 * margin) * distance / turned.focal_px;
+            return Err(SetupError::WorkspaceOutOfView(Box::new(OutOfView {
+                camera: name,
+                workspace_mm: (hi - lo).into(),
+                distance_mm: distance,
+                focal_mm: mm(turned.focal_px),
+                sees_mm: [view(w), view(h)],
+                needs_distance_mm: distance + back,
+                max_distance_mm: c.max_distance_mm,
+                longest_lens_mm: turned.longest_focal_to_see(&points, margin).map(mm),
+            })));
+        }
+        Ok(())
     }
 
     /// The hand plate at real-valued joint counts `q`.
@@ -426,26 +558,6 @@ impl SimRig {
 
     fn q_real(&self) -> [f64; 4] {
         self.q.map(f64::from)
-    }
-
-    /// Whether the hand (at the start and at the goal) and the target lie inside both images.
-    fn scene_visible(&self) -> bool {
-        let Objects::Triangles { target } = &self.objects else {
-            return true;
-        };
-        let start = self.hand_plate(&self.q_real());
-        let offset = target.tip() - start.tip();
-        let mut goal = start;
-        for c in &mut goal.corners {
-            *c += offset;
-        }
-        let margin = self.config.visibility_margin_px;
-        self.cameras.iter().all(|cam| {
-            [&start, &goal, target]
-                .iter()
-                .flat_map(|p| p.corners.iter())
-                .all(|c| cam.project(c).is_some_and(|q| cam.sees(&q, margin)))
-        })
     }
 
     /// The rig's config.
@@ -822,5 +934,75 @@ mod tests {
         assert!(det.abs() > 1e-3, "J = {j}");
         // zed moves the hand up: v_L (down the image) falls with zed counts.
         assert!(image[(1, 2)] < 0.0);
+    }
+
+    /// Cameras placed close with a long lens while the hand starts high and
+    /// the target region is large: the rough placement cannot show it all.
+    fn crowded() -> SimConfig {
+        let mut c = SimConfig::default();
+        c.cameras.distance_mm = 800.0;
+        c.cameras.left_focal_mm = 16.0;
+        c.cameras.right_focal_mm = 16.0;
+        c.scene.start_height_mm = 300.0;
+        c.scene.region_size_mm = 200.0;
+        c
+    }
+
+    #[test]
+    fn cameras_that_do_not_show_the_workspace_are_aimed_at_it_and_backed_off() {
+        let mut corrected = 0;
+        for seed in 0..20 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let rig = SimRig::new(crowded().check(()).expect("valid"), &mut rng, seed)
+                .expect("a person can place the cameras to see this scene");
+            let points = rig.workspace_points();
+            for cam in rig.cameras() {
+                assert!(
+                    points.iter().all(|p| cam
+                        .project(p)
+                        .is_some_and(|q| cam.sees(&q, rig.config.visibility_margin_px))),
+                    "seed {seed}: the whole workspace is inside both images"
+                );
+                let aim = Point3::new(380.0, 0.0, 155.0);
+                assert!(
+                    (cam.centre - aim).norm() <= rig.config.cameras.max_distance_mm + 50.0,
+                    "seed {seed}: within the stated bound (plus the jitter)"
+                );
+            }
+            corrected += rig.setup_redraws;
+        }
+        assert!(corrected > 0, "the crowded scene needs corrections");
+    }
+
+    #[test]
+    fn a_workspace_that_cannot_be_shown_says_what_to_move() {
+        let mut config = crowded();
+        config.cameras.max_distance_mm = 850.0;
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let Err(SetupError::WorkspaceOutOfView(why)) =
+            SimRig::new(config.check(()).expect("valid"), &mut rng, 1).map(|_| ())
+        else {
+            panic!("no placement within 850 mm shows a 300 mm high workspace at 16 mm");
+        };
+        assert!(why.needs_distance_mm > 850.0, "{why}");
+        let lens = why.longest_lens_mm.expect("the workspace is in front");
+        assert!(lens < why.focal_mm, "{why}");
+        let text = why.to_string();
+        assert!(
+            text.contains("move it back to at least") && text.contains("lens of at most"),
+            "{text}"
+        );
+        // What it says is enough: allowed the distance it names, that camera
+        // sees the workspace (and the other one names its own, if any).
+        let mut fixed = crowded();
+        fixed.cameras.max_distance_mm = why.needs_distance_mm + 1.0;
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        match SimRig::new(fixed.check(()).expect("valid"), &mut rng, 1) {
+            Ok(_) => {}
+            Err(SetupError::WorkspaceOutOfView(next)) => {
+                assert_ne!(next.camera, why.camera, "{next}");
+            }
+            Err(e) => panic!("{e}"),
+        }
     }
 }
