@@ -81,6 +81,11 @@ pub struct TrialRecord {
     /// `fixed`, `skipped-small-move`, `rejected-outlier`, `no-estimate`).
     #[serde(default)]
     pub estimator_updates: BTreeMap<String, usize>,
+    /// What the task did to keep or get the hand back in view
+    /// (`probe-turned`, `probe-stepped-back`, `servo-stepped-back`; absent
+    /// when nothing).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub recoveries: BTreeMap<String, usize>,
     /// Images the extractors read, by what came of them: `found-<search>`
     /// (`found-full`, `found-roi`, `found-roi-then-full`: the region of
     /// interest failed and the whole image was searched) or the error's
@@ -125,6 +130,7 @@ impl TrialRecord {
             moves_per_block: Vec::new(),
             law_statuses: BTreeMap::new(),
             estimator_updates: BTreeMap::new(),
+            recoveries: BTreeMap::new(),
             vision: BTreeMap::new(),
             scene: BTreeMap::new(),
         }
@@ -437,6 +443,7 @@ fn run_on<R: TrialRig>(
     };
     record.law_statuses = named(&probe.counts.steps);
     record.estimator_updates = named(&probe.counts.updates);
+    record.recoveries = named(&probe.counts.recoveries);
     let converged = record.outcome == Outcome::Converged;
     match rig.ground_truth() {
         Some(truth) => match truth.blocks() {

@@ -36,6 +36,13 @@ pub struct AlignTrianglesParams {
     /// Probe again (at most this many times a trial) when the estimator reports
     /// its J has become ill-conditioned.
     pub max_reprobes: usize,
+    /// A probe after which the hand is lost is undone and retried, the other
+    /// way and then at half the counts, at most this many times per motor.
+    pub probe_retries: usize,
+    /// A servo move after which the hand is lost is undone (and the next
+    /// step cut to half its predicted image motion) at most this many times
+    /// a trial.
+    pub max_step_backs: usize,
 }
 
 impl Default for AlignTrianglesParams {
@@ -48,6 +55,9 @@ impl Default for AlignTrianglesParams {
             max_stalled_moves: 3,
             max_reprobes: 2,
             image_margin_px: 20.0,
+            // Both ways at the configured counts, then both at half.
+            probe_retries: 3,
+            max_step_backs: 3,
         }
     }
 }
@@ -140,6 +150,29 @@ impl AlignTriangles {
         })
     }
 
+    /// The hand or the target is not seen (`why`): undo the probe or the
+    /// servo move that lost it, or end the trial.
+    fn lost(&mut self, why: String) -> Decision {
+        let undo = match self.servo.probe_lost(self.params.probe_retries) {
+            Ok(Some(delta)) => Ok(Some((delta, MoveKind::Probe))),
+            Ok(None) => self
+                .servo
+                .step_back(self.params.max_step_backs)
+                .map(|d| d.map(|delta| (delta, MoveKind::Servo))),
+            Err(e) => Err(e),
+        };
+        match undo {
+            Ok(Some((delta, kind))) => {
+                if kind == MoveKind::Servo {
+                    self.moves += 1;
+                }
+                Decision::Move { delta, kind }
+            }
+            Ok(None) => Self::finish(Outcome::LostFeatures, why),
+            Err(e) => Self::finish(Outcome::LostFeatures, format!("{why} ({e})")),
+        }
+    }
+
     fn finish(outcome: Outcome, detail: impl Into<String>) -> Decision {
         Decision::Finish {
             outcome,
@@ -152,16 +185,19 @@ impl Task for AlignTriangles {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
         let m = match Self::measure(observation) {
             Ok(m) => m,
-            Err(why) => return Self::finish(Outcome::LostFeatures, why),
+            Err(why) => return self.lost(why),
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Learn from the move that brought us here.
         self.servo.learn((), &hand);
         // Probe stage: one motor at a time (eq. 6).
-        match self
-            .servo
-            .next_probe((), hand.clone(), &self.params.probe_counts)
-        {
+        let limits = servo::feature_limits(observation, self.params.image_margin_px);
+        match self.servo.next_probe_in_view(
+            (),
+            hand.clone(),
+            &self.params.probe_counts,
+            Some(&limits),
+        ) {
             Ok(Some(delta)) => {
                 return Decision::Move {
                     delta,
@@ -180,7 +216,7 @@ impl Task for AlignTriangles {
             may_arrive: true,
             budget_left: self.moves < self.params.max_moves,
             bounds: servo::bounds(rig, &all),
-            limits: servo::feature_limits(observation, self.params.image_margin_px),
+            limits,
             damping: None,
         };
         match self.servo.servo(goal) {
@@ -210,5 +246,283 @@ impl Task for AlignTriangles {
             moves_per_block: Vec::new(),
             counts: self.servo.counts().clone(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The task in a scripted world: the hand tip moves linearly with the
+    //! counts, the target stands still, and a tip is found unless its blob
+    //! would touch the image border (or a glint hides it).
+
+    use super::*;
+    use nalgebra::{DMatrix, Matrix3, Point2};
+    use uvs_controllers::{DampedLeastSquares, DlsParams};
+    use uvs_estimators::ThreeProbe;
+    use uvs_rig_api::MotorSpec;
+    use uvs_vision::{Observation, PointFeature, VisionError};
+
+    const WIDTH: u32 = 768;
+    const HEIGHT: u32 = 576;
+    /// A tip closer than this to the border has its blob cut off, pixels.
+    const BLOB_PX: f64 = 20.0;
+
+    struct World {
+        motors: Vec<MotorSpec>,
+        positions: Vec<i32>,
+        /// Image motion of the hand tip per count, in p = (x_L, x_R, y_L).
+        j: Matrix3<f64>,
+        hand0: Vector3<f64>,
+        target: Vector3<f64>,
+        /// The hand is not found within `.1` pixels of `.0` (in p).
+        glint: Option<(Vector3<f64>, f64)>,
+        /// Every move the task made.
+        moves: Vec<(Vec<i32>, MoveKind)>,
+    }
+
+    impl World {
+        fn new(j: Matrix3<f64>, hand0: Vector3<f64>, target: Vector3<f64>) -> Self {
+            let motor = |name: &str| MotorSpec {
+                name: name.into(),
+                min: -2000,
+                max: 2000,
+                max_step: 200,
+            };
+            Self {
+                motors: vec![motor("shoulder"), motor("elbow"), motor("zed")],
+                positions: vec![0; 3],
+                j,
+                hand0,
+                target,
+                glint: None,
+                moves: Vec::new(),
+            }
+        }
+
+        fn hand(&self) -> Vector3<f64> {
+            let m = Vector3::from_iterator(self.positions.iter().map(|&c| f64::from(c)));
+            self.hand0 + self.j * m
+        }
+
+        fn observe(&self) -> StereoObservation {
+            let hand = self.hand();
+            let hidden = self.glint.is_some_and(|(at, r)| (hand - at).norm() < r);
+            let side = |x: f64, hand: &Vector3<f64>, hand_x: f64| {
+                let v = |p: &Vector3<f64>| f64::from(HEIGHT) - p.z;
+                let inside = |u: f64, v: f64| {
+                    u > BLOB_PX
+                        && v > BLOB_PX
+                        && u < f64::from(WIDTH) - BLOB_PX
+                        && v < f64::from(HEIGHT) - BLOB_PX
+                };
+                if hidden || !inside(hand_x, v(hand)) {
+                    return Err(VisionError::NotFound {
+                        feature: HAND_TIP,
+                        reason: "blob touches the border of the searched area".into(),
+                    });
+                }
+                let point = |name: &str, u: f64, v: f64| PointFeature {
+                    name: name.into(),
+                    position: Point2::new(u, v),
+                    residual_px: 0.05,
+                };
+                Ok(Observation {
+                    points: vec![
+                        point(HAND_TIP, hand_x, v(hand)),
+                        point(TARGET_TIP, x, v(&self.target)),
+                    ],
+                    lines: Vec::new(),
+                })
+            };
+            StereoObservation {
+                left: side(self.target.x, &hand, hand.x),
+                right: side(self.target.y, &hand, hand.y),
+                image_width: WIDTH,
+                image_height: HEIGHT,
+            }
+        }
+
+        /// Run the task to its end (at most 60 decisions).
+        fn run(&mut self, task: &mut AlignTriangles) -> (Outcome, String) {
+            for _ in 0..60 {
+                let observation = self.observe();
+                let positions = self.positions.clone();
+                let decision = task.decide(
+                    &observation,
+                    RigState {
+                        positions: &positions,
+                        motors: &self.motors,
+                        gripper: None,
+                    },
+                );
+                match decision {
+                    Decision::Move { delta, kind } => {
+                        for (p, d) in self.positions.iter_mut().zip(&delta) {
+                            *p += d;
+                        }
+                        self.moves.push((delta, kind));
+                    }
+                    Decision::Finish { outcome, detail } => return (outcome, detail),
+                    Decision::Grip(_) => panic!("no gripper"),
+                }
+            }
+            panic!("no end in 60 decisions");
+        }
+    }
+
+    fn task(gain: f64) -> AlignTriangles {
+        task_within(gain, 1.0)
+    }
+
+    fn task_within(gain: f64, tolerance_px: f64) -> AlignTriangles {
+        let params = AlignTrianglesParams {
+            tolerance_px,
+            ..AlignTrianglesParams::default()
+        }
+        .check(3)
+        .expect("valid");
+        let law = DampedLeastSquares::new(
+            DlsParams {
+                gain,
+                damping: 1e-12,
+                weights: Vec::new(),
+            }
+            .check(3)
+            .expect("valid"),
+        );
+        AlignTriangles::new(params, Box::new(ThreeProbe::new()), Box::new(law))
+    }
+
+    /// Shoulder moves the hand across both images, elbow up them, zed
+    /// mostly across (px per count, p = (x_L, x_R, y_L)).
+    fn jacobian() -> Matrix3<f64> {
+        Matrix3::new(0.5, 0.1, 0.2, 0.4, 0.1, -0.2, 0.05, 1.0, 0.1)
+    }
+
+    #[test]
+    fn a_probe_that_takes_the_hand_out_of_view_is_undone_and_retried_the_other_way() {
+        // The hand starts 60 px below the top of both images; the elbow's
+        // probe (80 counts, 80 px up) would take it out of the top.
+        let hand0 = Vector3::new(300.0, 420.0, f64::from(HEIGHT) - 60.0);
+        let target = hand0 + Vector3::new(40.0, -30.0, -150.0);
+        let mut world = World::new(jacobian(), hand0, target);
+        let mut task = task(1.0);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        let probes: Vec<&Vec<i32>> = world
+            .moves
+            .iter()
+            .filter(|(_, k)| *k == MoveKind::Probe)
+            .map(|(d, _)| d)
+            .collect();
+        assert_eq!(
+            probes,
+            [
+                &vec![60, 0, 0],
+                &vec![0, 80, 0],
+                &vec![0, -80, 0], // undone
+                &vec![0, -80, 0], // and tried the other way
+                &vec![0, 0, 40],
+            ]
+        );
+        assert_eq!(
+            task.snapshot().counts.recoveries.get("probe-stepped-back"),
+            Some(&1)
+        );
+        // J from the moves made, with their signs: the world's J.
+        let j = task.snapshot().jacobian.expect("probed");
+        let truth = DMatrix::from_column_slice(3, 3, jacobian().as_slice());
+        assert!((j - &truth).norm() < 1e-9, "{truth}");
+    }
+
+    #[test]
+    fn a_probe_lost_both_ways_is_retried_at_half_the_counts() {
+        // The elbow moves the hand 5 px a count up the images: its 80-count
+        // probe (400 px) loses the hand 200 px below the top either way, 40
+        // counts down (200 px) keep it in view.
+        let mut j = jacobian();
+        j[(2, 1)] = 5.0;
+        let hand0 = Vector3::new(300.0, 420.0, f64::from(HEIGHT) - 200.0);
+        let target = Vector3::new(340.0, 390.0, 276.0);
+        let mut world = World::new(j, hand0, target);
+        // One elbow count is 5 px: within 3 px is as near as counts get.
+        let mut task = task_within(1.0, 3.0);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        let elbow: Vec<i32> = world
+            .moves
+            .iter()
+            .filter(|(d, k)| *k == MoveKind::Probe && d[1] != 0)
+            .map(|(d, _)| d[1])
+            .collect();
+        // Each lost try undone: up, down, half up, then half down holds.
+        assert_eq!(elbow, [80, -80, -80, 80, 40, -40, -40]);
+        assert_eq!(
+            task.snapshot().counts.recoveries.get("probe-stepped-back"),
+            Some(&3)
+        );
+        let got = task.snapshot().jacobian.expect("probed");
+        let truth = DMatrix::from_column_slice(3, 3, j.as_slice());
+        assert!(
+            (got - &truth).norm() < 1e-9,
+            "J from the half probe: {truth}"
+        );
+    }
+
+    #[test]
+    fn a_probe_that_keeps_losing_the_hand_ends_the_trial_saying_so() {
+        // Any elbow probe, even halved, takes the hand out of the images.
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        let mut j = jacobian();
+        j[(2, 1)] = 100.0;
+        let mut world = World::new(j, hand0, hand0 + Vector3::new(10.0, 10.0, 10.0));
+        let mut task = task(1.0);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::LostFeatures);
+        assert!(detail.contains("probe lost the hand 4 times"), "{detail}");
+        let elbow: Vec<i32> = world
+            .moves
+            .iter()
+            .filter(|(d, k)| *k == MoveKind::Probe && d[1] != 0)
+            .map(|(d, _)| d[1])
+            .collect();
+        // Each try undone, the other way, then half each way; the fourth
+        // loss ends it.
+        assert_eq!(elbow, [80, -80, -80, 80, 40, -40, -40]);
+    }
+
+    #[test]
+    fn a_servo_move_that_loses_the_hand_is_undone_and_the_next_step_is_shorter() {
+        // A glint hides the hand 80 % of the way to the target, exactly
+        // where the first step (gain 0.8) would put it.
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        let target = hand0 + Vector3::new(60.0, 40.0, -70.0);
+        let mut world = World::new(jacobian(), hand0, target);
+        // The servo starts where the probes left the hand.
+        let probed = jacobian() * Vector3::new(60.0, 80.0, 40.0);
+        let start = hand0 + probed;
+        world.glint = Some((start + (target - start) * 0.8, 4.0));
+        let mut task = task(0.8);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert_eq!(
+            task.snapshot().counts.recoveries.get("servo-stepped-back"),
+            Some(&1)
+        );
+        let servo: Vec<&Vec<i32>> = world
+            .moves
+            .iter()
+            .filter(|(_, k)| *k == MoveKind::Servo)
+            .map(|(d, _)| d)
+            .collect();
+        let back: Vec<i32> = servo[0].iter().map(|c| -c).collect();
+        assert_eq!(servo[1], &back, "the lost move undone");
+        let length = |d: &Vec<i32>| {
+            (jacobian() * Vector3::from_iterator(d.iter().map(|&c| f64::from(c)))).norm()
+        };
+        assert!(
+            length(servo[2]) <= length(servo[0]) / 2.0 + 1.0,
+            "the next step is cut to half the lost one's image motion"
+        );
     }
 }

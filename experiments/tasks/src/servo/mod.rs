@@ -8,7 +8,7 @@
 
 mod servo_loop;
 
-pub use servo_loop::{LoopRules, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
+pub use servo_loop::{LoopRules, LostHand, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DMatrix, DVector, Point2};

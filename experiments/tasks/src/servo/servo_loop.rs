@@ -11,8 +11,17 @@
 //!    the config), not the loop's. When the estimator reports ill-conditioning the
 //!    loop probes again, at most [`LoopRules::max_reprobes`] times;
 //! 2. **probe** ([`ServoLoop::next_probe`]): one motor at a time (eq. 6), then
-//!    J from the probes ([`probe_jacobian`]);
-//! 3. **step** ([`ServoLoop::servo`]) toward a goal: the stopping rules
+//!    J from the probes ([`probe_jacobian`]), made from the moves actually
+//!    made (their signs and sizes). With the image's limits
+//!    ([`ServoLoop::next_probe_in_view`]) a probe whose motion J already
+//!    predicts (a re-probe) goes the way that keeps the hand farther from the
+//!    borders; a probe after which the hand is lost is undone
+//!    ([`ServoLoop::probe_lost`]) and tried again the other way, then at half
+//!    the counts, a bounded number of times;
+//! 3. **recover** ([`ServoLoop::step_back`]): a servo move after which the
+//!    hand is lost is undone and the next step cut to half its predicted
+//!    image motion, a bounded number of times a trial;
+//! 4. **step** ([`ServoLoop::servo`]) toward a goal: the stopping rules
 //!    (arrived within the tolerance, or settled within
 //!    [`Settle::within_px`] for [`Settle::moves`] moves; diverged; out of
 //!    moves), then one law step through [`super::law_step`] (the only place
@@ -78,6 +87,13 @@ pub struct ServoCounts {
     /// Steps the law proposed outside the motor bounds (clamped before
     /// sending).
     pub limit_violations: usize,
+    /// What the loop did to keep or get the hand back in view, by kind:
+    /// `probe-turned` (a probe sent the other way than configured because
+    /// J predicted it would take the hand past the image's limits),
+    /// `probe-stepped-back` (a probe undone after the hand was lost; the
+    /// retry goes the other way, then at half the counts),
+    /// `servo-stepped-back` (a servo move undone after the hand was lost).
+    pub recoveries: BTreeMap<&'static str, usize>,
 }
 
 impl ServoCounts {
@@ -88,6 +104,47 @@ impl ServoCounts {
     fn count_step(&mut self, status: StepStatus) {
         *self.steps.entry(status.as_str()).or_insert(0) += 1;
     }
+
+    fn count_recovery(&mut self, kind: &'static str) {
+        *self.recoveries.entry(kind).or_insert(0) += 1;
+    }
+}
+
+/// Why the hand could not be kept in view or got back.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LostHand {
+    /// Every try of one motor's probe lost the hand.
+    #[error(
+        "motor {motor}'s probe lost the hand {tries} times (last {counts} counts), \
+         stepping back each time"
+    )]
+    ProbeRetries {
+        /// The motor's index.
+        motor: usize,
+        /// Probes of it made.
+        tries: usize,
+        /// The last probe's counts.
+        counts: i32,
+    },
+    /// The hand stayed lost after the move that lost it was undone.
+    #[error("still lost after stepping back")]
+    NotReacquired,
+    /// The servo moves lost the hand more often than allowed.
+    #[error("lost the hand after {0} servo moves, stepping back each time")]
+    StepBacks(usize),
+}
+
+/// How the probe of the motor being probed is to be made: the other way
+/// than configured, at the configured counts halved this many times; and
+/// what was tried.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct ProbeTry {
+    flipped: bool,
+    halvings: u32,
+    /// Probes of this motor that lost the hand.
+    lost: usize,
+    /// The last probe was undone and the hand not yet seen again.
+    stepped_back: bool,
 }
 
 /// One step asked of [`ServoLoop::servo`]: where the hand is, the error to
@@ -168,6 +225,10 @@ pub struct ServoLoop<F = (), K = ()> {
     /// The next step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
     counts: ServoCounts,
+    /// The probe of the motor being probed.
+    probe_try: ProbeTry,
+    /// A servo move was undone and the hand not yet seen again.
+    stepped_back: bool,
 }
 
 impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
@@ -191,6 +252,8 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             damping: Damping::default(),
             step_limit_px: None,
             counts: ServoCounts::default(),
+            probe_try: ProbeTry::default(),
+            stepped_back: false,
         }
     }
 
@@ -222,12 +285,28 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
     /// The next probe move while probing, one motor alone by its entry of
     /// `probe_counts` (eq. 6), measured on `feature` at `at`; `None` once
     /// every motor is probed and J is made from the probes (or when not
-    /// probing); an error when the probes give no J.
+    /// probing); an error when the probes give no J. A probe retried after
+    /// [`ServoLoop::probe_lost`] goes the other way, then at half the counts.
     pub fn next_probe(
         &mut self,
         feature: F,
         at: DVector<f64>,
         probe_counts: &[i32],
+    ) -> Result<Option<Vec<i32>>, EstimatorError> {
+        self.next_probe_in_view(feature, at, probe_counts, None)
+    }
+
+    /// [`ServoLoop::next_probe`], keeping the hand inside `limits` (the
+    /// image less its margin, in the features' space) where J predicts the
+    /// probe's motion (when re-probing): a probe predicted to take the hand
+    /// past the limits, or nearer them than the other way would, goes the
+    /// other way (counted as `probe-turned`).
+    pub fn next_probe_in_view(
+        &mut self,
+        feature: F,
+        at: DVector<f64>,
+        probe_counts: &[i32],
+        limits: Option<&FeatureLimits>,
     ) -> Result<Option<Vec<i32>>, EstimatorError> {
         if !self.probing {
             return Ok(None);
@@ -235,8 +314,30 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         let k = probe_counts.len();
         let i = self.probes.0.len();
         if i < k {
+            self.probe_try.stepped_back = false;
+            let size = |t: &ProbeTry| {
+                let c = probe_counts[i];
+                let size = (c.abs() >> t.halvings.min(30)).max(1) * c.signum();
+                if t.flipped { -size } else { size }
+            };
+            if let (Some(limits), Some(j), 0) =
+                (limits, self.estimator.jacobian(), self.probe_try.lost)
+            {
+                // The room left to the nearest limit after the predicted motion.
+                let room = |d: i32| {
+                    let q = &at + j.column(i) * f64::from(d);
+                    (0..q.len())
+                        .map(|r| (q[r] - limits.lower[r]).min(limits.upper[r] - q[r]))
+                        .fold(f64::INFINITY, f64::min)
+                };
+                let d = size(&self.probe_try);
+                if room(d) < 0.0 && room(-d) > room(d) {
+                    self.probe_try.flipped = !self.probe_try.flipped;
+                    self.counts.count_recovery("probe-turned");
+                }
+            }
             let mut delta = vec![0i32; k];
-            delta[i] = probe_counts[i];
+            delta[i] = size(&self.probe_try);
             let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
             self.last = Some((feature, at, dm));
             return Ok(Some(delta));
@@ -247,12 +348,80 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         Ok(None)
     }
 
+    /// The hand is not seen after the last move, while probing: the move
+    /// that undoes the probe (a probe move too; nothing is learnt from
+    /// either), after which the probe is tried again the other way, then
+    /// at half the counts, each way; an error after `max_retries` retries
+    /// of one motor, or when the hand is still lost after stepping back.
+    /// `Ok(None)` when not probing or there is no probe to undo.
+    pub fn probe_lost(&mut self, max_retries: usize) -> Result<Option<Vec<i32>>, LostHand> {
+        if !self.probing {
+            return Ok(None);
+        }
+        if self.probe_try.stepped_back {
+            return Err(LostHand::NotReacquired);
+        }
+        let Some((_, _, dm)) = self.last.take() else {
+            return Ok(None);
+        };
+        let motor = self.probes.0.len();
+        self.probe_try.lost += 1;
+        if self.probe_try.lost > max_retries {
+            return Err(LostHand::ProbeRetries {
+                motor,
+                tries: self.probe_try.lost,
+                counts: dm[motor] as i32,
+            });
+        }
+        let t = &mut self.probe_try;
+        if t.flipped {
+            t.flipped = false;
+            t.halvings += 1;
+        } else {
+            t.flipped = true;
+        }
+        t.stepped_back = true;
+        self.counts.count_recovery("probe-stepped-back");
+        Ok(Some(dm.iter().map(|&d| -(d as i32)).collect()))
+    }
+
+    /// The hand is not seen after the last servo move: the move that undoes
+    /// it (nothing is learnt from either), after which the next step's image
+    /// motion is cut to half what J predicted for the lost one; an error
+    /// after `max_step_backs` step-backs in a trial, or when the hand is
+    /// still lost after stepping back. `Ok(None)` while probing or when there
+    /// is no servo move to undo.
+    pub fn step_back(&mut self, max_step_backs: usize) -> Result<Option<Vec<i32>>, LostHand> {
+        if self.probing {
+            return Ok(None);
+        }
+        if self.stepped_back {
+            return Err(LostHand::NotReacquired);
+        }
+        let Some((_, _, dm)) = self.last.take() else {
+            return Ok(None);
+        };
+        let done = self.counts.recoveries.get("servo-stepped-back").copied();
+        if done.unwrap_or(0) >= max_step_backs {
+            return Err(LostHand::StepBacks(done.unwrap_or(0) + 1));
+        }
+        if let Some(j) = self.estimator.jacobian() {
+            self.step_limit_px = Some((j * &dm).norm() / 2.0);
+        }
+        self.stepped_back = true;
+        self.counts.count_recovery("servo-stepped-back");
+        Ok(Some(dm.iter().map(|&d| -(d as i32)).collect()))
+    }
+
     /// Learn from the last move, now that the hand feature `feature` is seen
     /// at `now`, if the move was measured on the same feature: a probe while
     /// probing, else an observation for the estimator, whose answer
     /// (`rejected-outlier` for a motion its guard finds unlike J's
     /// prediction) is counted and returned. Either way the move is spent.
     pub fn learn(&mut self, feature: F, now: &DVector<f64>) -> Option<Update> {
+        // The hand is seen: a step back (if any) re-acquired it.
+        self.stepped_back = false;
+        self.probe_try.stepped_back = false;
         let (f, before, dm) = self.last.take()?;
         if f != feature {
             return None;
@@ -261,6 +430,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         if self.probing {
             self.probes.0.push(dm);
             self.probes.1.push(dp);
+            self.probe_try = ProbeTry::default();
             return None;
         }
         self.estimator.jacobian()?;
@@ -270,6 +440,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             self.counts.reprobes += 1;
             self.probing = true;
             self.probes = (Vec::new(), Vec::new());
+            self.probe_try = ProbeTry::default();
         }
         Some(update)
     }
@@ -599,5 +770,39 @@ mod tests {
             ServoStep::Arrived { error_px: 2.0 },
             "two moves within 3 px"
         );
+    }
+
+    #[test]
+    fn a_probe_that_j_predicts_would_leave_the_image_goes_the_other_way() {
+        let mut l = looped(rules());
+        // A J already known (re-probing): 0.5 px a count on the diagonal.
+        l.set_jacobian(DMatrix::identity(3, 3) * 0.5);
+        let limits = FeatureLimits {
+            lower: DVector::from_element(3, 20.0),
+            upper: DVector::from_element(3, 748.0),
+        };
+        // 60 counts of the first motor are 30 px: past the limit from 730.
+        let near = v(&[730.0, 300.0, 300.0]);
+        let first = l.next_probe_in_view((), near.clone(), &[60, 80, 40], Some(&limits));
+        assert_eq!(first, Ok(Some(vec![-60, 0, 0])));
+        assert_eq!(l.counts().recoveries.get("probe-turned"), Some(&1));
+        // The probe solve uses the move made: J's first column stays 0.5.
+        let mut at = near - v(&[30.0, 0.0, 0.0]);
+        l.learn((), &at);
+        while let Some(delta) = l
+            .next_probe_in_view((), at.clone(), &[60, 80, 40], Some(&limits))
+            .expect("probes")
+        {
+            at += DVector::from_iterator(3, delta.iter().map(|&d| 0.5 * f64::from(d)));
+            l.learn((), &at);
+        }
+        let j = l.jacobian().expect("J");
+        assert!((j - DMatrix::identity(3, 3) * 0.5).norm() < 1e-12, "{j}");
+        // With room both ways the configured sign stays.
+        let mut l = looped(rules());
+        l.set_jacobian(DMatrix::identity(3, 3) * 0.5);
+        let mid = v(&[300.0, 300.0, 300.0]);
+        let first = l.next_probe_in_view((), mid, &[60, 80, 40], Some(&limits));
+        assert_eq!(first, Ok(Some(vec![60, 0, 0])));
     }
 }
