@@ -4,7 +4,7 @@ use crate::blobs::{Blob, Rect, find_blobs};
 use crate::edges::{EdgeSearch, Sampler};
 use crate::orientation::orient;
 use crate::params::TriangleTipParams;
-use crate::segment::at_mid_level;
+use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
@@ -216,11 +216,31 @@ impl TriangleTipExtractor {
             p.min_area_px.ceil() as usize,
             p.max_area_px.floor() as usize,
         );
-        let mut blobs = find_blobs(image, lv.threshold, rect, min_area, max_area);
+        // Blobs too large for a triangle may be one merged with something
+        // bright behind it: kept aside to be cut apart at higher levels.
+        let (mut blobs, large): (Vec<Blob>, Vec<Blob>) =
+            find_blobs(image, lv.threshold, rect, min_area, usize::MAX)
+                .into_iter()
+                .partition(|b| b.area <= max_area);
         if recut_blobs {
             blobs = recut(image, &blobs, rect, noise, min_area, max_area);
         }
-        let (shapes, mut rejected) = find_triangles(&blobs, rect, p);
+        let (mut shapes, mut rejected) = find_triangles(&blobs, rect, p);
+        let unread: Vec<&Blob> = (0..blobs.len())
+            .filter(|&i| !shapes.iter().any(|s| s.blob == i))
+            .map(|i| &blobs[i])
+            .chain(&large)
+            .collect();
+        let parts = apart_at_higher_levels(image, &unread, rect, lv.threshold, noise, p);
+        if !parts.is_empty() {
+            let (more, _) = find_triangles(&parts, rect, p);
+            let offset = blobs.len();
+            shapes.extend(more.into_iter().map(|mut s| {
+                s.blob += offset;
+                s
+            }));
+            blobs.extend(parts);
+        }
         let oriented = orient(&shapes, p);
         rejected.extend(oriented.rejected);
         report.blobs = blobs.len();
@@ -369,6 +389,41 @@ fn recut(
     }
     out.sort_by_key(|b| std::cmp::Reverse(b.area));
     out
+}
+
+/// The triangles that `unread` blobs (no triangle at the detection level
+/// `level`) come apart into at higher levels ([`by_levels`]): from each
+/// seed, every part that reads as a triangle at the lowest rung where it
+/// does (the closest to its own edge), and nothing that overlaps a part
+/// already taken.
+fn apart_at_higher_levels(
+    image: &GrayImage,
+    unread: &[&Blob],
+    rect: Rect,
+    level: u8,
+    noise_sigma: f64,
+    p: &TriangleTipParams,
+) -> Vec<Blob> {
+    let (min_area, max_area) = (
+        p.min_area_px.ceil() as usize,
+        p.max_area_px.floor() as usize,
+    );
+    let mut taken: Vec<Blob> = Vec::new();
+    for seed in unread {
+        for rung in by_levels(image, seed, rect, level, noise_sigma, min_area, max_area) {
+            let fresh: Vec<Blob> = rung
+                .into_iter()
+                .filter(|b| !taken.iter().any(|t| overlaps(&t.runs, &b.runs)))
+                .collect();
+            let (shapes, _) = find_triangles(&fresh, rect, p);
+            for s in shapes {
+                if !taken.iter().any(|t| t.runs == fresh[s.blob].runs) {
+                    taken.push(fresh[s.blob].clone());
+                }
+            }
+        }
+    }
+    taken
 }
 
 /// The standard deviation of an edge point's position that image noise

@@ -66,6 +66,8 @@ pub mod triangles;
 #[cfg(test)]
 mod accuracy_tests;
 #[cfg(test)]
+mod clutter_tests;
+#[cfg(test)]
 mod roll_tests;
 #[cfg(test)]
 mod scale_tests;

@@ -27,7 +27,7 @@ fn isosceles(tip: Point2<f64>, side: f64, apex_deg: f64, down: bool) -> Tri {
 /// it), `side` px on their equal sides with apex angles of 45-60 degrees
 /// (the rig's plates: 53), tips 10-30 px apart, rolled by `roll` degrees
 /// about the image centre.
-fn pair(rng: &mut Rng, side: f64, roll: f64) -> (Tri, Tri) {
+pub(crate) fn pair(rng: &mut Rng, side: f64, roll: f64) -> (Tri, Tri) {
     let c = Point2::new(f64::from(SIZE.0) / 2.0, f64::from(SIZE.1) / 2.0);
     let gap = rng.uniform(10.0, 30.0);
     let hand_tip = c + Vector2::new(rng.uniform(-30.0, 30.0), -0.5 * gap);
@@ -120,7 +120,7 @@ fn fan(corners: &[Point2<f64>]) -> Vec<Tri> {
 }
 
 /// `n` corners on an ellipse with half axes `a`, `b` about `c`, turned by `turn` radians.
-fn regular(c: Point2<f64>, a: f64, b: f64, n: usize, turn: f64) -> Vec<Point2<f64>> {
+pub(crate) fn regular(c: Point2<f64>, a: f64, b: f64, n: usize, turn: f64) -> Vec<Point2<f64>> {
     (0..n)
         .map(|k| {
             let t = turn + std::f64::consts::TAU * k as f64 / n as f64;

@@ -67,6 +67,60 @@ pub fn at_mid_level(
     vec![seed.clone()]
 }
 
+/// `seed` (found inside `search` at `level`) cut at a ladder of higher
+/// levels, lowest first: at each, the parts of the (3 x 3 box-smoothed)
+/// seed with `min_area..=max_area` pixels. Why: a triangle that touches
+/// something else bright (a disc behind it, a bright band) is one blob with
+/// it at the detection level, and comes apart at a level between the two
+/// greys. The rungs are as far apart as the noise allows (two of its
+/// sigmas), at most [`MAX_RUNGS`] from the detection level to the seed's
+/// own top (its brightest smoothed pixel).
+pub fn by_levels(
+    image: &GrayImage,
+    seed: &Blob,
+    search: Rect,
+    level: u8,
+    noise_sigma: f64,
+    min_area: usize,
+    max_area: usize,
+) -> Vec<Vec<Blob>> {
+    let crop = Rect {
+        x0: seed.x_min.saturating_sub(2).max(search.x0),
+        y0: seed.y_min.saturating_sub(2).max(search.y0),
+        x1: (seed.x_max + 3).min(search.x1),
+        y1: (seed.y_max + 3).min(search.y1),
+    };
+    let smooth = box3(image, crop);
+    // The brightest smoothed pixel: a triangle may be a small part of what
+    // it merged with (a band through the view), so no quantile of the seed.
+    let Some(top) = seed
+        .runs
+        .iter()
+        .flat_map(|r| (r.x0..r.x1).map(|x| smooth.get_pixel(x - crop.x0, r.y - crop.y0).0[0]))
+        .max()
+        .map(f64::from)
+    else {
+        return Vec::new();
+    };
+    let lo = f64::from(level);
+    let step = (2.0 * noise_sigma).max((top - lo) / MAX_RUNGS as f64).max(1.0);
+    let local = Rect::full(smooth.width(), smooth.height());
+    (1..=MAX_RUNGS)
+        .map(|k| lo + step * k as f64)
+        .take_while(|&t| t < top)
+        .map(|t| {
+            find_blobs(&smooth, t.floor() as u8, local, min_area, max_area)
+                .into_iter()
+                .filter_map(|b| shifted(&b, crop.x0, crop.y0))
+                .filter(|b| overlaps(&b.runs, &seed.runs))
+                .collect()
+        })
+        .collect()
+}
+
+/// Most rungs [`by_levels`] tries.
+pub const MAX_RUNGS: usize = 12;
+
 /// The level half-way between the seed's foreground and the median of the
 /// crop's border (the background around it), as a binarisation level.
 fn mid_level(smooth: &GrayImage, seed: &Blob, crop: Rect, noise_sigma: f64) -> Option<u8> {
@@ -130,7 +184,7 @@ fn shifted(blob: &Blob, dx: u32, dy: u32) -> Option<Blob> {
 }
 
 /// Whether two run lists (sorted by row, then column) share a pixel.
-fn overlaps(a: &[Run], b: &[Run]) -> bool {
+pub(crate) fn overlaps(a: &[Run], b: &[Run]) -> bool {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
         let (p, q) = (a[i], b[j]);

@@ -231,8 +231,22 @@ pub(crate) fn render_faces(
     noise_sigma: f64,
     rng: &mut Rng,
 ) -> GrayImage {
+    render_faces_on(size, faces, &|_, _| bg, blur_sigma, noise_sigma, rng)
+}
+
+/// [`render_faces`] over a background whose grey at `(x, y)` is `bg(x, y)`.
+pub(crate) fn render_faces_on(
+    size: (u32, u32),
+    faces: &[Face],
+    bg: &dyn Fn(f64, f64) -> f64,
+    blur_sigma: f64,
+    noise_sigma: f64,
+    rng: &mut Rng,
+) -> GrayImage {
     let (w, h) = (size.0 as usize, size.1 as usize);
-    let mut val = vec![bg; w * h];
+    let mut val: Vec<f64> = (0..w * h)
+        .map(|i| bg((i % w) as f64 + 0.5, (i / w) as f64 + 0.5))
+        .collect();
     const S: usize = 8;
     // Bounding boxes, to skip far faces quickly.
     let boxes: Vec<(f64, f64, f64, f64)> = faces
@@ -288,7 +302,7 @@ pub(crate) fn render_faces(
                         .iter()
                         .rev()
                         .find(|(k, _)| faces[*k].inside_distance(p) >= 0.0)
-                        .map_or(bg, |(k, _)| faces[*k].grey);
+                        .map_or_else(|| bg(p.x, p.y), |(k, _)| faces[*k].grey);
                     acc += g;
                 }
             }
@@ -473,4 +487,43 @@ pub(crate) fn scene_faces(cam: &Cam, groups: &[Vec<Cuboid>]) -> Vec<Face> {
         .into_iter()
         .flat_map(|g| groups[g].iter().flat_map(|b| b.faces(cam)))
         .collect()
+}
+
+/// Smooth value noise about 0 with amplitude about `amplitude`: random
+/// values on grids of spacing `scale`, `scale / 2` and `scale / 4` (weights
+/// 1, 1/2, 1/4), interpolated with a smoothstep.
+pub(crate) struct ValueNoise {
+    grids: Vec<(f64, usize, Vec<f64>)>,
+    amplitude: f64,
+}
+
+impl ValueNoise {
+    pub(crate) fn new(size: (u32, u32), scale: f64, amplitude: f64, rng: &mut Rng) -> Self {
+        let grids = [1.0, 0.5, 0.25]
+            .iter()
+            .map(|&f| {
+                let step = scale * f;
+                let nx = (f64::from(size.0) / step).ceil() as usize + 2;
+                let ny = (f64::from(size.1) / step).ceil() as usize + 2;
+                let values = (0..nx * ny).map(|_| rng.uniform(-1.0, 1.0) * f).collect();
+                (step, nx, values)
+            })
+            .collect();
+        Self { grids, amplitude }
+    }
+
+    pub(crate) fn at(&self, x: f64, y: f64) -> f64 {
+        let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+        let mut sum = 0.0;
+        for (step, nx, v) in &self.grids {
+            let (gx, gy) = (x / step, y / step);
+            let (ix, iy) = (gx.floor() as usize, gy.floor() as usize);
+            let (tx, ty) = (smooth(gx.fract()), smooth(gy.fract()));
+            let g = |i: usize, j: usize| v[j * nx + i];
+            let top = g(ix, iy) * (1.0 - tx) + g(ix + 1, iy) * tx;
+            let bottom = g(ix, iy + 1) * (1.0 - tx) + g(ix + 1, iy + 1) * tx;
+            sum += top * (1.0 - ty) + bottom * ty;
+        }
+        self.amplitude * sum / 1.75
+    }
 }
