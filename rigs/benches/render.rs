@@ -8,12 +8,14 @@
 //! medians, wall time). CPU time of the rewrite (perf task-clock, 300
 //! frames): triangles ~1.75 ms, blocks ~4.0 ms a stereo frame. To compare
 //! again: `cargo bench -p uvs-rigs --bench render -- --save-baseline old` on
-//! the old code, then `-- --baseline old` on the new.
+//! the old code, then `-- --baseline old` on the new. The cluttered case
+//! (texture and 6 distractors, issue 19) renders over each camera's layer.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
+use uvs_rigs::sim::background::{BackgroundConfig, BackgroundKind};
 use uvs_rigs::sim::blocks::BlocksConfig;
 use uvs_rigs::{ParamGuard, Rig, SimConfig, SimRig};
 
@@ -27,6 +29,18 @@ fn benches(c: &mut Criterion) {
     let mut triangles = rig(SimConfig::default(), 0);
     c.bench_function("stereo frame/triangles", |b| {
         b.iter(|| black_box(triangles.capture().expect("sim capture")))
+    });
+    // Clutter (issue 19): a texture and 6 distractors behind the same scene;
+    // the layers are made once, at the rig's build, so this is the per-frame cost.
+    let mut cluttered_config = SimConfig::default();
+    cluttered_config.render.background = BackgroundConfig {
+        kind: BackgroundKind::Texture,
+        distractors: 6,
+        ..BackgroundConfig::default()
+    };
+    let mut cluttered = rig(cluttered_config, 0);
+    c.bench_function("stereo frame/triangles, texture + 6 distractors", |b| {
+        b.iter(|| black_box(cluttered.capture().expect("sim capture")))
     });
     let blocks_config = SimConfig {
         motors: ["shoulder", "elbow", "zed", "yaw"]

@@ -4,6 +4,9 @@
 //! Set `UVS_BLOCKS_FRAMES=DIR` to also save a default scene's stereo frame as
 //! `DIR/blocks-left.png` and `DIR/blocks-right.png`.
 
+mod common;
+
+use common::blocks_config;
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -15,16 +18,6 @@ use uvs_rigs::{
 };
 
 const SIZE: f64 = 40.0;
-
-fn blocks_config() -> SimConfig {
-    SimConfig {
-        motors: ["shoulder", "elbow", "zed", "yaw"]
-            .map(String::from)
-            .to_vec(),
-        blocks: Some(BlocksConfig::default()),
-        ..SimConfig::default()
-    }
-}
 
 fn rig(seed: u64) -> SimRig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

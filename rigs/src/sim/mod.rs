@@ -2,6 +2,7 @@
 //! the scene, two roughly placed cameras, a renderer with noise.
 
 pub mod arm;
+pub mod background;
 pub mod blocks;
 pub mod camera;
 pub mod render;
@@ -13,12 +14,13 @@ use crate::{
     CheckedMove, Collision, GripperCommand, GroundTruth, MotorSpec, Rig, RigError, StereoFrame,
 };
 use arm::{Arm, ArmConfig, ArmErrorConfig, ArmErrors, JOINT_NAMES};
+use background::{Backdrop, BackgroundError};
 use blocks::{BlockState, BlockWorld, BlocksConfig, HandFrame};
 use camera::{Camera, CamerasConfig, jittered_pair};
 use nalgebra::{DMatrix, Point2, Point3};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use render::{RenderConfig, render};
+use render::{RenderConfig, Under, render_over};
 use scene::{Plate, SceneConfig, plate_contact};
 use serde::{Deserialize, Serialize};
 use uvs_params::{Checked, ParamError, ParamGuard};
@@ -204,6 +206,10 @@ impl ParamGuard for SimConfig {
         if let Some(v) = &self.vary {
             v.check_ref(()).map_err(|e| e.within("vary"))?;
         }
+        self.render
+            .background
+            .check_ref(())
+            .map_err(|e| e.within("render.background"))?;
         if self.render.supersample == 0 {
             return bad("render.supersample", "must be at least 1".into());
         }
@@ -241,6 +247,9 @@ pub enum SetupError {
          and apart from the others"
     )]
     NoBlocksLayout(u32),
+    /// The background (`render.background`) could not be made.
+    #[error(transparent)]
+    Background(#[from] BackgroundError),
 }
 
 /// Why a camera cannot show the workspace, in the terms a person setting
@@ -354,6 +363,8 @@ pub struct SimRig {
     hand_facing: (f64, f64),
     collision: Option<Collision>,
     noise: ChaCha8Rng,
+    /// The background and distractors; `None` when plain (the flat fast path).
+    backdrop: Option<Backdrop>,
     /// Setup corrections: cameras re-aimed (and backed off) because their
     /// rough placement did not show the whole workspace; stacking: layouts
     /// redrawn.
@@ -383,9 +394,21 @@ impl SimRig {
         } else {
             config
         };
-        if config.blocks.is_some() {
-            return Self::new_blocks(config, scene_rng, noise_seed);
-        }
+        let mut rig = if config.blocks.is_some() {
+            Self::new_blocks(config, scene_rng, noise_seed)?
+        } else {
+            Self::new_triangles(config, scene_rng, noise_seed)?
+        };
+        rig.add_backdrop(scene_rng)?;
+        Ok(rig)
+    }
+
+    /// Set up a triangle trial (see [`SimRig::new`]).
+    fn new_triangles<R: Rng>(
+        config: SimConfig,
+        scene_rng: &mut R,
+        noise_seed: u64,
+    ) -> Result<Self, SetupError> {
         let s = &config.scene;
         let mut sym = |a: f64| {
             if a > 0.0 {
@@ -455,10 +478,55 @@ impl SimRig {
             hand_facing: (hand_facing, heading),
             collision: None,
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
+            backdrop: None,
             setup_redraws: 0,
         };
         rig.place_cameras(aim)?;
         Ok(rig)
+    }
+
+    /// The trial's background, drawn from `scene_rng` after everything else
+    /// (see [`Backdrop::new`]): the table is kept clear around the target
+    /// region and a stacking scene's blocks.
+    fn add_backdrop<R: Rng>(&mut self, scene_rng: &mut R) -> Result<(), SetupError> {
+        let keep_clear: Vec<([f64; 2], f64)> = match &self.objects {
+            Objects::Triangles { .. } => Vec::new(),
+            Objects::Blocks(world) => {
+                let size = world.config().size_mm;
+                world
+                    .blocks()
+                    .iter()
+                    .map(|b| ([b.centre.x, b.centre.y], size))
+                    .collect()
+            }
+        };
+        self.backdrop = Backdrop::new(
+            &self.config.render,
+            &self.config.scene,
+            &self.cameras,
+            &keep_clear,
+            scene_rng,
+        )?;
+        Ok(())
+    }
+
+    /// The trial's background and distractors; `None` when plain.
+    pub fn backdrop(&self) -> Option<&Backdrop> {
+        self.backdrop.as_ref()
+    }
+
+    /// What camera `i` renders over now: the flat background, or its layer
+    /// (rebuilt if the camera moved).
+    fn under<'a>(
+        backdrop: &'a mut Option<Backdrop>,
+        i: usize,
+        camera: &Camera,
+        grey: f64,
+    ) -> Under<'a> {
+        match backdrop {
+            Some(b) => b.under(i, camera),
+            None => Under::Flat(grey),
+        }
     }
 
     /// What must be inside both images: the hand plate at the start and at
@@ -662,10 +730,11 @@ impl Rig for SimRig {
         let plates = [target, self.hand_plate(&self.q_real())];
         let bg = self.config.scene.background;
         let [left, right] = [0, 1].map(|i| {
-            render(
-                &self.cameras[i],
+            let camera = &self.cameras[i];
+            render_over(
+                camera,
                 &plates,
-                bg,
+                Self::under(&mut self.backdrop, i, camera, bg),
                 &self.config.render,
                 &mut self.noise,
             )

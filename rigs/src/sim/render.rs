@@ -7,7 +7,15 @@
 //! background, which a blur leaves flat. The noise is added row by row while
 //! quantising, from a table of normal quantiles indexed by 16 random bits
 //! (see `NORMAL_TABLE`).
+//!
+//! Backgrounds (issue 19): behind the objects lies either the flat
+//! `scene.background` ([`Under::Flat`], the fast path above) or a camera's
+//! [`Layer`] (a texture or photo and the distractors on the table, see
+//! [`super::background`]): the parts start from the layer's pixels and are
+//! blurred reading it beyond their edges, and outside them the image is the
+//! layer blurred once.
 
+use super::background::BackgroundConfig;
 use super::camera::Camera;
 use super::scene::Plate;
 use image::GrayImage;
@@ -29,6 +37,9 @@ pub struct RenderConfig {
     pub noise_sigma: f64,
     /// Supersamples per pixel side on edge pixels.
     pub supersample: u32,
+    /// What lies behind the objects: a plain grey, a texture or a photo, and
+    /// distractor shapes on the table (TOML `[rig.render.background]`).
+    pub background: BackgroundConfig,
 }
 
 impl Default for RenderConfig {
@@ -37,12 +48,97 @@ impl Default for RenderConfig {
             blur_sigma_px: 0.7,
             noise_sigma: 2.0,
             supersample: 8,
+            background: BackgroundConfig::default(),
         }
     }
 }
 
 /// Pixel box (x0, y0, x1, y1), exclusive ends.
 type PixelBox = (usize, usize, usize, usize);
+
+/// A camera's static background, in `f32` grey levels, row-major, the
+/// camera's image size: what lies behind every drawn object, sharp (drawn
+/// objects composite over it) and blurred once (the image outside the
+/// objects' parts). Made for one camera pose and one
+/// [`RenderConfig::blur_sigma_px`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layer {
+    width: usize,
+    pixels: Vec<f32>,
+    blurred: Vec<f32>,
+}
+
+impl Layer {
+    /// The layer of `pixels` (`width` wide, row-major), blurred once with
+    /// the optics' `blur_sigma_px`.
+    pub(crate) fn new(width: usize, pixels: Vec<f32>, blur_sigma_px: f64) -> Self {
+        let mut blurred = pixels.clone();
+        if blur_sigma_px > 0.0 {
+            blur(
+                &mut blurred,
+                width,
+                blur_sigma_px,
+                &mut Vec::new(),
+                &mut Vec::new(),
+            );
+        }
+        Self {
+            width,
+            pixels,
+            blurred,
+        }
+    }
+
+    /// Image width, pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// The sharp layer, row-major.
+    pub fn pixels(&self) -> &[f32] {
+        &self.pixels
+    }
+
+    /// The layer blurred by the optics, row-major.
+    pub fn blurred(&self) -> &[f32] {
+        &self.blurred
+    }
+
+    /// The sharp layer at pixel (x, y).
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.pixels[y * self.width + x]
+    }
+}
+
+/// What lies behind the drawn objects.
+#[derive(Debug, Clone, Copy)]
+pub enum Under<'a> {
+    /// One grey level everywhere (`scene.background`): the fast path.
+    Flat(f64),
+    /// A camera's layer, made for this camera and this `RenderConfig`.
+    Layer(&'a Layer),
+}
+
+impl Under<'_> {
+    /// The blurred background at pixel (x, y) of an image `w` wide.
+    fn blurred_at(&self, x: usize, y: usize, w: usize) -> f32 {
+        match self {
+            Under::Flat(background) => *background as f32,
+            Under::Layer(layer) => layer.blurred[y * w + x],
+        }
+    }
+
+    /// Check `self` fits `camera`'s image.
+    fn check(&self, camera: &Camera) {
+        if let Under::Layer(layer) = self {
+            assert_eq!(
+                layer.pixels.len(),
+                camera.width as usize * camera.height as usize,
+                "a background layer of the camera's image size"
+            );
+        }
+    }
+}
 
 /// Render `plates` as seen by `camera` on a uniform `background`: each pixel
 /// near an edge takes the fraction of its `supersample` x `supersample`
@@ -54,6 +150,21 @@ pub fn render<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
+    render_over(camera, plates, Under::Flat(background), config, rng)
+}
+
+/// [`render`] over `under`: a plate covering a fraction `c` of a pixel whose
+/// background is `u` makes it `u + (grey - u) c`; where plates overlap, the
+/// one farther from `u` wins (over a darker background: the brighter, as
+/// [`render`]; plates of one grey make one silhouette either way).
+pub fn render_over<R: Rng>(
+    camera: &Camera,
+    plates: &[Plate],
+    under: Under,
+    config: &RenderConfig,
+    rng: &mut R,
+) -> GrayImage {
+    under.check(camera);
     let triangles: Vec<(ProjectedFace, PixelBox)> = plates
         .iter()
         .filter_map(|plate| {
@@ -61,7 +172,7 @@ pub fn render<R: Rng>(
             Some((face, pixel_bounds(camera, plate, 2.0)?))
         })
         .collect();
-    let mut canvas = Canvas::new(camera, triangles.iter().map(|t| t.1), background, config);
+    let mut canvas = Canvas::new(camera, triangles.iter().map(|t| t.1), under, config);
     let n = config.supersample.max(1) as usize;
     // Sub-pixel centres' offsets in a pixel, row by row.
     let offsets: Vec<(f64, f64)> = (0..n * n)
@@ -103,14 +214,26 @@ pub fn render<R: Rng>(
                 };
                 if coverage > 0.0 {
                     let px = canvas.at(part, x, y);
-                    let value = background + (tri.grey - background) * coverage;
-                    // White on white: the brighter wins (silhouettes of one grey).
-                    *px = px.max(value as f32);
+                    match under {
+                        Under::Flat(background) => {
+                            let value = background + (tri.grey - background) * coverage;
+                            // White on white: the brighter wins (silhouettes of one grey).
+                            *px = px.max(value as f32);
+                        }
+                        Under::Layer(layer) => {
+                            let u = layer.at(x, y);
+                            let value =
+                                (f64::from(u) + (tri.grey - f64::from(u)) * coverage) as f32;
+                            if (value - u).abs() > (*px - u).abs() {
+                                *px = value;
+                            }
+                        }
+                    }
                 }
             }
         }
     }
-    canvas.finish(camera, background, config, rng)
+    canvas.finish(camera, under, config, rng)
 }
 
 /// What a render draws into, in `f32`: boxes around the objects, each
@@ -119,7 +242,11 @@ pub fn render<R: Rng>(
 /// another. Outside the parts the image is the flat background, before and
 /// after the blur. Why parts and not one box: objects far apart (the hand
 /// and the target) would span a box mostly background, drawn and blurred
-/// for nothing.
+/// for nothing. Over a [`Layer`] the boxes grow by twice the radius and
+/// start from the layer's pixels: after the blur (which reads past a part's
+/// sides as their nearest pixel) the outer radius of a part, where that
+/// reading differs from the layer, is the blurred layer again, and the rest
+/// equals a blur of the whole image (no seam).
 struct Canvas {
     /// Disjoint boxes, left to right, each with the start of its pixels
     /// (row-major) in `scratch.pixels`.
@@ -144,14 +271,17 @@ thread_local! {
 }
 
 impl Canvas {
-    /// A canvas of `background` covering `boxes` and the blur's reach around them.
+    /// A canvas of `under` covering `boxes` and the blur's reach around them.
     fn new(
         camera: &Camera,
         boxes: impl Iterator<Item = PixelBox>,
-        background: f64,
+        under: Under,
         config: &RenderConfig,
     ) -> Self {
-        let r = blur_radius(config.blur_sigma_px);
+        let r = match under {
+            Under::Flat(_) => blur_radius(config.blur_sigma_px),
+            Under::Layer(_) => 2 * blur_radius(config.blur_sigma_px),
+        };
         let (w, h) = (camera.width as usize, camera.height as usize);
         let overlap = |a: &PixelBox, b: &PixelBox| a.0 < b.2 && b.0 < a.2 && a.1 < b.3 && b.1 < a.3;
         let mut merged: Vec<PixelBox> = Vec::new();
@@ -176,9 +306,17 @@ impl Canvas {
             .into_iter()
             .map(|b| {
                 let start = scratch.pixels.len();
-                scratch
-                    .pixels
-                    .resize(start + (b.2 - b.0) * (b.3 - b.1), background as f32);
+                match under {
+                    Under::Flat(background) => scratch
+                        .pixels
+                        .resize(start + (b.2 - b.0) * (b.3 - b.1), background as f32),
+                    Under::Layer(layer) => {
+                        for y in b.1..b.3 {
+                            let row = &layer.pixels[y * w..(y + 1) * w];
+                            scratch.pixels.extend_from_slice(&row[b.0..b.2]);
+                        }
+                    }
+                }
                 (b, start)
             })
             .collect();
@@ -203,12 +341,13 @@ impl Canvas {
     fn finish<R: Rng>(
         self,
         camera: &Camera,
-        background: f64,
+        under: Under,
         config: &RenderConfig,
         rng: &mut R,
     ) -> GrayImage {
         let Self { parts, mut scratch } = self;
         let s = &mut scratch;
+        let (w, h) = (camera.width as usize, camera.height as usize);
         if config.blur_sigma_px > 0.0 {
             for &((x0, y0, x1, y1), start) in &parts {
                 let part = &mut s.pixels[start..start + (x1 - x0) * (y1 - y0)];
@@ -219,12 +358,28 @@ impl Canvas {
                     &mut s.across,
                     &mut s.padded,
                 );
+                if let Under::Layer(layer) = under {
+                    let r = blur_radius(config.blur_sigma_px);
+                    restore_rim(part, (x0, y0, x1, y1), r, (w, h), &layer.blurred);
+                }
             }
         }
-        let (w, h) = (camera.width as usize, camera.height as usize);
         let sigma = config.noise_sigma as f32;
-        let table: &[f32; TABLE_LEN] = &NORMAL_TABLE;
-        let flat = flat_levels(&mut s.flat, background as f32, sigma);
+        let background = match under {
+            Under::Flat(background) => background as f32,
+            Under::Layer(_) => 0.0,
+        };
+        let flat = flat_levels(&mut s.flat, background, sigma);
+        // The background's noisy pixels from column x to x1 of row y.
+        let gap = |row: &mut [u8], index: &[u16], y: usize, x: usize, x1: usize| match under {
+            Under::Flat(_) => background_noise(&mut row[x..x1], &index[x..x1], flat),
+            Under::Layer(layer) => noisy(
+                &mut row[x..x1],
+                &index[x..x1],
+                &layer.blurred[y * w + x..y * w + x1],
+                sigma,
+            ),
+        };
         let mut out = vec![0u8; w * h];
         // A row of table indices, 16 random bits each; none drawn without
         // noise (index 0, times sigma 0). The bits come from a xoshiro256++
@@ -249,13 +404,11 @@ impl Canvas {
                 });
             let mut x = 0;
             for (x0, x1, drawn) in pieces.clone() {
-                background_noise(&mut row[x..x0], &index[x..x0], flat);
-                for ((px, &i), v) in row[x0..x1].iter_mut().zip(&index[x0..x1]).zip(drawn) {
-                    *px = quantise(v + sigma * table[usize::from(i)]);
-                }
+                gap(row, index, y, x, x0);
+                noisy(&mut row[x0..x1], &index[x0..x1], drawn, sigma);
                 x = x1;
             }
-            background_noise(&mut row[x..], &index[x..], flat);
+            gap(row, index, y, x, w);
             // The table's outermost bins are wide in z (beyond 3.3 sigma):
             // their pixels (0.1%) draw again, exactly within their bin.
             let Some(bits) = &mut bits else {
@@ -273,7 +426,10 @@ impl Canvas {
                         let v = pieces
                             .clone()
                             .find(|(x0, x1, _)| (*x0..*x1).contains(&x))
-                            .map_or(background as f32, |(x0, _, drawn)| drawn[x - x0]);
+                            .map_or_else(
+                                || under.blurred_at(x, y, w),
+                                |(x0, _, drawn)| drawn[x - x0],
+                            );
                         row[x] = quantise(v + sigma * tail_normal(i, bits.next_u32()));
                     }
                 }
@@ -309,6 +465,36 @@ fn flat_levels(levels: &mut Vec<u8>, background: f32, sigma: f32) -> &[u8; TABLE
 /// inlined without SSE4.1: 19% of a frame) and `clamp`.
 fn quantise(v: f32) -> u8 {
     (v + 0.5) as u8
+}
+
+/// Noisy pixels of `values`: each plus sigma times the table's entry at its
+/// index, quantised.
+fn noisy(out: &mut [u8], index: &[u16], values: &[f32], sigma: f32) {
+    let table: &[f32; TABLE_LEN] = &NORMAL_TABLE;
+    for ((px, &i), v) in out.iter_mut().zip(index).zip(values) {
+        *px = quantise(v + sigma * table[usize::from(i)]);
+    }
+}
+
+/// After blurring a canvas part `b` (pixels `part`) over a layer: its outer
+/// `r` pixels on each side inside the image, where the blur read the part's
+/// edge instead of the layer beyond it, become the blurred layer `blurred`
+/// again (nothing drawn reaches them: the part was grown by `2 r`).
+fn restore_rim(part: &mut [f32], b: PixelBox, r: usize, (w, h): (usize, usize), blurred: &[f32]) {
+    let (x0, y0, x1, y1) = b;
+    let pw = x1 - x0;
+    let left = if x0 == 0 { 0 } else { r.min(pw) };
+    let right = if x1 == w { 0 } else { r.min(pw - left) };
+    for (y, row) in (y0..y1).zip(part.chunks_exact_mut(pw)) {
+        let layer = &blurred[y * w + x0..y * w + x1];
+        let rim_row = (y0 > 0 && y < y0 + r) || (y1 < h && y + r >= y1);
+        if rim_row {
+            row.copy_from_slice(layer);
+        } else {
+            row[..left].copy_from_slice(&layer[..left]);
+            row[pw - right..].copy_from_slice(&layer[pw - right..]);
+        }
+    }
 }
 
 /// Noisy background pixels: the grey level at each pixel's table index.
@@ -638,10 +824,20 @@ fn sampled_bounds(
     points: impl Iterator<Item = Point3<f64>>,
     margin: f64,
 ) -> Option<PixelBox> {
+    image_bounds(camera, points.map(|p| camera.project(&p)), margin)
+}
+
+/// Pixel box holding the image positions `points` plus `margin` pixels,
+/// clipped to the image; `None` if off-image or a point is missing.
+fn image_bounds(
+    camera: &Camera,
+    points: impl Iterator<Item = Option<Point2<f64>>>,
+    margin: f64,
+) -> Option<PixelBox> {
     let mut lo = Point2::new(f64::INFINITY, f64::INFINITY);
     let mut hi = Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
-    for p in points {
-        let q = camera.project(&p)?;
+    for q in points {
+        let q = q?;
         lo = Point2::new(lo.x.min(q.x), lo.y.min(q.y));
         hi = Point2::new(hi.x.max(q.x), hi.y.max(q.y));
     }
@@ -781,6 +977,19 @@ pub fn render_solids<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
+    render_solids_over(camera, solids, Under::Flat(background), config, rng)
+}
+
+/// [`render_solids`] over `under`: the farthest solid composites over the
+/// background's pixel.
+pub fn render_solids_over<R: Rng>(
+    camera: &Camera,
+    solids: &[Solid],
+    under: Under,
+    config: &RenderConfig,
+    rng: &mut R,
+) -> GrayImage {
+    under.check(camera);
     // Far to near, each with its front faces and pixel box.
     let painted: Vec<(Vec<ProjectedFace>, PixelBox)> = paint_order(camera, solids)
         .into_iter()
@@ -790,60 +999,100 @@ pub fn render_solids<R: Rng>(
             (!faces.is_empty()).then_some((faces, bounds))
         })
         .collect();
-    let mut canvas = Canvas::new(camera, painted.iter().map(|p| p.1), background, config);
-    let (mut scratch_a, mut scratch_b) = (Vec::with_capacity(16), Vec::with_capacity(16));
-    let (mut touching, mut near) = (Vec::with_capacity(8), Vec::with_capacity(16));
+    let mut canvas = Canvas::new(camera, painted.iter().map(|p| p.1), under, config);
+    let mut scratch = CoverageScratch::default();
     for (faces, b) in &painted {
         let (part, (x0, y0, x1, y1)) = (canvas.part(b), *b);
         for y in y0..y1 {
             for x in x0..x1 {
-                let (fx, fy) = (x as f64, y as f64);
-                let centre = camera.undistort(&Point2::new(fx + 0.5, fy + 0.5));
-                let mut full = None;
-                // (face, its near edges in `near`)
-                touching.clear();
-                near.clear();
-                for (k, f) in faces.iter().enumerate() {
-                    let start = near.len();
-                    match f.near_edges(&centre, &mut near) {
-                        None => {}
-                        Some(0) => {
-                            full = Some(f.grey);
-                            break;
-                        }
-                        Some(_) => touching.push((k, start..near.len())),
-                    }
+                if let Some((coverage, grey)) = face_coverage(camera, faces, x, y, &mut scratch) {
+                    let px = canvas.at(part, x, y);
+                    *px = (f64::from(*px) * (1.0 - coverage) + grey * coverage) as f32;
                 }
-                let (coverage, grey) = match full {
-                    Some(g) => (1.0, g),
-                    None if touching.is_empty() => continue,
-                    None => {
-                        let square = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
-                            .map(|(dx, dy)| camera.undistort(&Point2::new(fx + dx, fy + dy)));
-                        let whole = polygon_area(&square);
-                        let (mut area, mut sum) = (0.0, 0.0);
-                        for (k, edges) in &touching {
-                            let a = clipped_area(
-                                &square,
-                                &near[edges.clone()],
-                                &mut scratch_a,
-                                &mut scratch_b,
-                            );
-                            area += a;
-                            sum += a * faces[*k].grey;
-                        }
-                        if area <= 0.0 || whole <= 0.0 {
-                            continue;
-                        }
-                        ((area / whole).min(1.0), sum / area)
-                    }
-                };
-                let px = canvas.at(part, x, y);
-                *px = (f64::from(*px) * (1.0 - coverage) + grey * coverage) as f32;
             }
         }
     }
-    canvas.finish(camera, background, config, rng)
+    canvas.finish(camera, under, config, rng)
+}
+
+/// Buffers of [`face_coverage`], kept across pixels.
+#[derive(Default)]
+struct CoverageScratch {
+    a: Vec<Point2<f64>>,
+    b: Vec<Point2<f64>>,
+    /// (face, its near edges in `near`)
+    touching: Vec<(usize, std::ops::Range<usize>)>,
+    near: Vec<Edge>,
+}
+
+/// How `faces` (convex, not overlapping: one solid's front faces) cover
+/// pixel (x, y): the covered fraction of the pixel square (its corners
+/// undistorted), exactly, and the covered part's mean grey; `None` if no
+/// face touches it.
+fn face_coverage(
+    camera: &Camera,
+    faces: &[ProjectedFace],
+    x: usize,
+    y: usize,
+    s: &mut CoverageScratch,
+) -> Option<(f64, f64)> {
+    let (fx, fy) = (x as f64, y as f64);
+    let centre = camera.undistort(&Point2::new(fx + 0.5, fy + 0.5));
+    s.touching.clear();
+    s.near.clear();
+    for (k, f) in faces.iter().enumerate() {
+        let start = s.near.len();
+        match f.near_edges(&centre, &mut s.near) {
+            None => {}
+            Some(0) => return Some((1.0, f.grey)),
+            Some(_) => s.touching.push((k, start..s.near.len())),
+        }
+    }
+    if s.touching.is_empty() {
+        return None;
+    }
+    let square = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+        .map(|(dx, dy)| camera.undistort(&Point2::new(fx + dx, fy + dy)));
+    let whole = polygon_area(&square);
+    let (mut area, mut sum) = (0.0, 0.0);
+    for (k, edges) in &s.touching {
+        let a = clipped_area(&square, &s.near[edges.clone()], &mut s.a, &mut s.b);
+        area += a;
+        sum += a * faces[*k].grey;
+    }
+    if area <= 0.0 || whole <= 0.0 {
+        return None;
+    }
+    Some(((area / whole).min(1.0), sum / area))
+}
+
+/// Paint the convex polygon `pts` (ideal pixel plane, either orientation) of
+/// grey level `grey` into `pixels` (`camera`'s image, row-major), exact
+/// area coverage `c` at its edges as `old * (1 - c) + grey * c`.
+pub(super) fn paint_polygon(camera: &Camera, pts: &[Point2<f64>], grey: f64, pixels: &mut [f32]) {
+    let Some(face) = ProjectedFace::new(pts, grey) else {
+        return;
+    };
+    // Samples along the edges, distorted: distortion bends straight edges.
+    let k = pts.len();
+    let samples = (0..k).flat_map(|i| {
+        let (s, e) = (pts[i], pts[(i + 1) % k]);
+        (0..16).map(move |t| Some(camera.distort(&(s + (e - s) * (f64::from(t) / 16.0)))))
+    });
+    let Some((x0, y0, x1, y1)) = image_bounds(camera, samples, 2.0) else {
+        return;
+    };
+    let w = camera.width as usize;
+    let faces = [face];
+    let mut scratch = CoverageScratch::default();
+    for y in y0..y1 {
+        for x in x0..x1 {
+            if let Some((c, grey)) = face_coverage(camera, &faces, x, y, &mut scratch) {
+                let px = &mut pixels[y * w + x];
+                *px = (f64::from(*px) * (1.0 - c) + grey * c) as f32;
+            }
+        }
+    }
 }
 
 fn project_all(camera: &Camera, plate: &Plate) -> Option<[Point2<f64>; 3]> {
@@ -1423,10 +1672,9 @@ mod tests {
         assert_eq!(first, b);
     }
 
-    #[test]
-    fn objects_in_separate_canvas_parts_render_as_if_alone() {
-        let cam = square_on_camera();
-        let tri = |u: f64, v: f64| Plate {
+    /// A small white triangle with a corner at `square_on_camera`'s pixel (u, v).
+    fn tri(u: f64, v: f64) -> Plate {
+        Plate {
             corners: [
                 on_plane(u, v),
                 on_plane(u + 40.0, v + 7.0),
@@ -1434,7 +1682,12 @@ mod tests {
             ],
             thickness_mm: 1.0,
             grey: 230.0,
-        };
+        }
+    }
+
+    #[test]
+    fn objects_in_separate_canvas_parts_render_as_if_alone() {
+        let cam = square_on_camera();
         // Far apart (own parts, one at the image's corner) and 7 px apart
         // (blur radius 3 each side: one merged part).
         let config = RenderConfig {
@@ -1453,5 +1706,47 @@ mod tests {
                 assert_eq!(p, want);
             }
         }
+    }
+
+    #[test]
+    fn over_a_layer_the_canvas_blur_has_no_seam() {
+        let cam = square_on_camera();
+        let (w, h) = (768, 576);
+        let sigma = 1.3;
+        // A 1-px checkerboard: reading a part's edge instead of the layer
+        // beyond it would be off by tens of grey levels there.
+        let pixels: Vec<f32> = (0..w * h)
+            .map(|k| {
+                if (k % w + k / w) % 2 == 0 {
+                    50.0
+                } else {
+                    200.0
+                }
+            })
+            .collect();
+        let plates = [tri(0.2, 0.3), tri(300.5, 200.2), tri(330.0, 215.0)];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let blurred = RenderConfig {
+            blur_sigma_px: sigma,
+            noise_sigma: 0.0,
+            ..RenderConfig::default()
+        };
+        let layer = Layer::new(w, pixels.clone(), sigma);
+        let img = render_over(&cam, &plates, Under::Layer(&layer), &blurred, &mut rng);
+        // Reference: the sharp composite (whole levels), blurred as one image.
+        let unblurred = Layer::new(w, pixels, 0.0);
+        let flat = render_over(&cam, &plates, Under::Layer(&unblurred), &sharp(), &mut rng);
+        let mut whole: Vec<f32> = flat.as_raw().iter().map(|&v| f32::from(v)).collect();
+        blur(&mut whole, w, sigma, &mut Vec::new(), &mut Vec::new());
+        let worst = img
+            .as_raw()
+            .iter()
+            .zip(&whole)
+            .map(|(&a, &b)| (f32::from(a) - b).abs())
+            .fold(0.0, f32::max);
+        // The sharp composite was rounded to whole levels: half a level, plus rounding.
+        assert!(worst <= 1.0, "worst pixel {worst} levels off");
+        let plates_shown = img.as_raw().iter().filter(|&&v| v > 215).count();
+        assert!(plates_shown > 500, "{plates_shown} plate pixels");
     }
 }

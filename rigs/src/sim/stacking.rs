@@ -5,7 +5,7 @@
 use super::arm::{Arm, ArmErrors, JOINT_NAMES, YAW};
 use super::blocks::{BlockWorld, BlocksConfig, HandFrame, wrap_quarter};
 use super::camera::{Camera, jittered_pair};
-use super::render::{Solid, render_solids};
+use super::render::{Solid, render_solids_over};
 use super::{BlockPixels, BlocksPixels, BlocksState, Objects, SetupError, SimConfig, SimRig};
 use crate::{MotorSpec, StereoFrame};
 use nalgebra::{Point2, Point3, Vector2};
@@ -164,6 +164,7 @@ impl SimRig {
             hand_facing: (finger_facing, heading),
             collision: None,
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
+            backdrop: None,
             setup_redraws: 0,
         })
     }
@@ -294,10 +295,11 @@ impl SimRig {
     pub(super) fn capture_solids(&mut self, solids: &[Solid]) -> StereoFrame {
         let bg = self.config.scene.background;
         let [left, right] = [0, 1].map(|i| {
-            render_solids(
-                &self.cameras[i],
+            let camera = &self.cameras[i];
+            render_solids_over(
+                camera,
                 solids,
-                bg,
+                Self::under(&mut self.backdrop, i, camera, bg),
                 &self.config.render,
                 &mut self.noise,
             )
