@@ -9,7 +9,9 @@
 //! frames): triangles ~1.75 ms, blocks ~4.0 ms a stereo frame. To compare
 //! again: `cargo bench -p uvs-rigs --bench render -- --save-baseline old` on
 //! the old code, then `-- --baseline old` on the new. The cluttered case
-//! (texture and 6 distractors, issue 19) renders over each camera's layer.
+//! (texture and 6 distractors, issue 19) renders over each camera's layer:
+//! 2.25 ms against 2.02 ms plain (criterion medians, same machine, load as
+//! above); the layers themselves are made once per trial, at the rig's build.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
