@@ -55,6 +55,8 @@ impl Case {
             bounds: &self.bounds,
             limits: Some(&self.limits),
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         }
     }
 }

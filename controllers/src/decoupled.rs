@@ -134,6 +134,8 @@ mod tests {
                 bounds: &wide(),
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("invertible");
         assert_eq!(dm.status, StepStatus::Optimal);
@@ -159,6 +161,8 @@ mod tests {
                 bounds: &wide(),
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("invertible")
             .step;
@@ -181,6 +185,8 @@ mod tests {
             bounds: &tight,
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         };
         let clamped = law.step(&input).expect("invertible");
         assert_eq!(clamped.status, StepStatus::Clamped);
@@ -207,6 +213,8 @@ mod tests {
             bounds: &wide(),
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }

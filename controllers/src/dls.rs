@@ -190,6 +190,8 @@ mod tests {
             bounds: &wide(j.ncols()),
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         })
         .expect("a step")
         .step
@@ -280,6 +282,8 @@ mod tests {
                 bounds: &tight,
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("a step");
         assert_eq!(clipped.status, StepStatus::Clamped);
@@ -293,6 +297,8 @@ mod tests {
                 bounds: &wide(3),
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("a step");
         assert_eq!(free.status, StepStatus::Optimal);
@@ -328,6 +334,8 @@ mod tests {
             bounds: &wide(4),
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }
@@ -367,6 +375,8 @@ mod tests {
             bounds: &wide(3),
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 1, got: 3 }));
     }

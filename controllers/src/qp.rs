@@ -13,7 +13,9 @@
 //!   `prior_prediction_error` before one is measured), a descent from `h0`
 //!   to `h` that also crosses the align error `a` may end `eps (h0 - h + a)`
 //!   lower than predicted, so the law asks `h - eps (h0 - h + a) >= margin`,
-//!   i.e. `h >= (margin + eps (h0 + a)) / (1 + eps)`.
+//!   i.e. `h >= (margin + eps (h0 + a)) / (1 + eps)`; plus `noise_sigmas`
+//!   standard deviations of the measured height when the vision gives one
+//!   ([`ServoInput::error_sigma`]).
 //!   An accurate J lands on the target in one move; a wrong one (a knocked
 //!   camera) comes down in steps that shrink with it, from above, like the
 //!   paper's descend-half law (which is `eps = 1`).
@@ -75,6 +77,10 @@ pub struct QpParams {
     /// servo loop has measured one (after the first servo move): it sets how
     /// far short of the target height the first descent stays.
     pub prior_prediction_error: f64,
+    /// The predicted hand also stays this many standard deviations of the
+    /// measured vertical error ([`ServoInput::error_sigma`], when the vision
+    /// gives one) above the floor, so that noise does not land it below.
+    pub noise_sigmas: f64,
     /// Damping of the fallback damped least-squares step, px^2/count^2 (see [`QpFallback`]).
     pub fallback_damping: f64,
     /// Refine Clarabel's answer to the exact optimum with active-set iterations (kept only
@@ -98,6 +104,7 @@ impl Default for QpParams {
             clearance_px: 10.0,
             overshoot_px: 0.0,
             prior_prediction_error: 0.25,
+            noise_sigmas: 2.0,
             fallback_damping: 1e-3,
             polish: true,
             reuse_solver: true,
@@ -132,6 +139,7 @@ impl ParamGuard for QpParams {
         nonneg("clearance_px", self.clearance_px)?;
         nonneg("overshoot_px", self.overshoot_px)?;
         nonneg("prior_prediction_error", self.prior_prediction_error)?;
+        nonneg("noise_sigmas", self.noise_sigmas)?;
         if !(self.fallback_damping.is_finite() && self.fallback_damping > 0.0) {
             return Err(ParamError::new(
                 "fallback_damping",
@@ -263,7 +271,16 @@ fn height_floor(params: &QpParams, input: &ServoInput<'_>, aligned: bool) -> f64
         .map(|&i| input.error[i] * input.error[i])
         .sum::<f64>()
         .sqrt();
-    (margin + eps * (h0 + across)) / (1.0 + eps)
+    // The measured height itself is only as good as the vision: keep
+    // `noise_sigmas` of its standard deviation more, but inside half the
+    // task's tolerance, where the hand still arrives.
+    let noise = params.noise_sigmas
+        * input
+            .error_sigma
+            .map_or(0.0, |s| s[params.vertical_component])
+            .max(0.0);
+    let noise = input.tolerance_px.map_or(noise, |t| noise.min(0.5 * t));
+    (margin + eps * (h0 + across)) / (1.0 + eps) + noise
 }
 
 /// Beyond this relative prediction error J says nothing about the motion;
@@ -874,6 +891,8 @@ mod tests {
                 bounds: &self.bounds,
                 limits: self.limits.as_ref(),
                 prediction_error: self.prediction_error,
+                error_sigma: None,
+                tolerance_px: None,
             }
         }
     }
@@ -1096,6 +1115,8 @@ mod tests {
             bounds: &wide(3),
             limits: Some(&image()),
             prediction_error: Some(0.0),
+            error_sigma: None,
+            tolerance_px: None,
         };
         let LawStep { step: dm, status } = law.step(&input).expect("a step");
         assert_eq!(law.last_aligned(), Some(false));
@@ -1127,6 +1148,8 @@ mod tests {
         // (10 + 0.5 x (200 + 78.1)) / 1.5 px above.
         let unsure = ServoInput {
             prediction_error: Some(0.5),
+            error_sigma: None,
+            tolerance_px: None,
             ..input
         };
         let dm = law.step(&unsure).expect("a step").step;
@@ -1140,6 +1163,8 @@ mod tests {
         let dm = law
             .step(&ServoInput {
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
                 ..input
             })
             .expect("a step")
@@ -1168,6 +1193,8 @@ mod tests {
                 bounds: &wide(3),
                 limits: Some(&limits),
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("a step")
             .step;
@@ -1214,6 +1241,8 @@ mod tests {
                     bounds,
                     limits: Some(&limits),
                     prediction_error: None,
+                    error_sigma: None,
+                    tolerance_px: None,
                 })
                 .expect("a fallback, not an error");
             assert_eq!(
@@ -1291,6 +1320,8 @@ mod tests {
             bounds: &wide(3),
             limits: Some(&image()),
             prediction_error: Some(0.0),
+            error_sigma: None,
+            tolerance_px: None,
         };
         let problem = Problem::new(&params, &input, false).relaxed();
         let (dm, scale) = shrunk_dls(&params, &input, &problem);
@@ -1335,6 +1366,8 @@ mod tests {
                 bounds,
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             });
             assert!(matches!(r, Err(LawError::InvalidInput(_))), "{r:?}");
             assert_eq!(law.last_status(), &QpStatus::NoStep);
@@ -1357,6 +1390,8 @@ mod tests {
             bounds: &wide(3),
             limits: None,
             prediction_error: None,
+            error_sigma: None,
+            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 4, got: 3 }));
     }
@@ -1417,6 +1452,8 @@ mod tests {
                     bounds: &wide(3),
                     limits: Some(&image()),
                     prediction_error,
+                    error_sigma: None,
+                    tolerance_px: None,
                 })
                 .expect("a step")
                 .step
@@ -1480,11 +1517,50 @@ mod tests {
                 bounds: &wide(3),
                 limits: Some(&image()),
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             })
             .expect("a step")
             .step;
         let landed = DVector::from_vec(vec![250.0, 230.0, 400.0]) + &truth * &first;
         assert!(landed[2] < 150.0 + 10.0 - 1.0, "{landed}");
+    }
+
+    #[test]
+    fn a_noisy_height_lands_its_sigmas_above_but_inside_half_the_tolerance() {
+        // Aligned, 6 px above the target, J exact: where the step leaves the
+        // predicted vertical error for a vertical measurement sigma.
+        let j = j3();
+        let error = DVector::from_vec(vec![0.3, -0.2, -6.0]);
+        let features = DVector::from_vec(vec![250.0, 230.0, 400.0]);
+        let land = |sigma: Option<f64>, tolerance: Option<f64>| {
+            let s = sigma.map(|s| DVector::from_vec(vec![0.1, 0.1, s]));
+            let dm = QpLaw::default()
+                .step(&ServoInput {
+                    error: &error,
+                    features: &features,
+                    jacobian: &j,
+                    bounds: &wide(3),
+                    limits: Some(&image()),
+                    prediction_error: Some(0.0),
+                    error_sigma: s.as_ref(),
+                    tolerance_px: tolerance,
+                })
+                .expect("a step")
+                .step;
+            // Height above the target left after the step.
+            -(&error - &j * dm)[2]
+        };
+        let h = land(None, Some(1.0));
+        assert!(h.abs() < 1e-3, "no sigma: onto the target, not {h}");
+        // Two sigmas above (the default noise_sigmas)...
+        assert!((land(Some(0.1), Some(1.0)) - 0.2).abs() < 1e-3);
+        // ...but no higher than half the tolerance, where it still arrives.
+        assert!((land(Some(2.0), Some(1.0)) - 0.5).abs() < 1e-3);
+        assert!(
+            (land(Some(2.0), None) - 4.0).abs() < 1e-3,
+            "no tolerance given"
+        );
     }
 
     #[test]

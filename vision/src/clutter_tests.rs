@@ -56,12 +56,7 @@ fn distance_to(t: &Tri, q: Point2<f64>) -> f64 {
 
 /// One scene: the pair, `n` distractors and, with `behind`, one more
 /// behind each triangle's base; and the image.
-fn scene(
-    rng: &mut Rng,
-    table: Table,
-    n: usize,
-    behind: bool,
-) -> (Tri, Tri, image::GrayImage) {
+fn scene(rng: &mut Rng, table: Table, n: usize, behind: bool) -> (Tri, Tri, image::GrayImage) {
     let side = rng.uniform(40.0, 140.0);
     let roll = rng.uniform(-15.0, 15.0);
     let (hand, target) = pair(rng, side, roll);
@@ -98,13 +93,19 @@ fn scene(
         // A band 12-30 px wide across the whole view, anywhere: behind the
         // triangles too, then dimmer than them.
         let y = rng.uniform(40.0, 536.0);
-        let (a, b) = (Point2::new(-10.0, y), Point2::new(778.0, y + rng.uniform(-40.0, 40.0)));
+        let (a, b) = (
+            Point2::new(-10.0, y),
+            Point2::new(778.0, y + rng.uniform(-40.0, 40.0)),
+        );
         let d = (b - a).normalize();
         let nrm = Vector2::new(-d.y, d.x) * rng.uniform(6.0, 15.0);
-        faces.insert(0, Face {
-            corners: vec![a - nrm, b - nrm, b + nrm, a + nrm],
-            grey: rng.uniform(120.0, white - 50.0),
-        });
+        faces.insert(
+            0,
+            Face {
+                corners: vec![a - nrm, b - nrm, b + nrm, a + nrm],
+                grey: rng.uniform(120.0, white - 50.0),
+            },
+        );
     }
     for t in [&hand, &target] {
         faces.push(Face {
@@ -156,7 +157,15 @@ fn triangles_among_clutter_are_found_and_accurate() {
     }
     eprintln!("{}", report.join("\n"));
     eprintln!("{lost:#?}");
-    eprintln!("all: rms {:.3} px over {} tips", all.rms(), all.errors.len());
-    assert!(lost.len() * 100 <= 3 * frames, "{} of {frames} lost: {lost:#?}", lost.len());
+    eprintln!(
+        "all: rms {:.3} px over {} tips",
+        all.rms(),
+        all.errors.len()
+    );
+    assert!(
+        lost.len() * 100 <= 3 * frames,
+        "{} of {frames} lost: {lost:#?}",
+        lost.len()
+    );
     assert!(all.rms() <= 0.15, "rms {}", all.rms());
 }

@@ -334,7 +334,8 @@ impl TriangleTipExtractor {
                 fit.map_err(|e| format!("tip fit failed: {e}"))
                     .and_then(|f| {
                         let scatter = edge_scatter_px(noise, blurs[k], lv.contrast());
-                        check_fit(&f, cand, scatter, p).map(|()| triangle_report(&f, cand))
+                        check_fit(&f, cand, scatter, p)
+                            .map(|()| (triangle_report(&f, cand), f.sigma_px(scatter)))
                     })
                     .map_err(|reason| VisionError::NotFound {
                         feature: names[k],
@@ -342,11 +343,12 @@ impl TriangleTipExtractor {
                     })
             });
             match outcome {
-                Ok(r) => {
+                Ok((r, sigma)) => {
                     points.push(PointFeature {
                         name: names[k].to_string(),
                         position: r.tip,
                         residual_px: r.residual_px,
+                        sigma_px: Some(sigma),
                     });
                     if k == 0 {
                         report.hand = Some(r);

@@ -100,6 +100,10 @@ pub struct PointFeature {
     pub position: Point2<f64>,
     /// Quality: RMS distance of the edge points used from their fitted lines, px.
     pub residual_px: f64,
+    /// Standard deviation of the position's x and y that the extractor's
+    /// own fit explains, px (`None`: the extractor does not estimate it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_px: Option<[f64; 2]>,
 }
 
 /// A named image line segment found by an extractor (an edge, or the line

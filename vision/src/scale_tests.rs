@@ -185,3 +185,42 @@ fn discs_squares_bars_and_polygons_are_not_triangles() {
     }
     assert!(accepted.is_empty(), "read as triangles: {accepted:#?}");
 }
+
+#[test]
+fn the_tip_sigma_matches_the_tip_errors_it_explains() {
+    use crate::{HAND_TIP, TARGET_TIP};
+    let mut rng = Rng::new(313);
+    let mut ex = full_frame_extractor(None);
+    let mut z = Vec::new();
+    for side in [25.0, 40.0, 80.0, 160.0] {
+        for blur in [0.7, 2.0] {
+            for noise in [2.0, 6.0] {
+                for _ in 0..4 {
+                    let roll = rng.uniform(-15.0, 15.0);
+                    let (hand, target) = pair(&mut rng, side, roll);
+                    let levels = (BACKGROUND, BACKGROUND + rng.uniform(60.0, 180.0));
+                    let img = render(SIZE, &[hand, target], &[], levels, blur, noise, &mut rng);
+                    let Ok(obs) = ex.extract(&img) else { continue };
+                    for (name, truth) in [(HAND_TIP, hand[0]), (TARGET_TIP, target[0])] {
+                        let p = obs.point(name).expect("found");
+                        let sigma = p.sigma_px.expect("the triangle extractor estimates it");
+                        let d = p.position - truth;
+                        z.push(d.x / sigma[0]);
+                        z.push(d.y / sigma[1]);
+                    }
+                }
+            }
+        }
+    }
+    let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt();
+    let beyond3 = z.iter().filter(|v| v.abs() > 3.0).count();
+    eprintln!(
+        "tip errors over their sigma: rms {rms:.2} over {}, {beyond3} beyond 3",
+        z.len()
+    );
+    assert!(z.len() >= 200, "{} components", z.len());
+    // The sigma is the scale of the error: neither far too small (a law
+    // would trust the tip too much) nor far too large.
+    assert!((0.6..=1.8).contains(&rms), "rms of error/sigma {rms}");
+    assert!(beyond3 * 100 <= 3 * z.len(), "{beyond3} beyond 3 sigma");
+}

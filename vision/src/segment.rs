@@ -103,7 +103,9 @@ pub fn by_levels(
         return Vec::new();
     };
     let lo = f64::from(level);
-    let step = (2.0 * noise_sigma).max((top - lo) / MAX_RUNGS as f64).max(1.0);
+    let step = (2.0 * noise_sigma)
+        .max((top - lo) / MAX_RUNGS as f64)
+        .max(1.0);
     let local = Rect::full(smooth.width(), smooth.height());
     (1..=MAX_RUNGS)
         .map(|k| lo + step * k as f64)

@@ -60,6 +60,38 @@ impl TipFit {
         self.sides[0].points.len() + self.sides[1].points.len()
     }
 
+    /// Standard deviation of the tip's x and y (px) that the edge points'
+    /// scatter explains: each side line's offset and direction uncertainty
+    /// (scatter `max(rms, scatter_floor)` over its points, extrapolated from
+    /// their centroid to the tip), carried through the intersection.
+    pub fn sigma_px(&self, scatter_floor: f64) -> [f64; 2] {
+        // Variance of each line's offset at the tip, along its normal.
+        let var = self.sides.each_ref().map(|side| {
+            let n = side.points.len().max(1) as f64;
+            let s2 = side.rms.max(scatter_floor).powi(2);
+            let along: Vec<f64> = side
+                .points
+                .iter()
+                .map(|p| (p - side.line.point).dot(&side.line.dir))
+                .collect();
+            let spread: f64 = along.iter().map(|t| t * t).sum();
+            let reach = (self.tip - side.line.point).dot(&side.line.dir);
+            s2 / n + s2 * reach * reach / spread.max(1e-9)
+        });
+        // tip = A^-1 c with A's rows the normals: cov = A^-1 diag(var) A^-T.
+        let (n0, n1) = (self.sides[0].line.normal(), self.sides[1].line.normal());
+        let det = n0.x * n1.y - n0.y * n1.x;
+        if det.abs() < 1e-9 {
+            return [f64::INFINITY; 2];
+        }
+        // Columns of A^-1.
+        let c0 = Vector2::new(n1.y, -n1.x) / det;
+        let c1 = Vector2::new(-n0.y, n0.x) / det;
+        let cov_xx = c0.x * c0.x * var[0] + c1.x * c1.x * var[1];
+        let cov_yy = c0.y * c0.y * var[0] + c1.y * c1.y * var[1];
+        [cov_xx.sqrt(), cov_yy.sqrt()]
+    }
+
     /// RMS line distance over all edge points (px).
     pub fn residual_px(&self) -> f64 {
         let n = self.edge_points().max(1) as f64;

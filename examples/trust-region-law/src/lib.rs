@@ -210,6 +210,8 @@ mod tests {
                 bounds: &bounds,
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             };
             let dm = law.step(&input).expect("invertible J");
             assert_eq!(dm.status, StepStatus::Optimal, "wide bounds never clamp");
@@ -249,6 +251,8 @@ mod tests {
                 bounds,
                 limits: None,
                 prediction_error: None,
+                error_sigma: None,
+                tolerance_px: None,
             }
         }
         let first = law.step(&input(&e, &j, &bounds)).expect("step");

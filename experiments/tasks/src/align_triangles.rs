@@ -103,6 +103,21 @@ impl ParamGuard for AlignTrianglesParams {
 struct Measured {
     hand: Vector3<f64>,
     target: Vector3<f64>,
+    /// Standard deviation of each component of `target - hand`, when the
+    /// vision estimates its tips' (both cameras' tips, hand and target).
+    error_sigma: Option<Vector3<f64>>,
+}
+
+/// The standard deviation of `target - hand` in p = (x_L, x_R, y_L) from
+/// the tips' own (independent errors add in quadrature).
+fn error_sigma(observation: &StereoObservation) -> Option<Vector3<f64>> {
+    let sigma = |side: &Result<uvs_vision::Observation, uvs_vision::VisionError>| {
+        let o = side.as_ref().ok()?;
+        let (h, t) = (o.point(HAND_TIP)?.sigma_px?, o.point(TARGET_TIP)?.sigma_px?);
+        Some([0, 1].map(|k| h[k].hypot(t[k])))
+    };
+    let (l, r) = (sigma(&observation.left)?, sigma(&observation.right)?);
+    Some(Vector3::new(l[0], r[0], l[1]))
 }
 
 /// The triangle-alignment task, holding its servo loop (estimator and law).
@@ -147,6 +162,7 @@ impl AlignTriangles {
                 &point(&observation.right, "right", TARGET_TIP)?,
                 h,
             ),
+            error_sigma: error_sigma(observation),
         })
     }
 
@@ -218,6 +234,9 @@ impl Task for AlignTriangles {
             bounds: servo::bounds(rig, &all),
             limits,
             damping: None,
+            error_sigma: m
+                .error_sigma
+                .map(|s| DVector::from_column_slice(s.as_slice())),
         };
         match self.servo.servo(goal) {
             ServoStep::Arrived { error_px } => {
@@ -325,6 +344,7 @@ mod tests {
                     name: name.into(),
                     position: Point2::new(u, v),
                     residual_px: 0.05,
+                    sigma_px: None,
                 };
                 Ok(Observation {
                     points: vec![

@@ -619,6 +619,7 @@ impl BlockExtractor {
                 name: name.to_string(),
                 position,
                 residual_px,
+                sigma_px: None,
             };
             let (pa, pb) = (a.point(), b.point());
             let residual = a.residual_px().max(b.residual_px());
@@ -638,6 +639,7 @@ impl BlockExtractor {
                 name: LONE_FINGERTIP.into(),
                 position: lone.point(),
                 residual_px: lone.residual_px(),
+                sigma_px: None,
             });
         }
         for (i, r) in blocks.iter().enumerate() {
@@ -666,6 +668,7 @@ impl BlockExtractor {
                     name: HELD_CENTROID.into(),
                     position: r.centroid,
                     residual_px: (r.area_centroid - r.centroid).norm(),
+                    sigma_px: None,
                 });
             } else {
                 push_box(&mut obs, r, &names);
@@ -813,6 +816,7 @@ fn push_box(obs: &mut Observation, r: &BoxReport, names: &[String; 6]) {
             name: name.clone(),
             position,
             residual_px,
+            sigma_px: None,
         });
     }
     obs.lines.push(LineFeature {

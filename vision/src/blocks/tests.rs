@@ -523,6 +523,7 @@ fn name_helpers() {
             name: block_point(i, "centroid"),
             position: Point2::origin(),
             residual_px: 0.0,
+            sigma_px: None,
         });
     }
     assert_eq!(block_count(&obs), 2, "counts the blocks 0..n without a gap");

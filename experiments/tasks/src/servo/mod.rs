@@ -11,7 +11,7 @@ mod servo_loop;
 pub use servo_loop::{LoopRules, LostHand, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
 
 use super::{RigState, StereoObservation};
-use nalgebra::{DMatrix, DVector, Point2};
+use nalgebra::{DVector, Point2};
 use uvs_controllers::{FeatureLimits, LawStep, ServoInput, ServoLaw, StepBounds, StepStatus};
 use uvs_vision::{Observation, VisionError};
 
@@ -77,24 +77,12 @@ pub struct Step {
 /// `bounds`. Tasks call it through [`ServoLoop::servo`] only.
 pub(crate) fn law_step(
     law: &mut dyn ServoLaw,
-    error: &DVector<f64>,
-    features: &DVector<f64>,
-    jacobian: &DMatrix<f64>,
-    bounds: &StepBounds,
-    limits: &FeatureLimits,
-    prediction_error: Option<f64>,
+    input: &ServoInput<'_>,
 ) -> Result<Step, uvs_controllers::LawError> {
-    let LawStep { step, status } = law.step(&ServoInput {
-        error,
-        features,
-        jacobian,
-        bounds,
-        limits: Some(limits),
-        prediction_error,
-    })?;
+    let LawStep { step, status } = law.step(input)?;
     Ok(Step {
-        violated: !bounds.contains(&step),
-        counts: clamp_counts(&step, bounds),
+        violated: !input.bounds.contains(&step),
+        counts: clamp_counts(&step, input.bounds),
         status,
     })
 }

@@ -36,7 +36,7 @@ use super::{Damping, Step, law_step};
 use crate::Outcome;
 use nalgebra::{DMatrix, DVector};
 use std::collections::BTreeMap;
-use uvs_controllers::{FeatureLimits, ServoLaw, StepBounds, StepStatus};
+use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds, StepStatus};
 use uvs_estimators::{EstimatorError, JacobianEstimator, Update, probe_jacobian};
 
 /// The rules a [`ServoLoop`] stops, re-probes and gates by.
@@ -172,6 +172,9 @@ pub struct ServoGoal<F, K> {
     /// Damp the step ([`Damping`]) as one of a run of steps toward the goal
     /// named so; `None`: undamped.
     pub damping: Option<K>,
+    /// Standard deviation of each error component's measurement, pixels,
+    /// when the vision estimates it (see [`ServoInput::error_sigma`]).
+    pub error_sigma: Option<DVector<f64>>,
 }
 
 /// What [`ServoLoop::servo`] decided.
@@ -506,6 +509,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             bounds,
             limits,
             damping,
+            error_sigma,
         } = goal;
         let size = error.amax();
         self.error = Some(error.clone());
@@ -556,12 +560,16 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             status,
         } = match law_step(
             self.law.as_mut(),
-            &step_error,
-            &features,
-            &jacobian,
-            &bounds,
-            &limits,
-            self.prediction_error,
+            &ServoInput {
+                error: &step_error,
+                features: &features,
+                jacobian: &jacobian,
+                bounds: &bounds,
+                limits: Some(&limits),
+                prediction_error: self.prediction_error,
+                error_sigma: error_sigma.as_ref(),
+                tolerance_px: Some(tolerance_px),
+            },
         ) {
             Ok(s) => s,
             Err(e) => {
@@ -648,6 +656,7 @@ mod tests {
                 upper: DVector::from_element(3, 1000.0),
             },
             damping: None,
+            error_sigma: None,
         }
     }
 

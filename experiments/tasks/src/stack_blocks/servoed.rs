@@ -41,6 +41,7 @@ impl StackBlocks {
             bounds: servo::bounds(rig, &self.motors.position),
             limits: servo::feature_limits(observation, self.params.image_margin_px),
             damping: Some((self.holding, self.plan.step)),
+            error_sigma: None,
         });
         match step {
             ServoStep::Arrived { .. } => None,

@@ -40,6 +40,7 @@ fn point(name: &str, at: Point2<f64>) -> PointFeature {
         name: name.into(),
         position: at,
         residual_px: 0.05,
+        sigma_px: None,
     }
 }
 
