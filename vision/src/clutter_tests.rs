@@ -169,3 +169,36 @@ fn triangles_among_clutter_are_found_and_accurate() {
     );
     assert!(all.rms() <= 0.15, "rms {}", all.rms());
 }
+
+#[test]
+fn of_two_similar_triangles_the_one_where_the_hand_was_is_taken() {
+    use crate::synth::render;
+    use crate::{FeatureExtractor, HAND_TIP};
+    let mut rng = Rng::new(5);
+    let mut ex = full_frame_extractor(None);
+    let (hand, target) = pair(&mut rng, 60.0, 0.0);
+    let img = render(
+        SIZE,
+        &[hand, target],
+        &[],
+        (BACKGROUND, 220.0),
+        0.8,
+        2.0,
+        &mut rng,
+    );
+    let first = ex.extract(&img).expect("the pair alone");
+    let was = first.point(HAND_TIP).expect("hand").position;
+    // A second triangle pointing down, as large, 250 px to the left.
+    let shift = Vector2::new(-250.0, 0.0);
+    let other: Tri = [hand[0] + shift, hand[1] + shift, hand[2] + shift];
+    let both = [hand, target, other];
+    let img = render(SIZE, &both, &[], (BACKGROUND, 220.0), 0.8, 2.0, &mut rng);
+    let obs = ex.extract(&img).expect("the hand where it was");
+    assert!((obs.point(HAND_TIP).expect("hand").position - was).norm() < 0.5);
+    // A fresh extractor has nothing to go by: ambiguous.
+    let mut fresh = full_frame_extractor(None);
+    assert!(matches!(
+        fresh.extract(&img),
+        Err(crate::VisionError::Ambiguous { .. })
+    ));
+}

@@ -22,6 +22,9 @@ use uvs_params::Checked;
 const REFINE_PASSES: usize = 2;
 /// A second candidate at least this fraction of the largest one's area makes the choice ambiguous.
 const AMBIGUOUS_AREA_RATIO: f64 = 0.5;
+/// Of similar triangles, the one nearest where the feature was last seen is
+/// taken when it is nearer than this fraction of the next one's distance.
+const NEAREST_RATIO: f64 = 0.5;
 /// Blur assumed for a triangle whose edges gave no clean blur profile (px).
 const DEFAULT_BLUR_PX: f64 = 1.0;
 /// An edge search profile reaches this far plus `PROFILE_BLURS` blur sigmas
@@ -127,6 +130,9 @@ pub struct ExtractionReport {
 pub struct TriangleTipExtractor {
     params: Checked<TriangleTipParams>,
     roi: Option<Rect>,
+    /// The hand's and the target's tips where last found (the choice
+    /// between similar triangles goes to the one clearly nearest).
+    seen: [Option<Point2<f64>>; 2],
     last: Option<ExtractionReport>,
     summary: ExtractorReport,
 }
@@ -144,6 +150,7 @@ impl TriangleTipExtractor {
         Self {
             params,
             roi: None,
+            seen: [None; 2],
             last: None,
             summary: ExtractorReport::default(),
         }
@@ -162,6 +169,7 @@ impl TriangleTipExtractor {
     /// Forgets the region of interest, so the next frame is searched whole.
     pub fn reset(&mut self) {
         self.roi = None;
+        self.seen = [None; 2];
     }
 
     fn search(&mut self, image: &GrayImage, rect: Rect) -> Result<Observation, VisionError> {
@@ -232,6 +240,8 @@ impl TriangleTipExtractor {
             .chain(&large)
             .collect();
         let parts = apart_at_higher_levels(image, &unread, rect, lv.threshold, noise, p);
+        // Blobs before this index were whole at the detection level.
+        let whole = blobs.len();
         if !parts.is_empty() {
             let (more, _) = find_triangles(&parts, rect, p);
             let offset = blobs.len();
@@ -247,7 +257,7 @@ impl TriangleTipExtractor {
         report.rejected = rejected;
         report.roll_deg = oriented.roll_deg;
         report.orientation_margin = oriented.margin;
-        let mut result = self.refine(image, &lv, noise, &oriented.candidates, &mut report);
+        let mut result = self.refine(image, &lv, noise, &oriented.candidates, whole, &mut report);
         let doubtful = oriented.margin.filter(|&m| m < p.min_orientation_margin);
         if let (Some(m), true) = (doubtful, result.is_ok()) {
             // A missing triangle is the more basic error; the refined tips
@@ -271,13 +281,14 @@ impl TriangleTipExtractor {
         lv: &Levels,
         noise: f64,
         cands: &[TriangleCandidate],
+        whole: usize,
         report: &mut ExtractionReport,
     ) -> Result<Observation, VisionError> {
         let p = &self.params;
         let names = [HAND_TIP, TARGET_TIP];
         let selected = [
-            select(cands, Pointing::Down, HAND_TIP, report),
-            select(cands, Pointing::Up, TARGET_TIP, report),
+            select(cands, Pointing::Down, HAND_TIP, self.seen[0], whole, report),
+            select(cands, Pointing::Up, TARGET_TIP, self.seen[1], whole, report),
         ];
         let s = Sampler::new(image);
         let edge_contrast = 0.5 * lv.contrast();
@@ -493,11 +504,34 @@ fn select<'a>(
     cands: &'a [TriangleCandidate],
     want: Pointing,
     feature: &'static str,
+    seen: Option<Point2<f64>>,
+    whole: usize,
     report: &ExtractionReport,
 ) -> Result<&'a TriangleCandidate, VisionError> {
     let mut of_kind: Vec<&TriangleCandidate> =
         cands.iter().filter(|c| c.pointing == want).collect();
-    of_kind.sort_by_key(|c| std::cmp::Reverse(c.area_px));
+    // A triangle that was a whole blob at the detection level before one
+    // cut out of something else at a higher level; then the largest.
+    of_kind.sort_by_key(|c| (c.blob >= whole, std::cmp::Reverse(c.area_px)));
+    of_kind.truncate(
+        of_kind
+            .iter()
+            .take_while(|c| (c.blob >= whole) == (of_kind[0].blob >= whole))
+            .count(),
+    );
+    let similar = |k: &[&TriangleCandidate]| {
+        k.len() >= 2 && k[1].area_px as f64 >= AMBIGUOUS_AREA_RATIO * k[0].area_px as f64
+    };
+    if let (Some(at), true) = (seen, similar(&of_kind)) {
+        // Similar triangles: the one where the feature was last seen, if it
+        // is clearly the nearest (less than half the next one's distance).
+        let mut by_distance: Vec<(f64, &TriangleCandidate)> =
+            of_kind.iter().map(|c| ((c.apex - at).norm(), *c)).collect();
+        by_distance.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if by_distance[0].0 < NEAREST_RATIO * by_distance[1].0 {
+            return Ok(by_distance[0].1);
+        }
+    }
     match of_kind.as_slice() {
         [] => {
             let mut reason = format!(
@@ -595,6 +629,9 @@ impl FeatureExtractor for TriangleTipExtractor {
             },
             _ => (self.search(image, full), SearchKind::Full),
         };
+        if let Ok(obs) = &result {
+            self.seen = [HAND_TIP, TARGET_TIP].map(|name| obs.point(name).map(|p| p.position));
+        }
         if use_roi && result.is_ok() {
             self.roi = self
                 .last

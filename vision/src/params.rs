@@ -48,7 +48,10 @@ pub struct TriangleTipParams {
     /// Smallest number of edge points on each of the two sides next to the apex.
     pub min_edge_points: usize,
     /// Smallest fraction of the profiles along each of those sides that must
-    /// give a clean edge point on its line.
+    /// give a clean edge point on its line (0: any number above
+    /// `min_edge_points`; a side partly hidden by something behind it still
+    /// gives a good line from the stretch that is clean, and the tip's own
+    /// sigma says how good).
     pub min_edge_fraction: f64,
     /// Edge points farther than this many robust standard deviations from their line are dropped.
     pub outlier_sigma: f64,
@@ -78,7 +81,7 @@ impl Default for TriangleTipParams {
             edge_sample_spacing_px: 1.0,
             edge_clearance_px: 1.0,
             min_edge_points: 3,
-            min_edge_fraction: 0.5,
+            min_edge_fraction: 0.0,
             outlier_sigma: 3.0,
             max_residual_px: 0.6,
             roi_margin_px: 40.0,

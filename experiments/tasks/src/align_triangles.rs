@@ -43,6 +43,10 @@ pub struct AlignTrianglesParams {
     /// step cut to half its predicted image motion) at most this many times
     /// a trial.
     pub max_step_backs: usize,
+    /// Probe again (within `max_reprobes`) when J's prediction of a move's
+    /// image motion was off by more than this fraction of it, and by more
+    /// than the tips' noise explains: a knocked camera.
+    pub reprobe_prediction_error: f64,
 }
 
 impl Default for AlignTrianglesParams {
@@ -58,6 +62,9 @@ impl Default for AlignTrianglesParams {
             // Both ways at the configured counts, then both at half.
             probe_retries: 3,
             max_step_backs: 3,
+            // A 30-degree camera roll turns J's motions by 2 sin 15 = 0.52 of
+            // their length; a J right to 10 % is off by 0.1.
+            reprobe_prediction_error: 0.3,
         }
     }
 }
@@ -93,6 +100,12 @@ impl ParamGuard for AlignTrianglesParams {
             return Err(ParamError::new(
                 "divergence_factor",
                 "must be greater than 1",
+            ));
+        }
+        if !(self.reprobe_prediction_error.is_finite() && self.reprobe_prediction_error > 0.0) {
+            return Err(ParamError::new(
+                "reprobe_prediction_error",
+                "must be a positive fraction of the predicted motion",
             ));
         }
         Ok(())
@@ -140,6 +153,7 @@ impl AlignTriangles {
             divergence_factor: Some(params.divergence_factor),
             settle: None,
             implausible_px: None,
+            reprobe_prediction_error: Some(params.reprobe_prediction_error),
         };
         Self {
             servo: ServoLoop::new(estimator, law, rules),

@@ -59,6 +59,13 @@ pub struct LoopRules {
     /// measurements of it, pixels; `None`: every one is plausible. Learning
     /// does not use it: the estimator's own guard decides that.
     pub implausible_px: Option<f64>,
+    /// Probe again (within `max_reprobes`) when J's prediction of the last
+    /// move was off by more than this fraction of the predicted motion and
+    /// by more than the features' noise explains (a knocked camera: J is
+    /// wrong, not stale), while the hand is farther from the goal than the
+    /// probes moved it in the image (nearer, a probe could sweep it into the
+    /// goal); `None`: never for that.
+    pub reprobe_prediction_error: Option<f64>,
 }
 
 /// The settle rule: a servo that has stayed within `within_px` for more than
@@ -224,6 +231,12 @@ pub struct ServoLoop<F = (), K = ()> {
     settled: usize,
     first_error: Option<f64>,
     error: Option<DVector<f64>>,
+    /// The size (norm) of the last error's measurement sigma, pixels: about
+    /// the noise of a measured image motion (0 when unknown).
+    noise_px: f64,
+    /// The longest image motion of the last probes, pixels: nearer the goal
+    /// than this, probing again could sweep the hand into it.
+    probe_reach_px: f64,
     damping: Damping<K>,
     /// The next step's image error is cut to this length, pixels.
     step_limit_px: Option<f64>,
@@ -240,6 +253,8 @@ pub struct ServoLoop<F = (), K = ()> {
 /// Predicted motions shorter than this (pixels) count as this long when the
 /// prediction error is taken relative to them.
 const MIN_PREDICTED_PX: f64 = 2.0;
+/// A prediction residual beyond this many noise sizes is not the noise.
+const NOISE_SIGMAS: f64 = 3.0;
 
 impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
     /// A loop with its estimator and law, probing first.
@@ -262,6 +277,8 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             damping: Damping::default(),
             step_limit_px: None,
             prediction_error: None,
+            noise_px: 0.0,
+            probe_reach_px: 0.0,
             counts: ServoCounts::default(),
             probe_try: ProbeTry::default(),
             stepped_back: false,
@@ -356,6 +373,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         let j = probe_jacobian(&self.probes.0, &self.probes.1)?;
         self.estimator.initialize(j);
         self.probing = false;
+        self.probe_reach_px = self.probes.1.iter().map(|dp| dp.norm()).fold(0.0, f64::max);
         Ok(None)
     }
 
@@ -447,11 +465,25 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         let predicted = self.estimator.jacobian()? * &dm;
         // Below MIN_PREDICTED_PX of motion the features' own noise (tenths
         // of a pixel) would dominate the ratio.
-        self.prediction_error =
-            Some((&dp - &predicted).norm() / predicted.norm().max(MIN_PREDICTED_PX));
+        let residual = (&dp - &predicted).norm();
+        let relative = residual / predicted.norm().max(MIN_PREDICTED_PX);
+        self.prediction_error = Some(relative);
         let update = self.estimator.observe(&dm, &dp);
         self.counts.count_update(update);
-        if self.estimator.ill_conditioned() && self.counts.reprobes < self.rules.max_reprobes {
+        let wrong = self
+            .rules
+            .reprobe_prediction_error
+            .is_some_and(|limit| relative > limit && residual > NOISE_SIGMAS * self.noise_px)
+            && self
+                .error
+                .as_ref()
+                .is_some_and(|e| e.norm() > self.probe_reach_px);
+        if wrong && self.counts.reprobes < self.rules.max_reprobes {
+            self.counts.count_recovery("reprobed-wrong-j");
+        }
+        if (self.estimator.ill_conditioned() || wrong)
+            && self.counts.reprobes < self.rules.max_reprobes
+        {
             self.counts.reprobes += 1;
             self.prediction_error = None;
             self.probing = true;
@@ -511,6 +543,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             damping,
             error_sigma,
         } = goal;
+        self.noise_px = error_sigma.as_ref().map_or(0.0, |s| s.norm());
         let size = error.amax();
         self.error = Some(error.clone());
         if let Some(settle) = self.rules.settle {
@@ -611,6 +644,7 @@ mod tests {
             divergence_factor: Some(3.0),
             settle: None,
             implausible_px: None,
+            reprobe_prediction_error: None,
         }
     }
 
@@ -668,6 +702,43 @@ mod tests {
             at += dp;
             assert_eq!(l.learn((), &at), None, "probes are not observations");
         }
+    }
+
+    #[test]
+    fn a_motion_unlike_j_far_from_the_goal_probes_again_but_not_near_it_or_in_noise() {
+        let rules = || LoopRules {
+            max_reprobes: 1,
+            reprobe_prediction_error: Some(0.3),
+            ..rules()
+        };
+        // J = 0.5 I from probes that moved the hand 30, 40 and 20 px. After
+        // one servo move the image moves at right angles to the prediction
+        // (a camera rolled by 90 degrees).
+        let turned = |error: &[f64], sigma: Option<f64>| {
+            let mut l = looped(rules());
+            probed(&mut l);
+            let goal = ServoGoal {
+                error_sigma: sigma.map(|s| DVector::from_element(3, s)),
+                ..goal(error)
+            };
+            let at = goal.features.clone();
+            let ServoStep::Move { counts } = l.servo(goal) else {
+                panic!("a step");
+            };
+            let predicted = DVector::from_iterator(3, counts.iter().map(|&c| 0.5 * f64::from(c)));
+            let seen = v(&[-predicted[1], predicted[0], predicted[2]]);
+            l.learn((), &(at + seen));
+            (
+                l.probing(),
+                l.counts().recoveries.get("reprobed-wrong-j").copied(),
+            )
+        };
+        // 100 px from the goal (farther than any probe moved the hand): probe again.
+        assert_eq!(turned(&[100.0, 0.0, 0.0], None), (true, Some(1)));
+        // 20 px from it a probe could sweep the hand into the goal: keep J.
+        assert_eq!(turned(&[20.0, 0.0, 0.0], None), (false, None));
+        // Features as noisy as the motion: the disagreement is no evidence.
+        assert_eq!(turned(&[100.0, 0.0, 0.0], Some(30.0)), (false, None));
     }
 
     #[test]

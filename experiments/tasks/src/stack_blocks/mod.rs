@@ -216,6 +216,7 @@ impl StackBlocks {
                 moves: params.settle_moves,
             }),
             implausible_px: Some(params.outlier_px),
+            reprobe_prediction_error: None,
         };
         Self {
             servo: ServoLoop::new(estimator, law, rules),
