@@ -574,6 +574,7 @@ fn run_loop<R: TrialRig>(
             });
         }
         match decision {
+            Decision::Recapture => {}
             Decision::Finish { outcome, detail } => {
                 record.outcome = outcome;
                 record.detail = detail;

@@ -358,6 +358,7 @@ impl TrialObserver for TrialRecorder {
                 event.positions
             ),
             Decision::Grip(command) => format!("grip: {command:?}"),
+            Decision::Recapture => "recapture".to_string(),
             Decision::Finish { outcome, detail } => format!("finish: {outcome:?}: {detail}"),
         };
         self.log(&["decision"], &rerun::TextLog::new(text));

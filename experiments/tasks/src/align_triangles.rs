@@ -5,7 +5,7 @@
 //! each observed move. All of it is the shared [`ServoLoop`]; the task only
 //! names the hand and target points and the stopping tolerances.
 
-use super::servo::{self, LoopRules, ServoGoal, ServoLoop, ServoStep};
+use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use crate::stereo_point;
 use nalgebra::{DVector, Vector3};
@@ -47,6 +47,10 @@ pub struct AlignTrianglesParams {
     /// image motion was off by more than this fraction of it, and by more
     /// than the tips' noise explains: a knocked camera.
     pub reprobe_prediction_error: f64,
+    /// The hand still not found right after stepping back to where it was
+    /// seen: capture again, at most this many times a trial (a marginal
+    /// detection comes and goes with the image noise).
+    pub max_recaptures: usize,
 }
 
 impl Default for AlignTrianglesParams {
@@ -65,6 +69,7 @@ impl Default for AlignTrianglesParams {
             // A 30-degree camera roll turns J's motions by 2 sin 15 = 0.52 of
             // their length; a J right to 10 % is off by 0.1.
             reprobe_prediction_error: 0.3,
+            max_recaptures: 3,
         }
     }
 }
@@ -138,6 +143,8 @@ pub struct AlignTriangles {
     params: Checked<AlignTrianglesParams>,
     servo: ServoLoop,
     moves: usize,
+    /// Frames captured again after the hand stayed lost (`max_recaptures`).
+    recaptures: usize,
 }
 
 impl AlignTriangles {
@@ -159,6 +166,7 @@ impl AlignTriangles {
             servo: ServoLoop::new(estimator, law, rules),
             params,
             moves: 0,
+            recaptures: 0,
         }
     }
 
@@ -199,6 +207,11 @@ impl AlignTriangles {
                 Decision::Move { delta, kind }
             }
             Ok(None) => Self::finish(Outcome::LostFeatures, why),
+            Err(LostHand::NotReacquired) if self.recaptures < self.params.max_recaptures => {
+                self.recaptures += 1;
+                self.servo.count_recovery("recaptured");
+                Decision::Recapture
+            }
             Err(e) => Self::finish(Outcome::LostFeatures, format!("{why} ({e})")),
         }
     }
@@ -309,8 +322,14 @@ mod tests {
         target: Vector3<f64>,
         /// The hand is not found within `.1` pixels of `.0` (in p).
         glint: Option<(Vector3<f64>, f64)>,
+        /// The hand is not found in these captures (0 the first), wherever
+        /// it is: a detection that comes and goes with the noise.
+        flicker: std::ops::Range<usize>,
+        captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
+        /// Captures the task asked for again without moving.
+        recaptures: usize,
     }
 
     impl World {
@@ -328,7 +347,10 @@ mod tests {
                 hand0,
                 target,
                 glint: None,
+                flicker: 0..0,
+                captures: 0,
                 moves: Vec::new(),
+                recaptures: 0,
             }
         }
 
@@ -339,7 +361,8 @@ mod tests {
 
         fn observe(&self) -> StereoObservation {
             let hand = self.hand();
-            let hidden = self.glint.is_some_and(|(at, r)| (hand - at).norm() < r);
+            let hidden = self.glint.is_some_and(|(at, r)| (hand - at).norm() < r)
+                || self.flicker.contains(&self.captures);
             let side = |x: f64, hand: &Vector3<f64>, hand_x: f64| {
                 let v = |p: &Vector3<f64>| f64::from(HEIGHT) - p.z;
                 let inside = |u: f64, v: f64| {
@@ -380,6 +403,7 @@ mod tests {
         fn run(&mut self, task: &mut AlignTriangles) -> (Outcome, String) {
             for _ in 0..60 {
                 let observation = self.observe();
+                self.captures += 1;
                 let positions = self.positions.clone();
                 let decision = task.decide(
                     &observation,
@@ -397,6 +421,7 @@ mod tests {
                         self.moves.push((delta, kind));
                     }
                     Decision::Finish { outcome, detail } => return (outcome, detail),
+                    Decision::Recapture => self.recaptures += 1,
                     Decision::Grip(_) => panic!("no gripper"),
                 }
             }
@@ -558,5 +583,49 @@ mod tests {
             length(servo[2]) <= length(servo[0]) / 2.0 + 1.0,
             "the next step is cut to half the lost one's image motion"
         );
+    }
+
+    #[test]
+    fn a_hand_still_lost_after_stepping_back_is_captured_again_before_the_trial_ends() {
+        // Captures 0-3 are the start and the three probes; the hand is not
+        // found after the first servo move (4), after stepping back (5) and
+        // once more (6): it is seen again at 7.
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        let target = hand0 + Vector3::new(60.0, 40.0, -70.0);
+        let run = |max_recaptures: usize| {
+            let mut world = World::new(jacobian(), hand0, target);
+            world.flicker = 4..7;
+            let params = AlignTrianglesParams {
+                max_recaptures,
+                ..AlignTrianglesParams::default()
+            };
+            let law = DampedLeastSquares::new(
+                DlsParams {
+                    gain: 0.8,
+                    damping: 1e-12,
+                    weights: Vec::new(),
+                }
+                .check(3)
+                .expect("valid"),
+            );
+            let mut task = AlignTriangles::new(
+                params.check(3).expect("valid"),
+                Box::new(ThreeProbe::new()),
+                Box::new(law),
+            );
+            let end = world.run(&mut task);
+            (end, world.recaptures)
+        };
+        let ((outcome, detail), recaptures) = run(3);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert_eq!(recaptures, 2);
+        // Allowed one recapture only, the trial ends saying why.
+        let ((outcome, detail), recaptures) = run(1);
+        assert_eq!(outcome, Outcome::LostFeatures);
+        assert!(
+            detail.contains("still lost after stepping back"),
+            "{detail}"
+        );
+        assert_eq!(recaptures, 1);
     }
 }

@@ -94,6 +94,9 @@ pub enum Decision {
         /// Probe or image-guided.
         kind: MoveKind,
     },
+    /// Capture again without moving (a detection that failed may come
+    /// back with the next frame's noise; not a move).
+    Recapture,
     /// The trial is over.
     Finish {
         /// How it ended.

@@ -305,6 +305,11 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         self.error.as_ref()
     }
 
+    /// Count a recovery the task made itself (e.g. `recaptured`).
+    pub fn count_recovery(&mut self, kind: &'static str) {
+        self.counts.count_recovery(kind);
+    }
+
     /// What the loop counted so far.
     pub fn counts(&self) -> &ServoCounts {
         &self.counts
