@@ -4,7 +4,7 @@
 //! stand in front of everything (painted last).
 
 use crate::accuracy_tests::{Stats, full_frame_extractor, tip_errors};
-use crate::scale_tests::{pair, regular};
+use crate::scale_tests::{bar, pair, regular};
 use crate::synth::{Face, Rng, Tri, ValueNoise, render_faces_on};
 use nalgebra::{Point2, Vector2};
 
@@ -24,17 +24,7 @@ fn distractor(rng: &mut Rng, c: Point2<f64>, size: f64, grey: f64) -> Face {
     let r = 0.5 * size;
     let corners = match (rng.uniform(0.0, 5.0)) as usize {
         0 => regular(c, r, r, 40, turn),
-        1 => {
-            let t = Vector2::new(turn.cos(), turn.sin());
-            let n = Vector2::new(-t.y, t.x);
-            let (l, w) = (1.2 * r, 0.3 * r);
-            vec![
-                c - t * l - n * w,
-                c + t * l - n * w,
-                c + t * l + n * w,
-                c - t * l + n * w,
-            ]
-        }
+        1 => bar(c, turn, 1.2 * r, 0.3 * r),
         2 => regular(c, r, r, 4, turn),
         3 => regular(c, r, r, 5, turn),
         _ => regular(c, r, r, 6, turn),
@@ -97,15 +87,15 @@ fn scene(rng: &mut Rng, table: Table, n: usize, behind: bool) -> (Tri, Tri, imag
             Point2::new(-10.0, y),
             Point2::new(778.0, y + rng.uniform(-40.0, 40.0)),
         );
-        let d = (b - a).normalize();
-        let nrm = Vector2::new(-d.y, d.x) * rng.uniform(6.0, 15.0);
-        faces.insert(
-            0,
-            Face {
-                corners: vec![a - nrm, b - nrm, b + nrm, a + nrm],
-                grey: rng.uniform(120.0, white - 50.0),
-            },
+        let along = b - a;
+        let corners = bar(
+            Point2::from((a.coords + b.coords) / 2.0),
+            along.y.atan2(along.x),
+            along.norm() / 2.0,
+            rng.uniform(6.0, 15.0),
         );
+        let grey = rng.uniform(120.0, white - 50.0);
+        faces.insert(0, Face { corners, grey });
     }
     for t in [&hand, &target] {
         faces.push(Face {

@@ -119,6 +119,19 @@ fn fan(corners: &[Point2<f64>]) -> Vec<Tri> {
         .collect()
 }
 
+/// A bar about `c` along the direction `turn` (radians), `half_length` by
+/// `half_width` px.
+pub(crate) fn bar(
+    c: Point2<f64>,
+    turn: f64,
+    half_length: f64,
+    half_width: f64,
+) -> Vec<Point2<f64>> {
+    let t = Vector2::new(turn.cos(), turn.sin()) * half_length;
+    let n = Vector2::new(-turn.sin(), turn.cos()) * half_width;
+    vec![c - t - n, c + t - n, c + t + n, c - t + n]
+}
+
 /// `n` corners on an ellipse with half axes `a`, `b` about `c`, turned by `turn` radians.
 pub(crate) fn regular(c: Point2<f64>, a: f64, b: f64, n: usize, turn: f64) -> Vec<Point2<f64>> {
     (0..n)
@@ -141,17 +154,7 @@ fn discs_squares_bars_and_polygons_are_not_triangles() {
             ("disc", regular(c, size, size, 48, turn)),
             ("ellipse", regular(c, size, 0.6 * size, 48, turn)),
             ("square", regular(c, size, size, 4, turn)),
-            ("bar", {
-                let t = Vector2::new(turn.cos(), turn.sin());
-                let n = Vector2::new(-t.y, t.x);
-                let (l, w) = (1.5 * size, 0.25 * size);
-                vec![
-                    c - t * l - n * w,
-                    c + t * l - n * w,
-                    c + t * l + n * w,
-                    c - t * l + n * w,
-                ]
-            }),
+            ("bar", bar(c, turn, 1.5 * size, 0.25 * size)),
             ("pentagon", regular(c, size, size, 5, turn)),
             ("hexagon", regular(c, size, size, 6, turn)),
         ];

@@ -437,9 +437,14 @@ mod tests {
         let params = AlignTrianglesParams {
             tolerance_px,
             ..AlignTrianglesParams::default()
-        }
-        .check(3)
-        .expect("valid");
+        };
+        task_with(params, gain)
+    }
+
+    /// The task with `params`, the three-probe J and the full
+    /// Gauss-Newton step times `gain`.
+    fn task_with(params: AlignTrianglesParams, gain: f64) -> AlignTriangles {
+        let params = params.check(3).expect("valid");
         let law = DampedLeastSquares::new(
             DlsParams {
                 gain,
@@ -599,20 +604,7 @@ mod tests {
                 max_recaptures,
                 ..AlignTrianglesParams::default()
             };
-            let law = DampedLeastSquares::new(
-                DlsParams {
-                    gain: 0.8,
-                    damping: 1e-12,
-                    weights: Vec::new(),
-                }
-                .check(3)
-                .expect("valid"),
-            );
-            let mut task = AlignTriangles::new(
-                params.check(3).expect("valid"),
-                Box::new(ThreeProbe::new()),
-                Box::new(law),
-            );
+            let mut task = task_with(params, 0.8);
             let end = world.run(&mut task);
             (end, world.recaptures)
         };
