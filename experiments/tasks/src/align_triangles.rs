@@ -354,6 +354,15 @@ mod tests {
             }
         }
 
+        /// The counts of every probe move of `motor`, in order.
+        fn probes_of(&self, motor: usize) -> Vec<i32> {
+            self.moves
+                .iter()
+                .filter(|(d, k)| *k == MoveKind::Probe && d[motor] != 0)
+                .map(|(d, _)| d[motor])
+                .collect()
+        }
+
         fn hand(&self) -> Vector3<f64> {
             let m = Vector3::from_iterator(self.positions.iter().map(|&c| f64::from(c)));
             self.hand0 + self.j * m
@@ -513,12 +522,7 @@ mod tests {
         let mut task = task_within(1.0, 3.0);
         let (outcome, detail) = world.run(&mut task);
         assert_eq!(outcome, Outcome::Converged, "{detail}");
-        let elbow: Vec<i32> = world
-            .moves
-            .iter()
-            .filter(|(d, k)| *k == MoveKind::Probe && d[1] != 0)
-            .map(|(d, _)| d[1])
-            .collect();
+        let elbow = world.probes_of(1);
         // Each lost try undone: up, down, half up, then half down holds.
         assert_eq!(elbow, [80, -80, -80, 80, 40, -40, -40]);
         assert_eq!(
@@ -544,12 +548,7 @@ mod tests {
         let (outcome, detail) = world.run(&mut task);
         assert_eq!(outcome, Outcome::LostFeatures);
         assert!(detail.contains("probe lost the hand 4 times"), "{detail}");
-        let elbow: Vec<i32> = world
-            .moves
-            .iter()
-            .filter(|(d, k)| *k == MoveKind::Probe && d[1] != 0)
-            .map(|(d, _)| d[1])
-            .collect();
+        let elbow = world.probes_of(1);
         // Each try undone, the other way, then half each way; the fourth
         // loss ends it.
         assert_eq!(elbow, [80, -80, -80, 80, 40, -40, -40]);
