@@ -8,6 +8,7 @@ use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
+use crate::wedge::{WedgeFit, WedgeStart, fit_wedge};
 use crate::{
     ExtractorReport, FeatureExtractor, HAND_TIP, Observation, PointFeature, SearchKind, TARGET_TIP,
     VisionError,
@@ -72,6 +73,27 @@ pub struct TriangleReport {
     pub edge_points: usize,
     /// The two side lines next to the apex.
     pub sides: [SideReport; 2],
+    /// When the tip is the blurred-wedge model's ([`crate::wedge`]): that fit.
+    #[serde(default)]
+    pub model: Option<ModelReport>,
+    /// Why a wedge fit that was tried was not used (the tip is the lines').
+    #[serde(default)]
+    pub model_rejected: Option<String>,
+}
+
+/// The blurred-wedge fit behind a triangle's tip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelReport {
+    /// The line fit's intersection, when the line fit succeeded.
+    pub line_tip: Option<Point2<f64>>,
+    /// Fitted blur (Gaussian sigma, px).
+    pub blur_px: f64,
+    /// Robust RMS grey residual.
+    pub rms_grey: f64,
+    /// Pixels fitted.
+    pub pixels: usize,
+    /// Levenberg-Marquardt iterations.
+    pub iterations: usize,
 }
 
 /// Details of the last call to [`TriangleTipExtractor::extract`], for logging and debugging.
@@ -342,16 +364,43 @@ impl TriangleTipExtractor {
         let mut first_err = None;
         for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
             let outcome = sel.and_then(|cand| {
-                fit.map_err(|e| format!("tip fit failed: {e}"))
-                    .and_then(|f| {
-                        let scatter = edge_scatter_px(noise, blurs[k], lv.contrast());
-                        check_fit(&f, cand, scatter, p)
-                            .map(|()| (triangle_report(&f, cand), f.sigma_px(scatter)))
-                    })
-                    .map_err(|reason| VisionError::NotFound {
-                        feature: names[k],
-                        reason,
-                    })
+                let scatter = edge_scatter_px(noise, blurs[k], lv.contrast());
+                let lines = fit
+                    .map_err(|e| format!("tip fit failed: {e}"))
+                    .and_then(|f| check_fit(&f, cand, scatter, p).map(|()| f));
+                let model = geo[k]
+                    .filter(|g| lines.is_err() || needs_model(g, blurs[k]))
+                    .map(|[apex, b0, b1]| {
+                        let start = WedgeStart {
+                            apex,
+                            base: [b0, b1],
+                            blur: blurs[k],
+                            noise,
+                        };
+                        fit_wedge(image, &start, geo[1 - k].as_ref())
+                            .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
+                    });
+                match (model, lines) {
+                    (Some(Ok(w)), lines) => {
+                        let slope = lv.contrast().max(1.0)
+                            / (w.blur_px * (2.0 * std::f64::consts::PI).sqrt());
+                        Ok((
+                            wedge_report(&w, lines.as_ref().ok(), cand, w.rms_grey / slope),
+                            w.sigma_px,
+                        ))
+                    }
+                    (model, Ok(f)) => {
+                        let mut r = triangle_report(&f, cand);
+                        r.model_rejected = model.and_then(Result::err);
+                        Ok((r, f.sigma_px(scatter)))
+                    }
+                    (Some(Err(m)), Err(l)) => Err(format!("{l}; tip model: {m}")),
+                    (None, Err(l)) => Err(l),
+                }
+                .map_err(|reason| VisionError::NotFound {
+                    feature: names[k],
+                    reason,
+                })
             });
             match outcome {
                 Ok((r, sigma)) => {
@@ -467,17 +516,98 @@ fn check_fit(
             p.max_residual_px
         ));
     }
+    near_corner(f.tip, cand, "line intersection")
+}
+
+/// A fitted tip may lie this far (px, plus a quarter of the shortest side)
+/// from the boundary polygon's apex it started from.
+const CORNER_SLACK_PX: f64 = 3.0;
+
+/// Whether a fitted tip (`what`) is plausibly near the polygon's apex.
+fn near_corner(tip: Point2<f64>, cand: &TriangleCandidate, what: &str) -> Result<(), String> {
     let shortest = (cand.base[0] - cand.apex)
         .norm()
         .min((cand.base[1] - cand.apex).norm());
-    let moved = (f.tip - cand.apex).norm();
-    let limit = 3.0 + 0.25 * shortest;
+    let moved = (tip - cand.apex).norm();
+    let limit = CORNER_SLACK_PX + 0.25 * shortest;
     if moved > limit {
         return Err(format!(
-            "line intersection is {moved:.1} px from the polygon corner (limit {limit:.1})"
+            "{what} is {moved:.1} px from the polygon corner (limit {limit:.1})"
         ));
     }
     Ok(())
+}
+
+/// A triangle needs the wedge model when its blur is wide against its
+/// width: `blur / (shortest side x sin(apex angle))` above this. Measured on
+/// the rendered slivers of `vision/src/sliver_tests.rs`: below it the line
+/// fit's tips are within about 0.1 px, above it they run out beyond the apex
+/// by up to several pixels, where the model stays within a few tenths.
+const MODEL_BLUR_RATIO: f64 = 0.03;
+
+/// Whether the triangle `[apex, base0, base1]` blurred by `blur` needs [`fit_wedge`].
+fn needs_model(g: &[Point2<f64>; 3], blur: f64) -> bool {
+    let [a, b0, b1] = *g;
+    let (s0, s1) = ((b0 - a).norm(), (b1 - a).norm());
+    let sin = crate::polygon::triangle_area(a, b0, b1) * 2.0 / (s0 * s1).max(1e-9);
+    blur / (s0.min(s1) * sin).max(1e-9) > MODEL_BLUR_RATIO
+}
+
+/// A wedge fit's grey residual may reach this many noise sigmas.
+const MODEL_RMS_NOISES: f64 = 2.5;
+
+/// Plausibility of a fitted wedge against the polygon it started from.
+fn check_wedge(w: &WedgeFit, cand: &TriangleCandidate, noise: f64) -> Result<(), String> {
+    let allowed = MODEL_RMS_NOISES * noise.max(1.0);
+    if w.rms_grey > allowed {
+        return Err(format!(
+            "the blurred wedge fits badly: RMS residual {:.1} grey levels > {allowed:.1} ({MODEL_RMS_NOISES} x the noise)",
+            w.rms_grey
+        ));
+    }
+    near_corner(w.tip, cand, "the wedge's apex")
+}
+
+/// The report of a triangle whose tip is the wedge model's; its sides are
+/// the line fit's when that succeeded, else the model's.
+fn wedge_report(
+    w: &WedgeFit,
+    lines: Option<&TipFit>,
+    cand: &TriangleCandidate,
+    residual_px: f64,
+) -> TriangleReport {
+    let side = |k: usize| match lines {
+        Some(f) => SideReport {
+            point: f.sides[k].line.point,
+            direction: f.sides[k].line.dir,
+            edge_points: f.sides[k].points.len(),
+            rms_px: f.sides[k].rms,
+        },
+        None => SideReport {
+            point: w.tip,
+            direction: w.dirs[k],
+            edge_points: 0,
+            rms_px: 0.0,
+        },
+    };
+    TriangleReport {
+        tip: w.tip,
+        corners: cand.corners(),
+        tilt_deg: cand.tilt_deg,
+        merged: cand.merged,
+        area_px: cand.area_px,
+        residual_px,
+        edge_points: lines.map_or(0, TipFit::edge_points),
+        sides: [side(0), side(1)],
+        model: Some(ModelReport {
+            line_tip: lines.map(|f| f.tip),
+            blur_px: w.blur_px,
+            rms_grey: w.rms_grey,
+            pixels: w.pixels,
+            iterations: w.iterations,
+        }),
+        model_rejected: None,
+    }
 }
 
 fn triangle_report(f: &TipFit, cand: &TriangleCandidate) -> TriangleReport {
@@ -496,6 +626,8 @@ fn triangle_report(f: &TipFit, cand: &TriangleCandidate) -> TriangleReport {
         residual_px: f.residual_px(),
         edge_points: f.edge_points(),
         sides: [side(0), side(1)],
+        model: None,
+        model_rejected: None,
     }
 }
 

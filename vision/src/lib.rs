@@ -33,7 +33,9 @@
 //!    profiles), total-least-squares lines and their intersections;
 //!    [`tip`]: the blur of each triangle's edges, measured; the two sides
 //!    next to an apex, searched with profiles and clearances as wide as that
-//!    blur needs, and their intersection.
+//!    blur needs, and their intersection; [`wedge`]: for slivers and
+//!    triangles blurred wide against their size, the tip from a fitted model
+//!    of the blurred wedge's grey values instead.
 //! 7. [`extractor`]: [`TriangleTipExtractor`], which chains the steps and
 //!    implements [`FeatureExtractor`].
 //!
@@ -62,6 +64,7 @@ pub mod shape;
 pub mod threshold;
 pub mod tip;
 pub mod triangles;
+pub mod wedge;
 
 #[cfg(test)]
 mod accuracy_tests;
@@ -71,6 +74,8 @@ mod clutter_tests;
 mod roll_tests;
 #[cfg(test)]
 mod scale_tests;
+#[cfg(test)]
+mod sliver_tests;
 #[cfg(test)]
 mod synth;
 

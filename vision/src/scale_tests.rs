@@ -14,7 +14,7 @@ const BACKGROUND: f64 = 40.0;
 
 /// An isosceles triangle `side` px on its equal sides with an apex angle of
 /// `apex_deg`, apex at `tip`, pointing down (`down`) or up.
-fn isosceles(tip: Point2<f64>, side: f64, apex_deg: f64, down: bool) -> Tri {
+pub(crate) fn isosceles(tip: Point2<f64>, side: f64, apex_deg: f64, down: bool) -> Tri {
     let half = (apex_deg / 2.0).to_radians();
     let (dx, dy) = (
         side * half.sin(),
