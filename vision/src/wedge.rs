@@ -352,11 +352,20 @@ pub fn fit_wedge(
                 continue;
             }
             let next = Evaluation::new(&pixels, &trial, k);
+            // Nielsen's damping update from the ratio of the actual to the
+            // predicted fall in cost: a Gauss-Newton step that overshoots
+            // along a valley (the apex sliding along a side as that side
+            // turns) raises the damping instead of zigzagging down it.
+            let diagonal: f64 = (0..7)
+                .map(|i| lambda * at.normal[(i, i)] * delta[i] * delta[i])
+                .sum();
+            let predicted = 0.5 * (delta.dot(&at.grad) + diagonal);
+            let ratio = (at.cost - next.cost) / predicted.max(f64::MIN_POSITIVE);
             if next.cost < at.cost {
                 converged = delta[0].hypot(delta[1]) < APEX_STEP_PX;
                 x = trial;
                 at = next;
-                lambda = (lambda / 4.0).max(1e-9);
+                lambda = (lambda * (1.0 / 3.0f64).max(1.0 - (2.0 * ratio - 1.0).powi(3))).max(1e-9);
                 stepped = true;
                 break;
             }

@@ -51,6 +51,13 @@ pub struct AlignTrianglesParams {
     /// seen: capture again, at most this many times a trial (a marginal
     /// detection comes and goes with the image noise).
     pub max_recaptures: usize,
+    /// Near the goal the tips' noise can be as large as the tolerance: when
+    /// every component of the image error is within `tolerance_px` plus two
+    /// of its measured standard deviations, but not all within
+    /// `tolerance_px`, capture again without moving and average, up to this
+    /// many captures at one pose (1: never), instead of moving the hand
+    /// about the goal on noise.
+    pub max_averaged_captures: usize,
 }
 
 impl Default for AlignTrianglesParams {
@@ -70,6 +77,7 @@ impl Default for AlignTrianglesParams {
             // their length; a J right to 10 % is off by 0.1.
             reprobe_prediction_error: 0.3,
             max_recaptures: 3,
+            max_averaged_captures: 4,
         }
     }
 }
@@ -138,6 +146,34 @@ fn error_sigma(observation: &StereoObservation) -> Option<Vector3<f64>> {
     Some(Vector3::new(l[0], r[0], l[1]))
 }
 
+impl Measured {
+    /// The mean of captures at one pose: its sigma shrinks with their number.
+    fn mean(all: &[Measured]) -> Measured {
+        let n = all.len().max(1) as f64;
+        let sum =
+            |f: &dyn Fn(&Measured) -> Vector3<f64>| all.iter().map(f).sum::<Vector3<f64>>() / n;
+        Measured {
+            hand: sum(&|m| m.hand),
+            target: sum(&|m| m.target),
+            error_sigma: all
+                .iter()
+                .map(|m| m.error_sigma)
+                .collect::<Option<Vec<_>>>()
+                .map(|s| {
+                    s.iter()
+                        .map(|v| v.component_mul(v))
+                        .sum::<Vector3<f64>>()
+                        .map(f64::sqrt)
+                        / n
+                }),
+        }
+    }
+}
+
+/// Standard deviations of the image error within which it may still be
+/// inside the tolerance (see `max_averaged_captures`).
+const AVERAGE_SIGMAS: f64 = 2.0;
+
 /// The triangle-alignment task, holding its servo loop (estimator and law).
 pub struct AlignTriangles {
     params: Checked<AlignTrianglesParams>,
@@ -145,6 +181,8 @@ pub struct AlignTriangles {
     moves: usize,
     /// Frames captured again after the hand stayed lost (`max_recaptures`).
     recaptures: usize,
+    /// The captures at the current pose being averaged (empty after a move).
+    at_pose: Vec<Measured>,
 }
 
 impl AlignTriangles {
@@ -167,7 +205,22 @@ impl AlignTriangles {
             params,
             moves: 0,
             recaptures: 0,
+            at_pose: Vec::new(),
         }
+    }
+
+    /// Whether to capture again and average: the error `e` (sigma `s`) is
+    /// not within the tolerance but may be, within the noise.
+    fn worth_averaging(&self, e: &Vector3<f64>, s: Option<&Vector3<f64>>) -> bool {
+        let tol = self.params.tolerance_px;
+        let Some(s) = s else {
+            return false;
+        };
+        self.at_pose.len() < self.params.max_averaged_captures
+            && e.amax() >= tol
+            && e.iter()
+                .zip(s.iter())
+                .all(|(e, s)| e.abs() < tol + AVERAGE_SIGMAS * s)
     }
 
     fn measure(observation: &StereoObservation) -> Result<Measured, String> {
@@ -228,7 +281,10 @@ impl Task for AlignTriangles {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
         let m = match Self::measure(observation) {
             Ok(m) => m,
-            Err(why) => return self.lost(why),
+            Err(why) => {
+                self.at_pose.clear();
+                return self.lost(why);
+            }
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Learn from the move that brought us here.
@@ -250,6 +306,14 @@ impl Task for AlignTriangles {
             Ok(None) => {}
             Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
         }
+        // Servo stage: the mean of the captures at this pose.
+        self.at_pose.push(m);
+        let m = Measured::mean(&self.at_pose);
+        let hand = DVector::from_column_slice(m.hand.as_slice());
+        if self.worth_averaging(&(m.target - m.hand), m.error_sigma.as_ref()) {
+            return Decision::Recapture;
+        }
+        self.at_pose.clear();
         let all: Vec<usize> = (0..rig.motors.len()).collect();
         let goal = ServoGoal {
             feature: (),
@@ -325,6 +389,12 @@ mod tests {
         /// The hand is not found in these captures (0 the first), wherever
         /// it is: a detection that comes and goes with the noise.
         flicker: std::ops::Range<usize>,
+        /// Within 3 px of the goal, the hand's x_L is read this far off, to
+        /// the right in even captures and to the left in odd ones (noise
+        /// whose mean is 0).
+        jitter_px: f64,
+        /// The standard deviation the vision reports for the hand's tips.
+        hand_sigma_px: Option<[f64; 2]>,
         captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
@@ -348,6 +418,8 @@ mod tests {
                 target,
                 glint: None,
                 flicker: 0..0,
+                jitter_px: 0.0,
+                hand_sigma_px: None,
                 captures: 0,
                 moves: Vec::new(),
                 recaptures: 0,
@@ -386,22 +458,31 @@ mod tests {
                         reason: "blob touches the border of the searched area".into(),
                     });
                 }
-                let point = |name: &str, u: f64, v: f64| PointFeature {
+                let point = |name: &str, u: f64, v: f64, sigma_px| PointFeature {
                     name: name.into(),
                     position: Point2::new(u, v),
                     residual_px: 0.05,
-                    sigma_px: None,
+                    sigma_px,
                 };
+                let target_sigma = self.hand_sigma_px.map(|_| [0.0; 2]);
                 Ok(Observation {
                     points: vec![
-                        point(HAND_TIP, hand_x, v(hand)),
-                        point(TARGET_TIP, x, v(&self.target)),
+                        point(HAND_TIP, hand_x, v(hand), self.hand_sigma_px),
+                        point(TARGET_TIP, x, v(&self.target), target_sigma),
                     ],
                     lines: Vec::new(),
                 })
             };
+            let near = (hand - self.target).norm() < 3.0;
+            let jitter = if !near {
+                0.0
+            } else if self.captures % 2 == 0 {
+                self.jitter_px
+            } else {
+                -self.jitter_px
+            };
             StereoObservation {
-                left: side(self.target.x, &hand, hand.x),
+                left: side(self.target.x, &hand, hand.x + jitter),
                 right: side(self.target.y, &hand, hand.y),
                 image_width: WIDTH,
                 image_height: HEIGHT,
@@ -618,5 +699,39 @@ mod tests {
             "{detail}"
         );
         assert_eq!(recaptures, 1);
+    }
+
+    #[test]
+    fn a_reading_off_by_noise_near_the_goal_is_averaged_not_chased() {
+        // An exact J lands the hand on the goal in one move; each capture
+        // then reads x_L 0.5 px off, alternately either way, with a reported
+        // sigma of 0.35 px, against a tolerance of 0.4 px.
+        let run = |max_averaged_captures: usize| {
+            let mut world = World::new(
+                Matrix3::from_diagonal(&Vector3::new(0.5, 0.4, -0.3)),
+                Vector3::new(300.0, 320.0, 400.0),
+                Vector3::new(340.0, 300.0, 380.0),
+            );
+            world.jitter_px = 0.5;
+            world.hand_sigma_px = Some([0.35, 0.35]);
+            let params = AlignTrianglesParams {
+                tolerance_px: 0.4,
+                max_averaged_captures,
+                ..AlignTrianglesParams::default()
+            };
+            let end = world.run(&mut task_with(params, 1.0));
+            let servo_moves = world
+                .moves
+                .iter()
+                .filter(|(_, k)| *k == MoveKind::Servo)
+                .count();
+            (end.0, servo_moves, world.recaptures)
+        };
+        // Averaged: two captures at the goal read it exactly; no move more.
+        assert_eq!(run(4), (Outcome::Converged, 1, 1));
+        // One capture a pose: the hand is moved about the goal on the noise.
+        let (_, moves, recaptures) = run(1);
+        assert!(moves > 1, "{moves} servo moves");
+        assert_eq!(recaptures, 0);
     }
 }

@@ -620,6 +620,17 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         self.counts.limit_violations += usize::from(violated);
         self.counts.count_step(status);
         if counts.iter().all(|&c| c == 0) {
+            // The whole correction J^+ e under half a count on every motor:
+            // the hand is as near as the motors' resolution lets it get.
+            let at_resolution = jacobian
+                .clone()
+                .pseudo_inverse(1e-12)
+                .is_ok_and(|pinv| (pinv * &error).amax() < 0.5);
+            if at_resolution && may_arrive {
+                self.stalled = 0;
+                self.damping = Damping::default();
+                return ServoStep::Arrived { error_px: size };
+            }
             self.stalled += 1;
             if self.stalled >= self.rules.max_stalled_moves {
                 return ServoStep::Stop {
@@ -658,12 +669,21 @@ mod tests {
     }
 
     fn looped_with(estimator: Box<dyn JacobianEstimator>, rules: LoopRules) -> ServoLoop {
+        looped_law(estimator, 1.0, rules)
+    }
+
+    /// Steps of `gain` times e / J.
+    fn looped_with_gain(gain: f64, rules: LoopRules) -> ServoLoop {
+        looped_law(Box::new(ThreeProbe::new()), gain, rules)
+    }
+
+    fn looped_law(estimator: Box<dyn JacobianEstimator>, gain: f64, rules: LoopRules) -> ServoLoop {
         ServoLoop::new(
             estimator,
-            // The full Gauss-Newton step, all but undamped: steps are e / J.
+            // The Gauss-Newton step, all but undamped: steps are gain e / J.
             Box::new(DampedLeastSquares::new(
                 DlsParams {
-                    gain: 1.0,
+                    gain,
                     damping: 1e-12,
                     weights: Vec::new(),
                 }
@@ -819,14 +839,22 @@ mod tests {
             ..goal(&[5.0, 0.0, 0.0])
         };
         assert_eq!(l.servo(out), ServoStep::OutOfMoves { error_px: 5.0 });
-        // Steps that round to zero counts: stalled after max_stalled_moves.
+        // An error above the tolerance whose whole correction is under half
+        // a count on every motor (0.2 px at 0.5 px a count): as near as the
+        // motors allow, so arrived.
         let tiny = || ServoGoal {
             tolerance_px: 0.1,
             ..goal(&[0.2, 0.0, 0.0])
         };
-        assert!(matches!(l.servo(tiny()), ServoStep::Move { .. }));
+        assert_eq!(l.servo(tiny()), ServoStep::Arrived { error_px: 0.2 });
+        // A law whose steps round to zero counts though the correction is
+        // 4 counts: stalled after max_stalled_moves.
+        let mut l = looped_with_gain(0.1, rules());
+        probed(&mut l);
+        let short = || goal(&[2.0, 0.0, 0.0]);
+        assert!(matches!(l.servo(short()), ServoStep::Move { .. }));
         assert!(matches!(
-            l.servo(tiny()),
+            l.servo(short()),
             ServoStep::Stop {
                 outcome: Outcome::Stalled,
                 ..
