@@ -5,7 +5,7 @@
 //! each observed move. All of it is the shared [`ServoLoop`]; the task only
 //! names the hand and target points and the stopping tolerances.
 
-use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
+use super::servo::{self, ARRIVAL_SIGMAS, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use crate::stereo_point;
 use nalgebra::{DVector, Vector3};
@@ -170,10 +170,6 @@ impl Measured {
     }
 }
 
-/// Standard deviations of the image error within which it may still be
-/// inside the tolerance (see `max_averaged_captures`).
-const AVERAGE_SIGMAS: f64 = 2.0;
-
 /// The triangle-alignment task, holding its servo loop (estimator and law).
 pub struct AlignTriangles {
     params: Checked<AlignTrianglesParams>,
@@ -220,7 +216,7 @@ impl AlignTriangles {
             && e.amax() >= tol
             && e.iter()
                 .zip(s.iter())
-                .all(|(e, s)| e.abs() < tol + AVERAGE_SIGMAS * s)
+                .all(|(e, s)| e.abs() < tol + ARRIVAL_SIGMAS * s)
     }
 
     fn measure(observation: &StereoObservation) -> Result<Measured, String> {
@@ -476,7 +472,7 @@ mod tests {
             let near = (hand - self.target).norm() < 3.0;
             let jitter = if !near {
                 0.0
-            } else if self.captures % 2 == 0 {
+            } else if self.captures.is_multiple_of(2) {
                 self.jitter_px
             } else {
                 -self.jitter_px

@@ -39,6 +39,11 @@ use std::collections::BTreeMap;
 use uvs_controllers::{FeatureLimits, ServoInput, ServoLaw, StepBounds, StepStatus};
 use uvs_estimators::{EstimatorError, JacobianEstimator, Update, probe_jacobian};
 
+/// A law that will not move (its step rounds to zero counts) has arrived
+/// when every component of the error is within the tolerance plus this many
+/// of its measured standard deviations.
+pub(crate) const ARRIVAL_SIGMAS: f64 = 2.0;
+
 /// The rules a [`ServoLoop`] stops, re-probes and gates by.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoopRules {
@@ -621,12 +626,20 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         self.counts.count_step(status);
         if counts.iter().all(|&c| c == 0) {
             // The whole correction J^+ e under half a count on every motor:
-            // the hand is as near as the motors' resolution lets it get.
+            // the hand is as near as the motors' resolution lets it get. Or
+            // the law will not move, and the error is within the tolerance
+            // plus what the tips' noise explains.
             let at_resolution = jacobian
                 .clone()
                 .pseudo_inverse(1e-12)
                 .is_ok_and(|pinv| (pinv * &error).amax() < 0.5);
-            if at_resolution && may_arrive {
+            let within_noise = error_sigma.as_ref().is_some_and(|s| {
+                error
+                    .iter()
+                    .zip(s.iter())
+                    .all(|(e, s)| e.abs() < tolerance_px + ARRIVAL_SIGMAS * s)
+            });
+            if (at_resolution || within_noise) && may_arrive {
                 self.stalled = 0;
                 self.damping = Damping::default();
                 return ServoStep::Arrived { error_px: size };
@@ -860,6 +873,15 @@ mod tests {
                 ..
             }
         ));
+        // The same, but the tips' noise (sigma 0.6 px) explains the 1 px
+        // beyond the tolerance: arrived.
+        let mut l = looped_with_gain(0.1, rules());
+        probed(&mut l);
+        let noisy = ServoGoal {
+            error_sigma: Some(DVector::from_element(3, 0.6)),
+            ..short()
+        };
+        assert_eq!(l.servo(noisy), ServoStep::Arrived { error_px: 2.0 });
     }
 
     #[test]
