@@ -75,6 +75,8 @@ const MIN_PIXELS: usize = 40;
 /// Huber's threshold in noise standard deviations: pixels of clutter or of
 /// a neighbour in the window count less.
 const HUBER_NOISES: f64 = 2.0;
+/// The wedge must stand out from its background by this many noise sigmas.
+const MIN_CONTRAST_NOISES: f64 = 3.0;
 /// Levenberg-Marquardt iterations at most.
 const MAX_ITERATIONS: usize = 40;
 /// Converged when the apex moves less than this (px).
@@ -286,6 +288,13 @@ pub fn fit_wedge(
     start: &WedgeStart,
     avoid: Option<&[Point2<f64>; 3]>,
 ) -> Result<WedgeFit, String> {
+    let sides = start.base.map(|b| (b - start.apex).norm());
+    if !(sides.iter().all(|&l| l >= 1.0 && l.is_finite()) && start.blur.is_finite()) {
+        return Err(format!(
+            "degenerate start: sides of {:.2} and {:.2} px, blur {}",
+            sides[0], sides[1], start.blur
+        ));
+    }
     let pixels = window(image, start, avoid);
     if pixels.len() < MIN_PIXELS {
         return Err(format!(
@@ -324,6 +333,13 @@ pub fn fit_wedge(
         }
         x[5] = (s11 * r0 - s01 * r1) / det;
         x[6] = (s00 * r1 - s01 * r0) / det;
+    }
+    let min_contrast = MIN_CONTRAST_NOISES * start.noise.max(0.5);
+    if x[6] - x[5] < min_contrast {
+        return Err(format!(
+            "no wedge to fit: foreground {:.1} over background {:.1} (need {min_contrast:.1} more)",
+            x[6], x[5]
+        ));
     }
     let k = HUBER_NOISES * start.noise.max(0.5);
     let mut at = Evaluation::new(&pixels, &x, k);
@@ -410,6 +426,26 @@ pub fn fit_wedge(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_degenerate_start_is_an_error_not_a_panic() {
+        let image = GrayImage::new(64, 64);
+        let start = WedgeStart {
+            apex: Point2::new(30.0, 30.0),
+            base: [Point2::new(30.0, 30.0), Point2::new(40.0, 50.0)],
+            blur: 1.0,
+            noise: 2.0,
+        };
+        let err = fit_wedge(&image, &start, None).expect_err("degenerate");
+        assert!(err.contains("degenerate start"), "{err}");
+        // A blank image: nothing to fit.
+        let start = WedgeStart {
+            base: [Point2::new(20.0, 50.0), Point2::new(40.0, 50.0)],
+            ..start
+        };
+        let err = fit_wedge(&image, &start, None).expect_err("blank");
+        assert!(err.contains("no wedge to fit"), "{err}");
+    }
 
     #[test]
     fn model_derivatives_match_finite_differences() {
