@@ -604,13 +604,17 @@ fn run_loop<R: TrialRig>(
             }
             Decision::Move { delta, kind } => {
                 // The estimate this move is based on, against the truth where it is used.
+                let probe = task.snapshot();
                 if kind == MoveKind::Servo
-                    && let Some(j) = task.snapshot().jacobian
+                    && let Some(j) = probe.jacobian
                     && let Some(truth) = rig.ground_truth()
                 {
-                    record
-                        .jacobian_error
-                        .push(relative_error(&j, &true_jacobian(truth)));
+                    // The truth in the frame the task forms p in.
+                    let true_j = crate::tasks::upright_picture_jacobian(
+                        &truth.true_image_jacobian(),
+                        probe.upright_deg,
+                    );
+                    record.jacobian_error.push(relative_error(&j, &true_j));
                 }
                 if let Err(e) = rig.move_by(&delta) {
                     record.outcome = Outcome::RigFailed;

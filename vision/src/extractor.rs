@@ -426,6 +426,7 @@ impl TriangleTipExtractor {
             None => Ok(Observation {
                 points,
                 lines: Vec::new(),
+                vertical_tilt_deg: report.roll_deg,
             }),
         }
     }

@@ -133,6 +133,12 @@ pub struct Observation {
     /// The lines found, in no particular order.
     #[serde(default)]
     pub lines: Vec<LineFeature>,
+    /// The image of the vertical where the features are, as its tilt from
+    /// the image's y axis (degrees, the convention of [`orientation`]:
+    /// content rotated by `a` adds `a`), when the extractor measures it (the
+    /// triangle extractor: the plates' common axis tilt).
+    #[serde(default)]
+    pub vertical_tilt_deg: Option<f64>,
 }
 
 impl Observation {

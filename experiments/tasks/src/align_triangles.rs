@@ -8,7 +8,7 @@
 use super::servo::{self, ARRIVAL_SIGMAS, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use crate::stereo_point;
-use nalgebra::{DVector, Vector3};
+use nalgebra::{DVector, Point2, Rotation2, Vector3};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::JacobianEstimator;
@@ -179,6 +179,19 @@ pub struct AlignTriangles {
     recaptures: usize,
     /// The captures at the current pose being averaged (empty after a move).
     at_pose: Vec<Measured>,
+    /// Each camera's image of the vertical (tilt, degrees) that p is formed
+    /// upright in: measured when a probe sequence starts, fixed until the
+    /// next one, so J and the features share one frame.
+    upright_deg: [Option<f64>; 2],
+}
+
+/// `hand` turned about `target` by `-tilt_deg`: in the frame where the
+/// image of the vertical is the y axis (the paper's p takes y_L as height).
+fn upright(hand: Point2<f64>, target: Point2<f64>, tilt_deg: Option<f64>) -> Point2<f64> {
+    match tilt_deg {
+        Some(t) => target + Rotation2::new(-t.to_radians()) * (hand - target),
+        None => hand,
+    }
 }
 
 impl AlignTriangles {
@@ -202,6 +215,7 @@ impl AlignTriangles {
             moves: 0,
             recaptures: 0,
             at_pose: Vec::new(),
+            upright_deg: [None; 2],
         }
     }
 
@@ -219,20 +233,28 @@ impl AlignTriangles {
                 .all(|(e, s)| e.abs() < tol + ARRIVAL_SIGMAS * s)
     }
 
-    fn measure(observation: &StereoObservation) -> Result<Measured, String> {
+    fn measure(&self, observation: &StereoObservation) -> Result<Measured, String> {
         let point = servo::point;
         let h = observation.image_height;
+        let (lt, rt) = (
+            point(&observation.left, "left", TARGET_TIP)?,
+            point(&observation.right, "right", TARGET_TIP)?,
+        );
+        let (lh, rh) = (
+            upright(
+                point(&observation.left, "left", HAND_TIP)?,
+                lt,
+                self.upright_deg[0],
+            ),
+            upright(
+                point(&observation.right, "right", HAND_TIP)?,
+                rt,
+                self.upright_deg[1],
+            ),
+        );
         Ok(Measured {
-            hand: stereo_point(
-                &point(&observation.left, "left", HAND_TIP)?,
-                &point(&observation.right, "right", HAND_TIP)?,
-                h,
-            ),
-            target: stereo_point(
-                &point(&observation.left, "left", TARGET_TIP)?,
-                &point(&observation.right, "right", TARGET_TIP)?,
-                h,
-            ),
+            hand: stereo_point(&lh, &rh, h),
+            target: stereo_point(&lt, &rt, h),
             error_sigma: error_sigma(observation),
         })
     }
@@ -275,7 +297,7 @@ impl AlignTriangles {
 
 impl Task for AlignTriangles {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
-        let m = match Self::measure(observation) {
+        let m = match self.measure(observation) {
             Ok(m) => m,
             Err(why) => {
                 self.at_pose.clear();
@@ -285,6 +307,21 @@ impl Task for AlignTriangles {
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Learn from the move that brought us here.
         self.servo.learn((), &hand);
+        // A probe sequence (the first, or again after J went bad) starts:
+        // form p upright in each camera's vertical as measured now.
+        let (m, hand) = if self.servo.probing() && self.servo.probes_taken() == 0 {
+            self.upright_deg = [&observation.left, &observation.right]
+                .map(|o| o.as_ref().ok().and_then(|o| o.vertical_tilt_deg));
+            match self.measure(observation) {
+                Ok(m) => {
+                    let hand = DVector::from_column_slice(m.hand.as_slice());
+                    (m, hand)
+                }
+                Err(why) => return self.lost(why),
+            }
+        } else {
+            (m, hand)
+        };
         // Probe stage: one motor at a time (eq. 6).
         let limits = servo::feature_limits(observation, self.params.image_margin_px);
         match self.servo.next_probe_in_view(
@@ -351,6 +388,7 @@ impl Task for AlignTriangles {
             limit_violations: self.servo.counts().limit_violations,
             moves_per_block: Vec::new(),
             counts: self.servo.counts().clone(),
+            upright_deg: self.upright_deg,
         }
     }
 }
@@ -467,6 +505,7 @@ mod tests {
                         point(TARGET_TIP, x, v(&self.target), target_sigma),
                     ],
                     lines: Vec::new(),
+                    vertical_tilt_deg: None,
                 })
             };
             let near = (hand - self.target).norm() < 3.0;
@@ -729,5 +768,19 @@ mod tests {
         let (_, moves, recaptures) = run(1);
         assert!(moves > 1, "{moves} servo moves");
         assert_eq!(recaptures, 0);
+    }
+
+    #[test]
+    fn p_is_formed_upright_in_the_measured_vertical() {
+        // A view rolled by 30 degrees: the hand 50 px above the target along
+        // the image of the vertical is, upright, straight above it (the
+        // paper's y_L is the height, x_L carries none of it).
+        let target = Point2::new(400.0, 300.0);
+        let rolled =
+            target + Rotation2::new(30f64.to_radians()) * nalgebra::Vector2::new(0.0, -50.0);
+        let up = upright(rolled, target, Some(30.0));
+        assert!((up - Point2::new(400.0, 250.0)).norm() < 1e-9, "{up}");
+        // No measured vertical: the image as it is.
+        assert_eq!(upright(rolled, target, None), rolled);
     }
 }

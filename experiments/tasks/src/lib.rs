@@ -15,7 +15,7 @@ pub mod stereo;
 
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 pub use stack_blocks::{StackBlocks, StackBlocksParams};
-pub use stereo::{picture_jacobian, stereo_point};
+pub use stereo::{picture_jacobian, stereo_point, upright_picture_jacobian};
 pub use uvs_params::{Checked, ParamError, ParamGuard};
 pub use uvs_rig_api::RigState;
 
@@ -120,6 +120,10 @@ pub struct TaskProbe {
     /// What the task's servo loop counted: the estimator's updates by kind,
     /// the law's steps by status, re-probes.
     pub counts: servo::ServoCounts,
+    /// The tilt (degrees) of the vertical each camera's picture coordinates
+    /// are formed upright in, left and right ([`upright_picture_jacobian`]);
+    /// `None`: the image axes as they are.
+    pub upright_deg: [Option<f64>; 2],
 }
 
 /// A task.

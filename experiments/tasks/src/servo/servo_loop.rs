@@ -305,6 +305,11 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         self.probing
     }
 
+    /// Probes of the current probe sequence measured so far.
+    pub fn probes_taken(&self) -> usize {
+        self.probes.0.len()
+    }
+
     /// The last servo step's image error, if any.
     pub fn error(&self) -> Option<&DVector<f64>> {
         self.error.as_ref()

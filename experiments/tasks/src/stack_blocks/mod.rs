@@ -388,6 +388,7 @@ impl Task for StackBlocks {
             limit_violations: self.servo.counts().limit_violations,
             moves_per_block: self.plan.moves_per_block.clone(),
             counts: self.servo.counts().clone(),
+            upright_deg: [None; 2],
         }
     }
 }
