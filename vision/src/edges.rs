@@ -165,6 +165,13 @@ pub fn edge_sigma(
     (width > 0.0).then_some(width * SIGMA_PER_IQR)
 }
 
+/// The unit normal of direction `d` (a unit vector along a side) that
+/// points away from `inside` (any vector from the side into its polygon).
+pub fn outward_normal(d: Vector2<f64>, inside: Vector2<f64>) -> Vector2<f64> {
+    let n = Vector2::new(-d.y, d.x);
+    if n.dot(&inside) > 0.0 { -n } else { n }
+}
+
 /// An infinite straight line through `point` with unit direction `dir`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Line2 {

@@ -549,9 +549,8 @@ const MODEL_BLUR_RATIO: f64 = 0.03;
 /// Whether the triangle `[apex, base0, base1]` blurred by `blur` needs [`fit_wedge`].
 fn needs_model(g: &[Point2<f64>; 3], blur: f64) -> bool {
     let [a, b0, b1] = *g;
-    let (s0, s1) = ((b0 - a).norm(), (b1 - a).norm());
-    let sin = crate::polygon::triangle_area(a, b0, b1) * 2.0 / (s0 * s1).max(1e-9);
-    blur / (s0.min(s1) * sin).max(1e-9) > MODEL_BLUR_RATIO
+    let shortest = (b0 - a).norm().min((b1 - a).norm());
+    blur / (shortest * crate::tip::sin_angle(a, b0, b1)).max(1e-9) > MODEL_BLUR_RATIO
 }
 
 /// A wedge fit's grey residual may reach this many noise sigmas.

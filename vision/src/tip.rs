@@ -12,7 +12,9 @@
 //! * profiles with a second mid-level crossing or too little contrast are
 //!   dropped by [`edge_crossing`].
 
-use crate::edges::{EdgeSearch, Line2, Sampler, edge_crossing, edge_sigma, fit_line_robust};
+use crate::edges::{
+    EdgeSearch, Line2, Sampler, edge_crossing, edge_sigma, fit_line_robust, outward_normal,
+};
 use crate::polygon::distance_to_triangle;
 use nalgebra::{Point2, Vector2};
 
@@ -105,7 +107,7 @@ impl TipFit {
 }
 
 /// Sine of the angle at `at` between the directions to `p` and `q`.
-fn sin_angle(at: Point2<f64>, p: Point2<f64>, q: Point2<f64>) -> f64 {
+pub(crate) fn sin_angle(at: Point2<f64>, p: Point2<f64>, q: Point2<f64>) -> f64 {
     let (a, b) = (p - at, q - at);
     let n = a.norm() * b.norm();
     if n > 0.0 {
@@ -133,10 +135,7 @@ fn fit_side(
         return Err("degenerate side".into());
     }
     let d: Vector2<f64> = (end - apex) / len;
-    let mut n = Vector2::new(-d.y, d.x);
-    if n.dot(&(other - apex)) > 0.0 {
-        n = -n; // point outwards, away from the third corner
-    }
+    let n = outward_normal(d, other - apex);
     let need = cfg.edge.half_width + cfg.clearance;
     let s0 = need / sin_angle(apex, end, other).max(MIN_SIN);
     let s1 = len - need / sin_angle(end, apex, other).max(MIN_SIN);
@@ -223,10 +222,7 @@ pub fn blur_sigma(s: &Sampler<'_>, corners: &[Point2<f64>; 3], min_contrast: f64
             continue;
         }
         let d = (q - p) / len;
-        let mut n = Vector2::new(-d.y, d.x);
-        if n.dot(&(other - p)) > 0.0 {
-            n = -n;
-        }
+        let n = outward_normal(d, other - p);
         for f in BLUR_PROFILE_AT {
             if let Some(sigma) = edge_sigma(
                 s,

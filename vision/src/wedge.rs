@@ -17,6 +17,7 @@
 //! for a standard normal `Z` in the plane, a bivariate normal CDF with
 //! correlation `n1.n2`, computed with Owen's T function (crate `owens-t`).
 
+use crate::edges::outward_normal;
 use crate::polygon::distance_to_triangle;
 use image::GrayImage;
 use nalgebra::{Point2, SMatrix, SVector, Vector2};
@@ -199,12 +200,8 @@ fn window(
     let a = start.apex;
     let r = WINDOW_BLURS * start.blur + WINDOW_BASE_PX;
     let dirs = start.base.map(|b| (b - a).normalize());
-    let third = |k: usize| dirs[1 - k];
-    // Outward normals of the two sides.
-    let normals = [0, 1].map(|k| {
-        let n = Vector2::new(-dirs[k].y, dirs[k].x);
-        if n.dot(&third(k)) > 0.0 { -n } else { n }
-    });
+    // Outward normals of the two sides (the other side leads inside).
+    let normals = [0, 1].map(|k| outward_normal(dirs[k], dirs[1 - k]));
     let base_dir = (start.base[1] - start.base[0]).normalize();
     let mut base_normal = Vector2::new(-base_dir.y, base_dir.x);
     if base_normal.dot(&(a - start.base[0])) < 0.0 {
