@@ -180,7 +180,9 @@ fn main() {
     let shapes = uvs_vision::triangles::find_triangles(&blobs, Rect::full(768, 576), &no_roi).0;
     report(
         "ours: orient (apex readings of both triangles)",
-        time(n, || uvs_vision::orientation::orient(&shapes, &no_roi)),
+        time(n, || {
+            uvs_vision::orientation::orient(&shapes, &no_roi, [None; 2])
+        }),
     );
     let sampler = uvs_vision::edges::Sampler::new(&img);
     report(

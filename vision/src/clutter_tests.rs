@@ -6,7 +6,7 @@
 use crate::accuracy_tests::{Stats, full_frame_extractor, tip_errors};
 use crate::scale_tests::{bar, pair, regular};
 use crate::synth::{Face, Rng, Tri, ValueNoise, render_faces_on};
-use nalgebra::{Point2, Vector2};
+use nalgebra::Point2;
 
 const SIZE: (u32, u32) = (768, 576);
 const BACKGROUND: f64 = 40.0;
@@ -162,33 +162,29 @@ fn triangles_among_clutter_are_found_and_accurate() {
 
 #[test]
 fn of_two_similar_triangles_the_one_where_the_hand_was_is_taken() {
-    use crate::synth::render;
+    use crate::synth::{render, triangle};
     use crate::{FeatureExtractor, HAND_TIP};
     let mut rng = Rng::new(5);
+    // Two upright hands mirrored about the target's axis: every cue of the
+    // pair fits both equally.
+    let target = triangle(Point2::new(384.0, 360.0), 60.0, 64.0, 0.0, 0.0, 0.0, false);
+    let hand_at = |x: f64| triangle(Point2::new(x, 200.0), 48.0, 54.0, 0.0, 0.0, 0.0, true);
+    let (hand, other) = (hand_at(384.0 - 120.0), hand_at(384.0 + 120.0));
+    let scene =
+        |tris: &[Tri], rng: &mut Rng| render(SIZE, tris, &[], (BACKGROUND, 220.0), 0.8, 2.0, rng);
     let mut ex = full_frame_extractor(None);
-    let (hand, target) = pair(&mut rng, 60.0, 0.0);
-    let img = render(
-        SIZE,
-        &[hand, target],
-        &[],
-        (BACKGROUND, 220.0),
-        0.8,
-        2.0,
-        &mut rng,
-    );
-    let first = ex.extract(&img).expect("the pair alone");
+    let first = ex
+        .extract(&scene(&[hand, target], &mut rng))
+        .expect("the pair alone");
     let was = first.point(HAND_TIP).expect("hand").position;
-    // A second triangle pointing down, as large, 250 px to the left.
-    let shift = Vector2::new(-250.0, 0.0);
-    let other: Tri = [hand[0] + shift, hand[1] + shift, hand[2] + shift];
-    let both = [hand, target, other];
-    let img = render(SIZE, &both, &[], (BACKGROUND, 220.0), 0.8, 2.0, &mut rng);
-    let obs = ex.extract(&img).expect("the hand where it was");
+    assert!((was - hand[0]).norm() < 0.5, "{was}");
+    let both = scene(&[hand, target, other], &mut rng);
+    let obs = ex.extract(&both).expect("the hand where it was");
     assert!((obs.point(HAND_TIP).expect("hand").position - was).norm() < 0.5);
     // A fresh extractor has nothing to go by: ambiguous.
     let mut fresh = full_frame_extractor(None);
     assert!(matches!(
-        fresh.extract(&img),
+        fresh.extract(&both),
         Err(crate::VisionError::Ambiguous { .. })
     ));
 }

@@ -2,7 +2,7 @@
 
 use crate::blobs::{Blob, Rect, find_blobs};
 use crate::edges::{EdgeSearch, Sampler};
-use crate::orientation::orient;
+use crate::orientation::{Orientation, orient};
 use crate::params::TriangleTipParams;
 use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
@@ -21,11 +21,6 @@ use uvs_params::Checked;
 /// Refinement passes: each refits both triangles from the previous lines
 /// (the first pass starts from the boundary-polygon corners).
 const REFINE_PASSES: usize = 2;
-/// A second candidate at least this fraction of the largest one's area makes the choice ambiguous.
-const AMBIGUOUS_AREA_RATIO: f64 = 0.5;
-/// Of similar triangles, the one nearest where the feature was last seen is
-/// taken when it is nearer than this fraction of the next one's distance.
-const NEAREST_RATIO: f64 = 0.5;
 /// Blur assumed for a triangle whose edges gave no clean blur profile (px).
 const DEFAULT_BLUR_PX: f64 = 1.0;
 /// An edge search profile reaches this far plus `PROFILE_BLURS` blur sigmas
@@ -152,8 +147,8 @@ pub struct ExtractionReport {
 pub struct TriangleTipExtractor {
     params: Checked<TriangleTipParams>,
     roi: Option<Rect>,
-    /// The hand's and the target's tips where last found (the choice
-    /// between similar triangles goes to the one clearly nearest).
+    /// The hand's and the target's tips where last found (of doubtful
+    /// readings, the one whose tips are clearly nearest these is taken).
     seen: [Option<Point2<f64>>; 2],
     last: Option<ExtractionReport>,
     summary: ExtractorReport,
@@ -262,25 +257,27 @@ impl TriangleTipExtractor {
             .chain(&large)
             .collect();
         let parts = apart_at_higher_levels(image, &unread, rect, lv.threshold, noise, p);
-        // Blobs before this index were whole at the detection level.
-        let whole = blobs.len();
         if !parts.is_empty() {
             let (more, _) = find_triangles(&parts, rect, p);
             let offset = blobs.len();
             shapes.extend(more.into_iter().map(|mut s| {
                 s.blob += offset;
+                s.higher_level = true;
                 s
             }));
             blobs.extend(parts);
         }
-        let oriented = orient(&shapes, p);
-        rejected.extend(oriented.rejected);
+        let oriented = orient(&shapes, p, self.seen);
+        rejected.extend(oriented.rejected.iter().cloned());
         report.blobs = blobs.len();
         report.rejected = rejected;
         report.roll_deg = oriented.roll_deg;
         report.orientation_margin = oriented.margin;
-        let mut result = self.refine(image, &lv, noise, &oriented.candidates, whole, &mut report);
-        let doubtful = oriented.margin.filter(|&m| m < p.min_orientation_margin);
+        let mut result = self.refine(image, &lv, noise, &oriented, &mut report);
+        let doubtful = (!oriented.tracked)
+            .then_some(oriented.margin)
+            .flatten()
+            .filter(|&m| m < p.min_orientation_margin);
         if let (Some(m), true) = (doubtful, result.is_ok()) {
             // A missing triangle is the more basic error; the refined tips
             // stay in the report, for inspection.
@@ -302,15 +299,15 @@ impl TriangleTipExtractor {
         image: &GrayImage,
         lv: &Levels,
         noise: f64,
-        cands: &[TriangleCandidate],
-        whole: usize,
+        oriented: &Orientation,
         report: &mut ExtractionReport,
     ) -> Result<Observation, VisionError> {
         let p = &self.params;
         let names = [HAND_TIP, TARGET_TIP];
+        let cands = &oriented.candidates;
         let selected = [
-            select(cands, Pointing::Down, HAND_TIP, self.seen[0], whole, report),
-            select(cands, Pointing::Up, TARGET_TIP, self.seen[1], whole, report),
+            chosen(cands, oriented.hand, Pointing::Down, HAND_TIP, report),
+            chosen(cands, oriented.target, Pointing::Up, TARGET_TIP, report),
         ];
         let s = Sampler::new(image);
         let edge_contrast = 0.5 * lv.contrast();
@@ -379,6 +376,10 @@ impl TriangleTipExtractor {
                         };
                         fit_wedge(image, &start, geo[1 - k].as_ref())
                             .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
+                            .and_then(|w| {
+                                let line = lines.as_ref().ok().map(|f| (f, f.sigma_px(scatter)));
+                                check_against_lines(&w, line).map(|()| w)
+                            })
                     });
                 match (model, lines) {
                     (Some(Ok(w)), lines) => {
@@ -473,20 +474,57 @@ fn apart_at_higher_levels(
     );
     let mut taken: Vec<Blob> = Vec::new();
     for seed in unread {
-        for rung in by_levels(image, seed, rect, level, noise_sigma, min_area, max_area) {
-            let fresh: Vec<Blob> = rung
-                .into_iter()
-                .filter(|b| !taken.iter().any(|t| overlaps(&t.runs, &b.runs)))
-                .collect();
-            let (shapes, _) = find_triangles(&fresh, rect, p);
-            for s in shapes {
-                if !taken.iter().any(|t| t.runs == fresh[s.blob].runs) {
-                    taken.push(fresh[s.blob].clone());
+        // Parts already searched on a ladder of their own.
+        let mut laddered: Vec<Blob> = Vec::new();
+        for (rung_level, rung) in
+            by_levels(image, seed, rect, level, noise_sigma, min_area, max_area)
+        {
+            take_triangles(&rung, rect, p, &mut taken);
+            // A part standing free of the border that is no triangle yet may
+            // be one whose sides still show where its neighbours differ:
+            // next to a dimmer bright thing its outline at this level lies
+            // nearer its true edge than next to the table, a step along the
+            // side of about a blur width, which shrinks towards its own top.
+            // It gets a ladder of its own, as fine as the noise allows.
+            for part in &rung {
+                let skip = part.touches(rect)
+                    || part.runs == seed.runs
+                    || laddered.iter().any(|l| overlaps(&l.runs, &part.runs))
+                    || taken.iter().any(|t| overlaps(&t.runs, &part.runs));
+                if skip {
+                    continue;
+                }
+                laddered.push(part.clone());
+                for (_, finer) in by_levels(
+                    image,
+                    part,
+                    rect,
+                    rung_level,
+                    noise_sigma,
+                    min_area,
+                    max_area,
+                ) {
+                    take_triangles(&finer, rect, p, &mut taken);
                 }
             }
         }
     }
     taken
+}
+
+/// Adds to `taken` the blobs of `blobs` that are triangles and overlap none taken yet.
+fn take_triangles(blobs: &[Blob], rect: Rect, p: &TriangleTipParams, taken: &mut Vec<Blob>) {
+    let fresh: Vec<Blob> = blobs
+        .iter()
+        .filter(|b| !taken.iter().any(|t| overlaps(&t.runs, &b.runs)))
+        .cloned()
+        .collect();
+    let (shapes, _) = find_triangles(&fresh, rect, p);
+    for s in shapes {
+        if !taken.iter().any(|t| t.runs == fresh[s.blob].runs) {
+            taken.push(fresh[s.blob].clone());
+        }
+    }
 }
 
 /// The standard deviation of an edge point's position that image noise
@@ -568,6 +606,37 @@ fn check_wedge(w: &WedgeFit, cand: &TriangleCandidate, noise: f64) -> Result<(),
     near_corner(w.tip, cand, "the wedge's apex")
 }
 
+/// The model's apex may lie this many combined sigmas (of the model's and
+/// the line fit's tips) outside a side line.
+const MODEL_AGREE_SIGMAS: f64 = 3.0;
+
+/// Whether the wedge's apex lies where the line fit's tip could have come
+/// from. Blur leaking from the other side pushes each side's edge points
+/// outward, never inward, so the line tip lies outside both sides of the
+/// true wedge (beyond the apex): the model's apex must not lie outside
+/// either fitted side line. It does when the model does not hold, e.g.
+/// where the tip lies over something dimmer than the plate but brighter
+/// than the table (a third grey level the two-level model cannot fit).
+fn check_against_lines(w: &WedgeFit, lines: Option<(&TipFit, [f64; 2])>) -> Result<(), String> {
+    let Some((f, line_sigma)) = lines else {
+        return Ok(());
+    };
+    let norm = |s: [f64; 2]| s[0].hypot(s[1]);
+    let allowed = MODEL_AGREE_SIGMAS * norm(w.sigma_px).hypot(norm(line_sigma));
+    for (k, side) in f.sides.iter().enumerate() {
+        // Inside is towards the other side's points.
+        let inside = f.sides[1 - k].line.point - f.tip;
+        let n = crate::edges::outward_normal(side.line.dir, inside);
+        let outside = n.dot(&(w.tip - f.tip));
+        if outside > allowed {
+            return Err(format!(
+                "the wedge's apex lies {outside:.2} px outside side {k} of the line fit (allowed {allowed:.2}: {MODEL_AGREE_SIGMAS} x the tips' sigmas)"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The report of a triangle whose tip is the wedge model's; its sides are
 /// the line fit's when that succeeded, else the model's.
 fn wedge_report(
@@ -631,69 +700,28 @@ fn triangle_report(f: &TipFit, cand: &TriangleCandidate) -> TriangleReport {
     }
 }
 
-/// The largest candidate pointing `want`; ambiguous if a second one is nearly as large.
-fn select<'a>(
+/// The candidate the orientation chose for `feature`, or why there is none.
+fn chosen<'a>(
     cands: &'a [TriangleCandidate],
+    index: Option<usize>,
     want: Pointing,
     feature: &'static str,
-    seen: Option<Point2<f64>>,
-    whole: usize,
     report: &ExtractionReport,
 ) -> Result<&'a TriangleCandidate, VisionError> {
-    let mut of_kind: Vec<&TriangleCandidate> =
-        cands.iter().filter(|c| c.pointing == want).collect();
-    // A triangle that was a whole blob at the detection level before one
-    // cut out of something else at a higher level; then the largest.
-    of_kind.sort_by_key(|c| (c.blob >= whole, std::cmp::Reverse(c.area_px)));
-    of_kind.truncate(
-        of_kind
-            .iter()
-            .take_while(|c| (c.blob >= whole) == (of_kind[0].blob >= whole))
-            .count(),
-    );
-    let similar = |k: &[&TriangleCandidate]| {
-        k.len() >= 2 && k[1].area_px as f64 >= AMBIGUOUS_AREA_RATIO * k[0].area_px as f64
-    };
-    if let (Some(at), true) = (seen, similar(&of_kind)) {
-        // Similar triangles: the one where the feature was last seen, if it
-        // is clearly the nearest (less than half the next one's distance).
-        let mut by_distance: Vec<(f64, &TriangleCandidate)> =
-            of_kind.iter().map(|c| ((c.apex - at).norm(), *c)).collect();
-        by_distance.sort_by(|a, b| a.0.total_cmp(&b.0));
-        if by_distance[0].0 < NEAREST_RATIO * by_distance[1].0 {
-            return Ok(by_distance[0].1);
+    index.map(|i| &cands[i]).ok_or_else(|| {
+        let mut reason = format!(
+            "no triangle pointing {} among {} blob(s)",
+            if want == Pointing::Down { "down" } else { "up" },
+            report.blobs
+        );
+        for r in report.rejected.iter().take(3) {
+            reason.push_str(&format!(
+                "; blob of {} px at ({:.0}, {:.0}): {}",
+                r.area_px, r.centroid.0, r.centroid.1, r.reason
+            ));
         }
-    }
-    match of_kind.as_slice() {
-        [] => {
-            let mut reason = format!(
-                "no triangle pointing {} among {} blob(s)",
-                if want == Pointing::Down { "down" } else { "up" },
-                report.blobs
-            );
-            for r in report.rejected.iter().take(3) {
-                reason.push_str(&format!(
-                    "; blob of {} px at ({:.0}, {:.0}): {}",
-                    r.area_px, r.centroid.0, r.centroid.1, r.reason
-                ));
-            }
-            Err(VisionError::NotFound { feature, reason })
-        }
-        [first, second, ..]
-            if second.area_px as f64 >= AMBIGUOUS_AREA_RATIO * first.area_px as f64 =>
-        {
-            let list: Vec<String> = of_kind
-                .iter()
-                .map(|c| format!("{} px at ({:.0}, {:.0})", c.area_px, c.apex.x, c.apex.y))
-                .collect();
-            Err(VisionError::Ambiguous {
-                feature,
-                candidates: of_kind.len(),
-                reason: format!("similar triangles: {}", list.join(", ")),
-            })
-        }
-        [first, ..] => Ok(first),
-    }
+        VisionError::NotFound { feature, reason }
+    })
 }
 
 /// Bounding box of the report's triangles, grown by `margin` and clipped to the image.

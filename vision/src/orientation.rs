@@ -25,7 +25,16 @@
 //!   roll (the hand's triangle hangs above the table the target stands on),
 //!   and, when the triangles nearly touch, their apexes being the nearest
 //!   corners (tips meet tips);
-//! * a scene with two or more triangles but no pair pays a fixed penalty.
+//! * a scene with two or more triangles but no pair pays a fixed penalty;
+//! * which triangles are the hand and the target is part of the reading:
+//!   any triangle pointing down may be the hand, any pointing up the
+//!   target, and one smaller than the largest of its kind pays as the size
+//!   cue does (the plates are the largest triangles in a usual scene, but a
+//!   larger distractor must not take a role the pair's cues reject);
+//!   triangles cut out of something else at a higher grey level take a role
+//!   only when no triangle whole at the detection level can; triangles
+//!   outside the pair are distractors and take their own best reading
+//!   (clutter lies at any angle: it need not share the camera's roll).
 //!
 //! The pair cues carry most of the weight: reading both triangles the other
 //! way round turns the estimated roll by 40-65 degrees, which moves the
@@ -47,6 +56,9 @@
 //! a triangle whose best reading is tilted too far is rejected instead of
 //! being read the other way round. The cost gap to the best reading that
 //! takes another hand or target triangle or apex is reported as a margin.
+//! When tracking, of the readings within `min_orientation_margin` of the
+//! best, the one whose tips are clearly nearest where they were last seen
+//! is taken (a second hand-like triangle beside the first is then no doubt).
 
 use crate::params::TriangleTipParams;
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, TriangleShape};
@@ -74,6 +86,9 @@ const W_TIPS: f64 = 1.0;
 const TOUCH_PX: f64 = 15.0;
 /// Cost of a scene with two or more triangles but none pointing one of the ways.
 const MISSING_PAIR: f64 = 4.0;
+/// Of doubtful readings, the one whose tips are nearest where they were last
+/// seen is taken when nearer than this fraction of the next one's distance.
+const NEAREST_RATIO: f64 = 0.5;
 /// Largest number of triangles whose readings are chosen jointly (3^n
 /// combinations); beyond it each triangle takes its own best reading.
 const MAX_JOINT: usize = 6;
@@ -157,35 +172,86 @@ fn pair_cost(hand: (&TriangleShape, &Reading), target: (&TriangleShape, &Reading
     (cost, roll)
 }
 
-/// Index of the largest shape whose reading points `want`.
-fn largest(shapes: &[TriangleShape], pick: &[Reading], want: Pointing) -> Option<usize> {
-    (0..shapes.len())
-        .filter(|&i| pick[i].pointing == want)
-        .max_by_key(|&i| shapes[i].area_px)
-}
-
 /// Which triangles (shape index, apex corner) a scene reading takes for the
 /// hand and the target.
 type PairKey = (Option<(usize, usize)>, Option<(usize, usize)>);
 
-/// Cost of a whole scene reading (one reading per shape), its roll, and the
-/// hand and target it implies.
-fn scene_cost(shapes: &[TriangleShape], pick: &[Reading]) -> (f64, Option<f64>, PairKey) {
+/// One way of reading the whole scene: a reading per shape and which shapes
+/// are the hand and the target.
+struct SceneReading {
+    cost: f64,
+    /// Index into the reading combinations.
+    combo: usize,
+    hand: Option<usize>,
+    target: Option<usize>,
+    roll: Option<f64>,
+}
+
+impl SceneReading {
+    fn key(&self, combos: &[Vec<Reading>]) -> PairKey {
+        let pick = &combos[self.combo];
+        (
+            self.hand.map(|i| (i, pick[i].apex)),
+            self.target.map(|i| (i, pick[i].apex)),
+        )
+    }
+}
+
+/// Every way to read `pick` as a scene: the hand is any triangle read
+/// pointing down (none only when no triangle points down), the target any
+/// one pointing up; the pair's cues decide between them.
+fn scene_readings(
+    shapes: &[TriangleShape],
+    pick: &[Reading],
+    combo: usize,
+    out: &mut Vec<SceneReading>,
+) {
     let own: f64 = pick.iter().map(|r| r.cost).sum();
-    let h = largest(shapes, pick, Pointing::Down);
-    let t = largest(shapes, pick, Pointing::Up);
-    let key = (h.map(|i| (i, pick[i].apex)), t.map(|i| (i, pick[i].apex)));
-    let (Some(h), Some(t)) = (h, t) else {
-        let missing = if shapes.len() >= 2 { MISSING_PAIR } else { 0.0 };
-        return (own + missing, None, key);
+    // The triangles that may take a role, with the cost of taking it.
+    let eligible = |want| -> Vec<(Option<usize>, f64)> {
+        let mut of: Vec<usize> = (0..shapes.len())
+            .filter(|&i| pick[i].pointing == want)
+            .collect();
+        // Triangles whole at the detection level before ones cut out of
+        // something else at a higher level.
+        if of.iter().any(|&i| !shapes[i].higher_level) {
+            of.retain(|&i| !shapes[i].higher_level);
+        }
+        // Largest first: without a pair to decide, it is the one taken; a
+        // smaller one pays for the shortfall as the size cue does.
+        of.sort_by_key(|&i| std::cmp::Reverse(shapes[i].area_px));
+        let Some(&largest) = of.first() else {
+            return vec![(None, 0.0)];
+        };
+        let area = |i: usize| shapes[i].area_px.max(1) as f64;
+        of.into_iter()
+            .map(|i| (Some(i), W_SIZE * (area(largest) / area(i)).ln()))
+            .collect()
     };
-    let (pair, roll) = pair_cost((&shapes[h], &pick[h]), (&shapes[t], &pick[t]));
-    // Further triangles (distractors) share the camera's roll too.
-    let others: f64 = (0..shapes.len())
-        .filter(|&i| i != h && i != t)
-        .map(|i| W_ROLL * ((pick[i].tilt_deg - roll).abs() - ROLL_SLACK_DEG).max(0.0) / 50.0)
-        .sum();
-    (own + pair + others, Some(roll), key)
+    for &(hand, hand_cost) in &eligible(Pointing::Down) {
+        for &(target, target_cost) in &eligible(Pointing::Up) {
+            let own = own + hand_cost + target_cost;
+            let (Some(h), Some(t)) = (hand, target) else {
+                let missing = if shapes.len() >= 2 { MISSING_PAIR } else { 0.0 };
+                out.push(SceneReading {
+                    cost: own + missing,
+                    combo,
+                    hand,
+                    target,
+                    roll: None,
+                });
+                continue;
+            };
+            let (pair, roll) = pair_cost((&shapes[h], &pick[h]), (&shapes[t], &pick[t]));
+            out.push(SceneReading {
+                cost: own + pair,
+                combo,
+                hand,
+                target,
+                roll: Some(roll),
+            });
+        }
+    }
 }
 
 /// The outcome of [`orient`].
@@ -193,6 +259,11 @@ fn scene_cost(shapes: &[TriangleShape], pick: &[Reading]) -> (f64, Option<f64>, 
 pub struct Orientation {
     /// Triangles with their apex chosen and tilted no more than allowed.
     pub candidates: Vec<TriangleCandidate>,
+    /// Index in `candidates` of the hand's triangle, if the chosen reading
+    /// has one within the tilt limit.
+    pub hand: Option<usize>,
+    /// Index in `candidates` of the target's triangle, likewise.
+    pub target: Option<usize>,
     /// Triangles rejected for their tilt.
     pub rejected: Vec<Rejection>,
     /// Common tilt of the hand-target pair (camera roll plus perspective), degrees.
@@ -200,20 +271,29 @@ pub struct Orientation {
     /// Cost gap between the chosen scene reading and the best one that takes
     /// another hand or target triangle or apex; small means a doubtful choice.
     pub margin: Option<f64>,
+    /// Whether the choice between doubtful readings went to the one whose
+    /// tips are clearly nearest where they were last seen.
+    pub tracked: bool,
 }
 
-/// Chooses the apex of every shape jointly (see the module documentation)
-/// and rejects the triangles tilted more than `params.max_axis_tilt_deg`.
-pub fn orient(shapes: &[TriangleShape], params: &TriangleTipParams) -> Orientation {
+/// Chooses the apex of every shape and which are the hand and the target
+/// jointly (see the module documentation), and rejects the triangles tilted
+/// more than `params.max_axis_tilt_deg`. `seen` holds the hand's and the
+/// target's tips where they were last found: of readings within
+/// `params.min_orientation_margin` of the best, the one whose tips are
+/// clearly nearest those (less than [`NEAREST_RATIO`] times the next one's
+/// distance) is taken.
+pub fn orient(
+    shapes: &[TriangleShape],
+    params: &TriangleTipParams,
+    seen: [Option<Point2<f64>>; 2],
+) -> Orientation {
     let options: Vec<Vec<Reading>> = shapes.iter().map(readings).collect();
-    // Every scene reading: (cost, readings, roll, hand and target).
-    let mut scored: Vec<(f64, Vec<Reading>, Option<f64>, PairKey)> = Vec::new();
+    let mut combos: Vec<Vec<Reading>> = Vec::new();
     if shapes.len() <= MAX_JOINT {
         let mut idx = vec![0usize; shapes.len()];
         loop {
-            let pick: Vec<Reading> = idx.iter().zip(&options).map(|(&i, o)| o[i]).collect();
-            let (cost, roll, key) = scene_cost(shapes, &pick);
-            scored.push((cost, pick, roll, key));
+            combos.push(idx.iter().zip(&options).map(|(&i, o)| o[i]).collect());
             // Next combination (odometer).
             let mut k = 0;
             while k < idx.len() {
@@ -229,36 +309,88 @@ pub fn orient(shapes: &[TriangleShape], params: &TriangleTipParams) -> Orientati
             }
         }
     } else {
-        let pick: Vec<Reading> = options
-            .iter()
-            .filter_map(|o| o.iter().copied().min_by(|a, b| a.cost.total_cmp(&b.cost)))
-            .collect();
-        let (cost, roll, key) = scene_cost(shapes, &pick);
-        scored.push((cost, pick, roll, key));
+        combos.push(
+            options
+                .iter()
+                .filter_map(|o| o.iter().copied().min_by(|a, b| a.cost.total_cmp(&b.cost)))
+                .collect(),
+        );
     }
-    let Some(best) = (0..scored.len()).min_by(|&a, &b| scored[a].0.total_cmp(&scored[b].0)) else {
+    let mut scored = Vec::new();
+    for (c, pick) in combos.iter().enumerate() {
+        scene_readings(shapes, pick, c, &mut scored);
+    }
+    // Ties (no pair, equal costs) go to the earlier reading.
+    let Some(mut best) =
+        (0..scored.len()).min_by(|&a, &b| scored[a].cost.total_cmp(&scored[b].cost))
+    else {
         return Orientation {
             candidates: Vec::new(),
+            hand: None,
+            target: None,
             rejected: Vec::new(),
             roll_deg: None,
             margin: None,
+            tracked: false,
         };
     };
-    let (cost, key) = (scored[best].0, scored[best].3);
-    // Only readings that change the hand or the target make the choice doubtful.
-    let runner_up = scored
+    // The best reading of each distinct hand and target choice.
+    let mut by_key: Vec<(PairKey, usize)> = Vec::new();
+    for (i, s) in scored.iter().enumerate() {
+        let key = s.key(&combos);
+        match by_key.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, j)) if scored[*j].cost <= s.cost => {}
+            Some((_, j)) => *j = i,
+            None => by_key.push((key, i)),
+        }
+    }
+    let lowest = scored[best].cost;
+    let doubtful: Vec<usize> = by_key
         .iter()
-        .filter(|s| s.3 != key)
-        .map(|s| s.0)
+        .map(|&(_, i)| i)
+        .filter(|&i| scored[i].cost < lowest + params.min_orientation_margin)
+        .collect();
+    let mut tracked = false;
+    if doubtful.len() >= 2 && seen.iter().any(Option::is_some) {
+        let distance = |i: usize| -> f64 {
+            let s = &scored[i];
+            let pick = &combos[s.combo];
+            [s.hand, s.target]
+                .iter()
+                .zip(&seen)
+                .map(|(role, at)| match (role, at) {
+                    (Some(k), Some(at)) => (shapes[*k].corners[pick[*k].apex] - at).norm(),
+                    (None, Some(_)) => f64::INFINITY,
+                    _ => 0.0,
+                })
+                .sum()
+        };
+        let mut near: Vec<(f64, usize)> = doubtful.iter().map(|&i| (distance(i), i)).collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if near[0].0.is_finite() && near[0].0 < NEAREST_RATIO * near[1].0 {
+            best = near[0].1;
+            tracked = true;
+        }
+    }
+    let key = scored[best].key(&combos);
+    let cost = scored[best].cost;
+    let runner_up = by_key
+        .iter()
+        .filter(|(k, _)| *k != key)
+        .map(|&(_, i)| scored[i].cost)
         .fold(f64::INFINITY, f64::min);
-    let (_, pick, roll_deg, _) = scored.swap_remove(best);
+    let chosen = &scored[best];
+    let pick = &combos[chosen.combo];
     let mut out = Orientation {
         candidates: Vec::new(),
+        hand: None,
+        target: None,
         rejected: Vec::new(),
-        roll_deg,
+        roll_deg: chosen.roll,
         margin: runner_up.is_finite().then_some(runner_up - cost),
+        tracked,
     };
-    for (shape, r) in shapes.iter().zip(pick) {
+    for (i, (shape, r)) in shapes.iter().zip(pick).enumerate() {
         let k = r.apex;
         if r.tilt_deg.abs() > params.max_axis_tilt_deg {
             out.rejected.push(Rejection {
@@ -272,6 +404,12 @@ pub fn orient(shapes: &[TriangleShape], params: &TriangleTipParams) -> Orientati
                 ),
             });
             continue;
+        }
+        if chosen.hand == Some(i) {
+            out.hand = Some(out.candidates.len());
+        }
+        if chosen.target == Some(i) {
+            out.target = Some(out.candidates.len());
         }
         out.candidates.push(TriangleCandidate {
             apex: shape.corners[k],
@@ -318,6 +456,7 @@ mod tests {
             centroid: c,
             merged: false,
             blob: 0,
+            higher_level: false,
             waist_corner: None,
         }
     }
@@ -344,7 +483,7 @@ mod tests {
             let place = |q: Point2<f64>| c + rot * (q - c);
             let hand = iso(p(380.0, 250.0), 40.0, 40.0, true, 0.0).map(place);
             let target = iso(p(384.0, 330.0), 50.0, 50.0, false, 0.0).map(place);
-            let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params);
+            let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params, [None; 2]);
             assert_eq!(o.candidates.len(), 2, "roll {roll}: {o:?}");
             for (cand, truth, want) in [
                 (&o.candidates[0], hand, Pointing::Down),
@@ -369,7 +508,7 @@ mod tests {
         let place = |q: Point2<f64>| c + rot * (q - c);
         let hand = iso(p(380.0, 250.0), 30.0, 55.0, true, 0.0).map(place);
         let target = iso(p(384.0, 330.0), 36.0, 65.0, false, 0.0).map(place);
-        let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params);
+        let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params, [None; 2]);
         assert!(o.candidates.is_empty(), "{:?}", o.candidates);
         assert_eq!(o.rejected.len(), 2);
         assert!(
@@ -389,7 +528,7 @@ mod tests {
             s.merged = true;
             s.waist_corner = Some(2); // apex is last in `shape`'s order
         }
-        let o = orient(&shapes, &params);
+        let o = orient(&shapes, &params, [None; 2]);
         assert_eq!(o.candidates.len(), 2);
         assert_eq!(o.candidates[0].pointing, Pointing::Down);
         assert_eq!(o.candidates[1].pointing, Pointing::Up);
@@ -402,7 +541,7 @@ mod tests {
         // tilted -30 deg pointing down.
         let params = TriangleTipParams::default();
         let t = iso(p(300.0, 300.0), 50.0, 50.0 * 0.75f64.sqrt(), false, 30.0);
-        let o = orient(&[shape(t, 1.0)], &params);
+        let o = orient(&[shape(t, 1.0)], &params, [None; 2]);
         let m = o.margin.expect("three readings");
         assert!(m.abs() < 1e-6, "{m}");
     }
@@ -412,10 +551,37 @@ mod tests {
         let params = TriangleTipParams::default();
         // Equilateral: readings 0 and +-60 deg; the upright one wins.
         let t = iso(p(300.0, 300.0), 50.0, 43.3, false, 0.0);
-        let o = orient(&[shape(t, 1.0)], &params);
+        let o = orient(&[shape(t, 1.0)], &params, [None; 2]);
         assert_eq!(o.candidates.len(), 1);
         assert_eq!(o.candidates[0].pointing, Pointing::Up);
         assert!((o.candidates[0].apex - t[0]).norm() < 1e-9);
         assert!(o.roll_deg.is_none());
+    }
+    #[test]
+    fn distractors_do_not_take_the_pair_over() {
+        // The plates upright, a larger triangle to the side tilted 60 deg
+        // (read as pointing up, it would be the largest target) and a small
+        // fragment between the plates.
+        let params = TriangleTipParams::default();
+        let hand = iso(p(380.0, 160.0), 50.0, 65.0, true, 0.0);
+        let target = iso(p(390.0, 420.0), 55.0, 65.0, false, 0.0);
+        let big = iso(p(640.0, 300.0), 60.0, 75.0, false, -60.0);
+        let fragment = iso(p(420.0, 340.0), 12.0, 10.0, true, -25.0);
+        let shapes: Vec<TriangleShape> = [hand, target, big, fragment]
+            .into_iter()
+            .map(|t| shape(t, 1.0))
+            .collect();
+        let o = orient(&shapes, &params, [None; 2]);
+        let (h, t) = (o.hand.expect("hand"), o.target.expect("target"));
+        assert!((o.candidates[h].apex - hand[0]).norm() < 1e-9, "{o:?}");
+        assert!((o.candidates[t].apex - target[0]).norm() < 1e-9, "{o:?}");
+        assert!(o.roll_deg.expect("pair").abs() < 1.0);
+        // Cut out at a higher level, the large triangle does not displace
+        // the whole one either, however it is read.
+        let mut shapes = shapes;
+        shapes[2].higher_level = true;
+        let o = orient(&shapes, &params, [None; 2]);
+        let t = o.target.expect("target");
+        assert!((o.candidates[t].apex - target[0]).norm() < 1e-9, "{o:?}");
     }
 }

@@ -74,7 +74,7 @@ pub fn at_mid_level(
 /// it at the detection level, and comes apart at a level between the two
 /// greys. The rungs are as far apart as the noise allows (two of its
 /// sigmas), at most [`MAX_RUNGS`] from the detection level to the seed's
-/// own top (its brightest smoothed pixel).
+/// own top (its brightest smoothed pixel). Each rung comes with its level.
 pub fn by_levels(
     image: &GrayImage,
     seed: &Blob,
@@ -83,7 +83,7 @@ pub fn by_levels(
     noise_sigma: f64,
     min_area: usize,
     max_area: usize,
-) -> Vec<Vec<Blob>> {
+) -> Vec<(u8, Vec<Blob>)> {
     let crop = Rect {
         x0: seed.x_min.saturating_sub(2).max(search.x0),
         y0: seed.y_min.saturating_sub(2).max(search.y0),
@@ -111,11 +111,13 @@ pub fn by_levels(
         .map(|k| lo + step * k as f64)
         .take_while(|&t| t < top)
         .map(|t| {
-            find_blobs(&smooth, t.floor() as u8, local, min_area, max_area)
+            let t = t.floor() as u8;
+            let parts = find_blobs(&smooth, t, local, min_area, max_area)
                 .into_iter()
                 .filter_map(|b| shifted(&b, crop.x0, crop.y0))
                 .filter(|b| overlaps(&b.runs, &seed.runs))
-                .collect()
+                .collect();
+            (t, parts)
         })
         .collect()
 }

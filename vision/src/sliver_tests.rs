@@ -120,3 +120,49 @@ fn model_fit_agrees_with_the_line_fit_on_a_broad_sharp_triangle() {
     assert!(report.hand.as_ref().expect("hand").model.is_none());
     assert!(report.target.as_ref().expect("target").model.is_none());
 }
+
+#[test]
+fn a_sliver_tip_over_a_dimmer_disc_is_not_read_from_the_wedge_model() {
+    // The hand's sliver comes down with its tip over a grey disc lying on
+    // a textured table: around the tip are three grey levels, which the
+    // two-level wedge cannot fit, and the texture hides its misfit among
+    // the noise; its apex wanders off sideways. The tip is then the line
+    // fit's, whose edge points are each found at their own profile's mid
+    // level.
+    use crate::synth::{Face, ValueNoise, render_faces_on};
+    let mut rng = Rng::new(46);
+    let mut ex = full_frame_extractor(None);
+    let mut worst: f64 = 0.0;
+    for (dx, dy) in [(-9.0, 0.0), (9.0, 0.0), (-6.0, -6.0), (6.0, -6.0)] {
+        let c = Point2::new(380.4, 250.3);
+        let hand = isosceles(c, 45.0, 30.0, true);
+        let target = isosceles(c + Vector2::new(2.0, 45.0), 50.0, 53.0, false);
+        let disc = Face {
+            corners: (0..48)
+                .map(|k| {
+                    let a = std::f64::consts::TAU * k as f64 / 48.0;
+                    c + Vector2::new(dx + 18.0 * a.cos(), dy + 7.0 * a.sin())
+                })
+                .collect(),
+            grey: 150.0,
+        };
+        let plate = |t: [Point2<f64>; 3]| Face {
+            corners: t.to_vec(),
+            grey: 230.0,
+        };
+        let faces = [disc, plate(hand), plate(target)];
+        let texture = ValueNoise::new(SIZE, 24.0, 30.0, &mut rng);
+        let table = |x: f64, y: f64| 45.0 + texture.at(x, y);
+        let img = render_faces_on(SIZE, &faces, &table, 1.5, 2.0, &mut rng);
+        let obs = ex.extract(&img).expect("both tips");
+        let d = (obs.point(HAND_TIP).expect("hand").position - hand[0]).norm();
+        worst = worst.max(d);
+        let h = ex.last_report().and_then(|r| r.hand.clone()).expect("hand");
+        eprintln!(
+            "disc at ({dx}, {dy}): error {d:.2}, model {:?} rejected {:?}",
+            h.model.map(|m| (m.line_tip, m.rms_grey)),
+            h.model_rejected
+        );
+    }
+    assert!(worst < 2.0, "worst hand tip error {worst} px");
+}

@@ -44,6 +44,10 @@ pub struct TriangleShape {
     pub merged: bool,
     /// Index of the blob it comes from.
     pub blob: usize,
+    /// Whether its blob was found at a higher grey level than the detection
+    /// level, cut out of a blob that was no triangle there (merged with
+    /// something bright behind it).
+    pub higher_level: bool,
     /// For a part of a merged blob: the corner next to the waist cut. The
     /// tips touch there, so it is the apex.
     pub waist_corner: Option<usize>,
@@ -400,6 +404,7 @@ pub fn find_triangles(
                     centroid: Point2::new(u, v),
                     merged: false,
                     blob: index,
+                    higher_level: false,
                     waist_corner: None,
                 });
                 continue;
@@ -435,6 +440,7 @@ pub fn find_triangles(
                         centroid: m.centroid().unwrap_or(corners[0]),
                         merged: true,
                         blob: index,
+                        higher_level: false,
                         waist_corner: Some(near_cut),
                     });
                 }
