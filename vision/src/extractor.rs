@@ -183,6 +183,21 @@ impl TriangleTipExtractor {
         self.last.as_ref()
     }
 
+    /// Whether every tip of `obs` lies within the region's margin of where
+    /// it was last seen. A region is the last triangles plus the margin, so
+    /// a tip found farther off is something else: the feature itself moved
+    /// out of the region (cut by its border, so rejected) and a distractor
+    /// inside took its place.
+    fn moved_within_margin(&self, obs: &Observation) -> bool {
+        [HAND_TIP, TARGET_TIP]
+            .iter()
+            .zip(&self.seen)
+            .all(|(name, seen)| match (obs.point(name), seen) {
+                (Some(p), Some(at)) => (p.position - at).norm() <= self.params.roi_margin_px,
+                _ => true,
+            })
+    }
+
     /// Forgets the region of interest, so the next frame is searched whole.
     pub fn reset(&mut self) {
         self.roi = None;
@@ -784,8 +799,8 @@ impl FeatureExtractor for TriangleTipExtractor {
         let use_roi = self.params.roi_margin_px > 0.0;
         let (result, search) = match self.roi.take() {
             Some(roi) if use_roi && roi != full => match self.search(image, roi) {
-                Ok(obs) => (Ok(obs), SearchKind::Roi),
-                Err(_) => (self.search(image, full), SearchKind::RoiThenFull),
+                Ok(obs) if self.moved_within_margin(&obs) => (Ok(obs), SearchKind::Roi),
+                _ => (self.search(image, full), SearchKind::RoiThenFull),
             },
             _ => (self.search(image, full), SearchKind::Full),
         };
@@ -885,6 +900,42 @@ mod report_tests {
         let err = ex.extract(&GrayImage::new(8, 8)).expect_err("too small");
         assert_eq!(err.kind(), "invalid-image");
         assert_eq!(ex.report(), ExtractorReport::default());
+    }
+
+    #[test]
+    fn a_hand_that_leaves_the_region_is_not_replaced_by_a_distractor_inside_it() {
+        // A smaller triangle pointing down lies between the hand and the
+        // target. The hand then moves farther than the region's margin: cut
+        // by the region's border, it is rejected there, and the distractor
+        // would be the only hand left in the region.
+        let mut rng = Rng::new(42);
+        let mut ex = TriangleTipExtractor::default();
+        let margin = ex.params().roi_margin_px;
+        let target = triangle(Point2::new(380.0, 420.0), 62.0, 66.0, 0.0, 0.0, 0.0, false);
+        let distractor = triangle(Point2::new(300.0, 330.0), 26.0, 28.0, 0.0, 0.0, 0.0, true);
+        let hand_at = |x: f64| triangle(Point2::new(x, 180.0), 48.0, 55.0, 0.0, 0.0, 0.0, true);
+        let levels = (25.0, 230.0);
+        for (k, x) in [360.0, 360.0 + 1.5 * margin].into_iter().enumerate() {
+            let hand = hand_at(x);
+            let img = render(
+                SIZE,
+                &[hand, target, distractor],
+                &[],
+                levels,
+                0.7,
+                2.0,
+                &mut rng,
+            );
+            let obs = ex.extract(&img).expect("both tips");
+            let found = obs.point(HAND_TIP).expect("hand").position;
+            assert!((found - hand[0]).norm() < 0.3, "frame {k}: hand at {found}");
+            let searched = if k == 0 {
+                SearchKind::Full
+            } else {
+                SearchKind::RoiThenFull
+            };
+            assert_eq!(ex.report().search, Some(searched));
+        }
     }
 
     #[test]
