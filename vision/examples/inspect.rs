@@ -19,7 +19,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let tips: Vec<String> = obs
                     .points
                     .iter()
-                    .map(|p| format!("{} ({:.2}, {:.2})", p.name, p.position.x, p.position.y))
+                    .map(|p| {
+                        let sigma = p.sigma_px.map_or(String::new(), |[sx, sy]| {
+                            format!(" sigma ({sx:.2}, {sy:.2})")
+                        });
+                        format!(
+                            "{} ({:.2}, {:.2}){sigma}",
+                            p.name, p.position.x, p.position.y
+                        )
+                    })
                     .collect();
                 println!("{arg}: {}", tips.join(", "));
             }
