@@ -362,8 +362,11 @@ fn triangle_cut_by_the_border_is_rejected() {
 
 #[test]
 fn two_similar_hands_are_ambiguous() {
+    // A second triangle like the hand (same size and tilt), also above the
+    // target: every cue of the pair fits both.
     let (hand, target) = fixed_scene();
-    let hand2 = triangle(Point2::new(550.0, 250.0), 46.0, 52.0, 0.0, 0.0, 0.0, true);
+    let shift = nalgebra::Vector2::new(150.0, -30.0);
+    let hand2 = hand.map(|c| c + shift);
     let mut rng = Rng::new(10);
     let img = render(
         SIZE,

@@ -21,18 +21,19 @@
 //! * tilt: a weak preference for small tilts (a camera is usually upright);
 //! * the pair, when there is one triangle pointing each way: the same roll
 //!   for both (tilts within a few degrees), the hand not larger than the
-//!   target, the hand's centroid above the target's in the frame of that
+//!   target nor much smaller (apex axes within a factor of 2), the hand's
+//!   centroid above the target's in the frame of that
 //!   roll (the hand's triangle hangs above the table the target stands on),
 //!   and, when the triangles nearly touch, their apexes being the nearest
 //!   corners (tips meet tips);
 //! * a scene with two or more triangles but no pair pays a fixed penalty;
 //! * which triangles are the hand and the target is part of the reading:
 //!   any triangle pointing down may be the hand, any pointing up the
-//!   target, and one smaller than the largest of its kind pays as the size
-//!   cue does (the plates are the largest triangles in a usual scene, but a
-//!   larger distractor must not take a role the pair's cues reject);
-//!   triangles cut out of something else at a higher grey level take a role
-//!   only when no triangle whole at the detection level can; triangles
+//!   target, the pair's cues deciding between them (a distractor larger
+//!   than the plates takes no role they reject, a fragment far smaller
+//!   than its partner pays the size cue); triangles cut out of something
+//!   else at a higher grey level take a role only when no triangle whole
+//!   at the detection level can; triangles
 //!   outside the pair are distractors and take their own best reading
 //!   (clutter lies at any angle: it need not share the camera's roll).
 //!
@@ -74,6 +75,11 @@ const W_ROLL: f64 = 2.0;
 const ROLL_SLACK_DEG: f64 = 5.0;
 /// Cost per unit of `ln(hand area / target area)` above 0.
 const W_SIZE: f64 = 2.0;
+/// The hand's and the target's apex axes may differ by this factor at no
+/// cost: the rig's hand plate is 0.72-0.88 times the target's, and from
+/// the start over the target to the goal the ratio of their distances from
+/// a camera stays within about 0.7-1.4.
+const MAX_AXIS_RATIO: f64 = 2.0;
 /// Cost per unit of shortfall of the hand's elevation over the target.
 const W_LAYOUT: f64 = 8.0;
 /// Sine of the smallest elevation (in the roll's frame) of the hand's
@@ -151,6 +157,16 @@ fn pair_cost(hand: (&TriangleShape, &Reading), target: (&TriangleShape, &Reading
     let roll = 0.5 * (hr.tilt_deg + tr.tilt_deg);
     let mut cost = W_ROLL * ((hr.tilt_deg - tr.tilt_deg).abs() - ROLL_SLACK_DEG).max(0.0) / 50.0;
     cost += W_SIZE * (hs.area_px as f64 / ts.area_px.max(1) as f64).ln().max(0.0);
+    // Plates of about one size at about one distance: apex axes (which a
+    // plate turned about the vertical keeps, unlike its width) within a
+    // factor MAX_AXIS_RATIO of each other.
+    let axis = |s: &TriangleShape, r: &Reading| {
+        let k = r.apex;
+        let mid = (s.corners[(k + 1) % 3].coords + s.corners[(k + 2) % 3].coords) * 0.5;
+        (s.corners[k].coords - mid).norm().max(1e-9)
+    };
+    let ratio = (axis(hs, hr) / axis(ts, tr)).ln().abs();
+    cost += W_SIZE * (ratio - MAX_AXIS_RATIO.ln()).max(0.0);
     let to_target = ts.centroid - hs.centroid;
     if to_target.norm() > 0.0 {
         let roll_rad = roll.to_radians();
@@ -207,8 +223,8 @@ fn scene_readings(
     out: &mut Vec<SceneReading>,
 ) {
     let own: f64 = pick.iter().map(|r| r.cost).sum();
-    // The triangles that may take a role, with the cost of taking it.
-    let eligible = |want| -> Vec<(Option<usize>, f64)> {
+    // The triangles that may take a role.
+    let eligible = |want| -> Vec<Option<usize>> {
         let mut of: Vec<usize> = (0..shapes.len())
             .filter(|&i| pick[i].pointing == want)
             .collect();
@@ -217,20 +233,16 @@ fn scene_readings(
         if of.iter().any(|&i| !shapes[i].higher_level) {
             of.retain(|&i| !shapes[i].higher_level);
         }
-        // Largest first: without a pair to decide, it is the one taken; a
-        // smaller one pays for the shortfall as the size cue does.
+        // Largest first: without a pair to decide, it is the one taken.
         of.sort_by_key(|&i| std::cmp::Reverse(shapes[i].area_px));
-        let Some(&largest) = of.first() else {
-            return vec![(None, 0.0)];
-        };
-        let area = |i: usize| shapes[i].area_px.max(1) as f64;
-        of.into_iter()
-            .map(|i| (Some(i), W_SIZE * (area(largest) / area(i)).ln()))
-            .collect()
+        if of.is_empty() {
+            vec![None]
+        } else {
+            of.into_iter().map(Some).collect()
+        }
     };
-    for &(hand, hand_cost) in &eligible(Pointing::Down) {
-        for &(target, target_cost) in &eligible(Pointing::Up) {
-            let own = own + hand_cost + target_cost;
+    for &hand in &eligible(Pointing::Down) {
+        for &target in &eligible(Pointing::Up) {
             let (Some(h), Some(t)) = (hand, target) else {
                 let missing = if shapes.len() >= 2 { MISSING_PAIR } else { 0.0 };
                 out.push(SceneReading {
