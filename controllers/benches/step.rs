@@ -56,7 +56,6 @@ impl Case {
             limits: Some(&self.limits),
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         }
     }
 }

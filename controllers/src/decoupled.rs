@@ -135,7 +135,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("invertible");
         assert_eq!(dm.status, StepStatus::Optimal);
@@ -162,7 +161,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("invertible")
             .step;
@@ -186,7 +184,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         };
         let clamped = law.step(&input).expect("invertible");
         assert_eq!(clamped.status, StepStatus::Clamped);
@@ -214,7 +211,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }

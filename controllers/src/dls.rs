@@ -191,7 +191,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         })
         .expect("a step")
         .step
@@ -283,7 +282,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("a step");
         assert_eq!(clipped.status, StepStatus::Clamped);
@@ -298,7 +296,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("a step");
         assert_eq!(free.status, StepStatus::Optimal);
@@ -335,7 +332,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::SingularJacobian));
     }
@@ -376,7 +372,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 1, got: 3 }));
     }

@@ -94,10 +94,6 @@ pub struct ServoInput<'a> {
     /// (the vision's own estimate); `None` when unknown. A law that must not
     /// overshoot a component keeps that far more on the safe side.
     pub error_sigma: Option<&'a DVector<f64>>,
-    /// The task's arrival tolerance (every error component within it),
-    /// pixels, when it has one: a law that keeps a margin for noise keeps
-    /// it inside the tolerance, so the hand can still arrive.
-    pub tolerance_px: Option<f64>,
 }
 
 /// Why a law could not give a step.

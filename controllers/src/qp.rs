@@ -272,14 +272,15 @@ fn height_floor(params: &QpParams, input: &ServoInput<'_>, aligned: bool) -> f64
         .sum::<f64>()
         .sqrt();
     // The measured height itself is only as good as the vision: keep
-    // `noise_sigmas` of its standard deviation more, but inside half the
-    // task's tolerance, where the hand still arrives.
+    // `noise_sigmas` of its standard deviation more. Not capped by the
+    // task's tolerance: where that is tight for the noise, the hand waits
+    // above it and the task averages captures, whose smaller sigma lets it
+    // come down the rest of the way.
     let noise = params.noise_sigmas
         * input
             .error_sigma
             .map_or(0.0, |s| s[params.vertical_component])
             .max(0.0);
-    let noise = input.tolerance_px.map_or(noise, |t| noise.min(0.5 * t));
     (margin + eps * (h0 + across)) / (1.0 + eps) + noise
 }
 
@@ -892,7 +893,6 @@ mod tests {
                 limits: self.limits.as_ref(),
                 prediction_error: self.prediction_error,
                 error_sigma: None,
-                tolerance_px: None,
             }
         }
     }
@@ -1116,7 +1116,6 @@ mod tests {
             limits: Some(&image()),
             prediction_error: Some(0.0),
             error_sigma: None,
-            tolerance_px: None,
         };
         let LawStep { step: dm, status } = law.step(&input).expect("a step");
         assert_eq!(law.last_aligned(), Some(false));
@@ -1149,7 +1148,6 @@ mod tests {
         let unsure = ServoInput {
             prediction_error: Some(0.5),
             error_sigma: None,
-            tolerance_px: None,
             ..input
         };
         let dm = law.step(&unsure).expect("a step").step;
@@ -1164,7 +1162,6 @@ mod tests {
             .step(&ServoInput {
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
                 ..input
             })
             .expect("a step")
@@ -1194,7 +1191,6 @@ mod tests {
                 limits: Some(&limits),
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("a step")
             .step;
@@ -1242,7 +1238,6 @@ mod tests {
                     limits: Some(&limits),
                     prediction_error: None,
                     error_sigma: None,
-                    tolerance_px: None,
                 })
                 .expect("a fallback, not an error");
             assert_eq!(
@@ -1321,7 +1316,6 @@ mod tests {
             limits: Some(&image()),
             prediction_error: Some(0.0),
             error_sigma: None,
-            tolerance_px: None,
         };
         let problem = Problem::new(&params, &input, false).relaxed();
         let (dm, scale) = shrunk_dls(&params, &input, &problem);
@@ -1367,7 +1361,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             });
             assert!(matches!(r, Err(LawError::InvalidInput(_))), "{r:?}");
             assert_eq!(law.last_status(), &QpStatus::NoStep);
@@ -1391,7 +1384,6 @@ mod tests {
             limits: None,
             prediction_error: None,
             error_sigma: None,
-            tolerance_px: None,
         });
         assert_eq!(r, Err(LawError::FeatureCount { checked: 4, got: 3 }));
     }
@@ -1453,7 +1445,6 @@ mod tests {
                     limits: Some(&image()),
                     prediction_error,
                     error_sigma: None,
-                    tolerance_px: None,
                 })
                 .expect("a step")
                 .step
@@ -1518,7 +1509,6 @@ mod tests {
                 limits: Some(&image()),
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             })
             .expect("a step")
             .step;
@@ -1527,13 +1517,13 @@ mod tests {
     }
 
     #[test]
-    fn a_noisy_height_lands_its_sigmas_above_but_inside_half_the_tolerance() {
+    fn a_noisy_height_lands_its_sigmas_above() {
         // Aligned, 6 px above the target, J exact: where the step leaves the
         // predicted vertical error for a vertical measurement sigma.
         let j = j3();
         let error = DVector::from_vec(vec![0.3, -0.2, -6.0]);
         let features = DVector::from_vec(vec![250.0, 230.0, 400.0]);
-        let land = |sigma: Option<f64>, tolerance: Option<f64>| {
+        let land = |sigma: Option<f64>| {
             let s = sigma.map(|s| DVector::from_vec(vec![0.1, 0.1, s]));
             let dm = QpLaw::default()
                 .step(&ServoInput {
@@ -1544,23 +1534,18 @@ mod tests {
                     limits: Some(&image()),
                     prediction_error: Some(0.0),
                     error_sigma: s.as_ref(),
-                    tolerance_px: tolerance,
                 })
                 .expect("a step")
                 .step;
             // Height above the target left after the step.
             -(&error - &j * dm)[2]
         };
-        let h = land(None, Some(1.0));
+        let h = land(None);
         assert!(h.abs() < 1e-3, "no sigma: onto the target, not {h}");
-        // Two sigmas above (the default noise_sigmas)...
-        assert!((land(Some(0.1), Some(1.0)) - 0.2).abs() < 1e-3);
-        // ...but no higher than half the tolerance, where it still arrives.
-        assert!((land(Some(2.0), Some(1.0)) - 0.5).abs() < 1e-3);
-        assert!(
-            (land(Some(2.0), None) - 4.0).abs() < 1e-3,
-            "no tolerance given"
-        );
+        // Two sigmas above (the default noise_sigmas), however loose the
+        // vision: the task averages captures to come closer.
+        assert!((land(Some(0.1)) - 0.2).abs() < 1e-3);
+        assert!((land(Some(1.0)) - 2.0).abs() < 1e-3);
     }
 
     #[test]

@@ -118,6 +118,12 @@ pub trait JacobianEstimator: Send {
     fn ill_conditioned(&self) -> bool {
         false
     }
+    /// Whether [`observe`](Self::observe) may change the estimate (`false`
+    /// for a fixed J). A caller that screens moves for noise screens only
+    /// for estimators that adapt.
+    fn adapts(&self) -> bool {
+        true
+    }
 }
 
 /// The paper's eq. (6), generalised: solve J * DM = DP for J from k moves `dms`

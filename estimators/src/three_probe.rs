@@ -32,4 +32,8 @@ impl JacobianEstimator for ThreeProbe {
     fn jacobian(&self) -> Option<&DMatrix<f64>> {
         self.jacobian.as_ref()
     }
+
+    fn adapts(&self) -> bool {
+        false
+    }
 }

@@ -211,7 +211,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             };
             let dm = law.step(&input).expect("invertible J");
             assert_eq!(dm.status, StepStatus::Optimal, "wide bounds never clamp");
@@ -252,7 +251,6 @@ mod tests {
                 limits: None,
                 prediction_error: None,
                 error_sigma: None,
-                tolerance_px: None,
             }
         }
         let first = law.step(&input(&e, &j, &bounds)).expect("step");

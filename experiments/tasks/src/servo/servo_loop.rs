@@ -260,6 +260,12 @@ pub struct ServoLoop<F = (), K = ()> {
 const MIN_PREDICTED_PX: f64 = 2.0;
 /// A prediction residual beyond this many noise sizes is not the noise.
 const NOISE_SIGMAS: f64 = 3.0;
+/// The estimator learns from a move only if the measurement noise of its
+/// image motion is at most this fraction of the motion J predicts: an
+/// update (Broyden's replaces J along the move by dp / |dm|) carries that
+/// noise into J at this relative size. Near the goal, where the moves are
+/// tenths of a pixel, J is left as the larger moves made it.
+const MAX_LEARN_NOISE: f64 = 0.1;
 
 impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
     /// A loop with its estimator and law, probing first.
@@ -483,7 +489,15 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         let residual = (&dp - &predicted).norm();
         let relative = residual / predicted.norm().max(MIN_PREDICTED_PX);
         self.prediction_error = Some(relative);
-        let update = self.estimator.observe(&dm, &dp);
+        // The motion is the difference of two measurements, each with the
+        // error's noise.
+        let motion_noise = std::f64::consts::SQRT_2 * self.noise_px;
+        let update = if self.estimator.adapts() && motion_noise > MAX_LEARN_NOISE * predicted.norm()
+        {
+            Update::SkippedSmallMove
+        } else {
+            self.estimator.observe(&dm, &dp)
+        };
         self.counts.count_update(update);
         let wrong = self
             .rules
@@ -616,7 +630,6 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
                 limits: Some(&limits),
                 prediction_error: self.prediction_error,
                 error_sigma: error_sigma.as_ref(),
-                tolerance_px: Some(tolerance_px),
             },
         ) {
             Ok(s) => s,
@@ -745,6 +758,30 @@ mod tests {
             at += dp;
             assert_eq!(l.learn((), &at), None, "probes are not observations");
         }
+    }
+
+    #[test]
+    fn an_adaptive_j_learns_only_from_moves_that_stand_out_of_the_noise() {
+        // Broyden from J = 0.5 I; every move is seen 20 % longer than J
+        // predicts, with the tips' noise sigma 0.1 px.
+        let learnt = |error: f64| {
+            let mut l = looped_with(Box::new(Broyden::default()), rules());
+            probed(&mut l);
+            let goal = ServoGoal {
+                error_sigma: Some(DVector::from_element(3, 0.1)),
+                ..goal(&[error, 0.0, 0.0])
+            };
+            let at = goal.features.clone();
+            let ServoStep::Move { counts } = l.servo(goal) else {
+                panic!("a step");
+            };
+            let seen = DVector::from_iterator(3, counts.iter().map(|&c| 0.6 * f64::from(c)));
+            l.learn((), &(at + seen))
+        };
+        // A 10 px move, 70 times the motion's noise (0.14 px): learnt.
+        assert_eq!(learnt(10.0), Some(Update::Updated));
+        // A 1 px move, 7 times: J is left as it is.
+        assert_eq!(learnt(1.0), Some(Update::SkippedSmallMove));
     }
 
     #[test]
