@@ -609,11 +609,15 @@ fn run_loop<R: TrialRig>(
                     && let Some(j) = probe.jacobian
                     && let Some(truth) = rig.ground_truth()
                 {
-                    // The truth in the frame the task forms p in.
-                    let true_j = crate::tasks::upright_picture_jacobian(
-                        &truth.true_image_jacobian(),
-                        probe.upright_deg,
-                    );
+                    // The truth in the frame the task forms p in, for the
+                    // motors the estimate covers.
+                    let image_j = truth.true_image_jacobian();
+                    let image_j = match &probe.jacobian_motors {
+                        Some(motors) => image_j.select_columns(motors),
+                        None => image_j,
+                    };
+                    let true_j =
+                        crate::tasks::upright_picture_jacobian(&image_j, probe.upright_deg);
                     record.jacobian_error.push(relative_error(&j, &true_j));
                 }
                 if let Err(e) = rig.move_by(&delta) {

@@ -69,4 +69,12 @@ fn most_layouts_end_in_a_tower_of_three() {
     // A tower is scored on the simulator's truth: all three blocks, resting
     // on each other within the sim's tolerance.
     assert!(g.final_error_mm.median < 12.0, "{:?}", g.final_error_mm);
+    // J's error is measured against the truth for the motors the estimate
+    // covers (the position motors; the wrist yaw is turned on its own).
+    for (when, e) in [
+        ("first", g.jacobian_error_first),
+        ("last", g.jacobian_error_last),
+    ] {
+        assert!(e.is_finite() && e < 1.0, "J error at the {when} move: {e}");
+    }
 }

@@ -389,6 +389,7 @@ impl Task for AlignTriangles {
             moves_per_block: Vec::new(),
             counts: self.servo.counts().clone(),
             upright_deg: self.upright_deg,
+            jacobian_motors: None,
         }
     }
 }

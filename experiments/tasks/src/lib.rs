@@ -124,6 +124,10 @@ pub struct TaskProbe {
     /// are formed upright in, left and right ([`upright_picture_jacobian`]);
     /// `None`: the image axes as they are.
     pub upright_deg: [Option<f64>; 2],
+    /// Which commanded motors (indices into the rig's motors) the columns of
+    /// `jacobian` belong to, in order; `None`: all of them. The stacking task
+    /// estimates J for the position motors and turns the wrist yaw on its own.
+    pub jacobian_motors: Option<Vec<usize>>,
 }
 
 /// A task.

@@ -389,6 +389,7 @@ impl Task for StackBlocks {
             moves_per_block: self.plan.moves_per_block.clone(),
             counts: self.servo.counts().clone(),
             upright_deg: [None; 2],
+            jacobian_motors: Some(self.motors.position.clone()),
         }
     }
 }
