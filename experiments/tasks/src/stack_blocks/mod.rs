@@ -60,7 +60,11 @@
 //!   yaw probe, approach, align, zed check, blind descent, close, lift, carry,
 //!   turn, blind lowering, release, lift). Close to the tower the held block and
 //!   the tower are one blob in the images, so the last move down is blind, like
-//!   the descent onto a block; the tower is tracked by its top block. Before
+//!   the descent onto a block; the tower is tracked by its top block. After
+//!   each release and lift the task looks at the tower: the highest top
+//!   standing on the base's footprint, in block heights, must have grown by
+//!   one; half a block short in both images, it ends the trial `toppled`
+//!   itself (and a finished tower's height is in the converged detail). Before
 //!   each blind move the zed motor alone moves up and J's zed column is measured
 //!   again (`zed_check_counts`). A zed move translates the hand without turning
 //!   it, so each image's motion is measured on a fingertip fitted cleanly at

@@ -60,6 +60,32 @@ impl StackBlocks {
         }
     }
 
+    /// After a release (the hand lifted clear), look at the tower: it must
+    /// stand one block higher than before. Shorter by half a block or more
+    /// in both images, a block fell: the task's own `toppled`. Where one
+    /// image cannot tell (the hand in front of the tower, no reading), the
+    /// other decides nothing alone and the task goes on.
+    fn check_tower(&mut self, observation: &StereoObservation) -> Result<(), (Outcome, String)> {
+        let expected = self.plan.step + 1;
+        if self.scene.tower_checked >= expected {
+            return Ok(());
+        }
+        self.scene.tower_checked = expected;
+        self.scene.tower_measured = self.tower_blocks(observation);
+        if let [Some(l), Some(r)] = self.scene.tower_measured {
+            let short = expected as f64 - 0.5;
+            if l < short && r < short {
+                return Err((
+                    Outcome::Toppled,
+                    format!(
+                        "the tower stands {l:.1} block heights high in the left image and {r:.1} in the right, {expected} expected: a block fell"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Servo the fingertips over the next block of the plan, to
     /// `pregrasp_height` above its top face; there, turn to its edge (or,
     /// not turning, the zed check and the descent). With every block
@@ -70,10 +96,18 @@ impl StackBlocks {
         rig: RigState<'_>,
     ) -> Result<Decision, (Outcome, String)> {
         let lost = |why: String| (Outcome::LostFeatures, why);
+        self.check_tower(observation)?;
         let Some(&block) = self.plan.order.get(self.plan.step) else {
+            let seen = |h: Option<f64>| h.map_or("no reading".to_string(), |h| format!("{h:.1}"));
+            let [l, r] = self.scene.tower_measured;
             return Err((
                 Outcome::Converged,
-                format!("stacked {} blocks", self.scene.tracks.len()),
+                format!(
+                    "stacked {} blocks (the tower stands {} block heights high in the left image, {} in the right)",
+                    self.scene.tracks.len(),
+                    seen(l),
+                    seen(r)
+                ),
             ));
         };
         let hand = self.seen_or_coasted(observation).map_err(lost)?;

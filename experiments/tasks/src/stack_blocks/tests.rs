@@ -713,3 +713,39 @@ fn the_held_block_is_carried_over_the_tower_turned_to_its_edge_lowered_blind_and
     assert_eq!(world.positions[YAW], 0);
     assert!(!t.holding);
 }
+
+#[test]
+fn a_block_that_fell_off_the_tower_is_seen_and_ends_the_trial_toppled() {
+    let run = |fell: bool| {
+        let mut world = World::new();
+        let mut t = task(StackBlocksParams::default());
+        run_until(&mut t, &mut world, 30, |p| matches!(p, Phase::Carry));
+        run_until(&mut t, &mut world, 100, |p| matches!(p, Phase::Released));
+        if fell {
+            // Block 0, set down on the base (block 1), slid off onto the
+            // table beside it.
+            world.blocks[0] = world.blocks[1] + Vector3::new(2.5 * BLOCK_PX, 2.5 * BLOCK_PX, 0.0);
+        }
+        // The lift, the wrist turned back, then a look at the tower.
+        for _ in 0..30 {
+            let d = step(&mut t, &mut world);
+            if matches!(d, Decision::Finish { .. }) || matches!(t.phase, Phase::Align(_)) {
+                return Some(d);
+            }
+        }
+        None
+    };
+    match run(true) {
+        Some(Decision::Finish {
+            outcome: Outcome::Toppled,
+            detail,
+        }) => assert!(detail.contains("2 expected"), "{detail}"),
+        other => panic!("expected toppled, got {other:?}"),
+    }
+    // Standing, the tower is two blocks high: the task goes on to block 2.
+    let standing = run(false);
+    assert!(
+        matches!(&standing, Some(d) if !matches!(d, Decision::Finish { .. })),
+        "{standing:?}"
+    );
+}

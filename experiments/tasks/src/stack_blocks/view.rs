@@ -132,6 +132,13 @@ pub(super) struct Scene {
     pub(super) tower_seen: Option<Views>,
     /// The tower's top block where the last block was set down (left, right).
     pub(super) tower_placed: Option<Views>,
+    /// The tower's base as first seen, before anything stood on it (left,
+    /// right): where the tower's height is measured from.
+    pub(super) tower_base: Option<Views>,
+    /// Blocks the tower was last checked to hold (1: the base alone).
+    pub(super) tower_checked: usize,
+    /// The tower's height in block heights at that check (left, right).
+    pub(super) tower_measured: [Option<f64>; 2],
 }
 
 /// The block to grasp, then held: measured before the descent onto it
@@ -475,6 +482,33 @@ impl StackBlocks {
         }
     }
 
+    /// How many block heights the tower stands in each image (left, right):
+    /// the highest top, along the tower's vertical, of the boxes standing on
+    /// the base's footprint (within a block height of its axis), over the
+    /// base's own height. One box for the whole tower or a box per block
+    /// read alike; a block that fell lies beside the tower, no higher than
+    /// one block. `None` in an image without a reading.
+    pub(super) fn tower_blocks(&self, observation: &StereoObservation) -> [Option<f64>; 2] {
+        let Some(base) = self.scene.tower_base else {
+            return [None; 2];
+        };
+        [false, true].map(|right| {
+            let b = in_image(base, right);
+            let o = Self::side(observation, right).ok()?;
+            let h = b.vertical.norm();
+            let up = b.vertical.try_normalize(1e-9)?;
+            let bottom = b.bottom();
+            blocks_in(o)
+                .iter()
+                .filter(|v| {
+                    let d = v.centroid - bottom;
+                    (d - up * d.dot(&up)).norm() <= h
+                })
+                .map(|v| (v.top() - bottom).dot(&up) / h)
+                .reduce(f64::max)
+        })
+    }
+
     /// The first capture: the blocks, the tower's base (the middle one) and the order.
     pub(super) fn plan_blocks(&mut self, observation: &StereoObservation) -> Result<(), String> {
         let left = blocks_in(Self::side(observation, false)?);
@@ -504,6 +538,8 @@ impl StackBlocks {
             .collect();
         let n = self.scene.tracks.len();
         self.scene.base = n / 2;
+        self.scene.tower_base = Some((left[n / 2], right[n / 2]));
+        self.scene.tower_checked = 1;
         let mut plan: Vec<usize> = (0..n).filter(|&i| i != self.scene.base).collect();
         plan.sort_by_key(|&i| i.abs_diff(self.scene.base));
         self.plan.moves_per_block = vec![0; plan.len()];
