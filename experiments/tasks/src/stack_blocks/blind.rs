@@ -51,11 +51,13 @@ impl StackBlocks {
         let pieces = (dm.amax() / f64::from(largest_step)).ceil().max(1.0) as usize;
         // The counts of the first `piece` pieces together, per motor.
         let upto = |d: f64, piece: usize| (d * piece as f64 / pieces as f64).round() as i32;
-        // Check the whole path against the joint ranges before anything is queued.
+        // Check the whole path against the joint ranges before anything is
+        // queued (in f64: a near-singular J may ask for more counts than an
+        // i32 holds).
         for (n, &i) in self.motors.position.iter().enumerate() {
             let (m, p) = (&rig.motors[i], rig.positions[i]);
-            let end = p + upto(dm[n], pieces);
-            if end < m.min || end > m.max {
+            let end = (f64::from(p) + dm[n]).round();
+            if !(f64::from(m.min)..=f64::from(m.max)).contains(&end) {
                 return Err(format!(
                     "a blind move would take {} to {end} counts, outside {}..={}",
                     m.name, m.min, m.max

@@ -749,3 +749,22 @@ fn a_block_that_fell_off_the_tower_is_seen_and_ends_the_trial_toppled() {
         "{standing:?}"
     );
 }
+
+#[test]
+fn a_blind_move_on_a_nearly_singular_j_is_refused_before_anything_is_queued() {
+    // J has all but lost its zed column: a 100 px descent asks for some
+    // 1e10 counts, more than an i32 holds.
+    let world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    t.motors.position = vec![0, 1, 2];
+    t.motors.yaw = Some(YAW);
+    t.servo.set_jacobian(DMatrix::from_row_slice(
+        3,
+        3,
+        &[0.3, 0.05, 0.0, 0.1, -0.25, 0.0, 0.02, 0.05, 1e-8],
+    ));
+    let err = t
+        .blind_moves(&Vector3::new(0.0, 0.0, -100.0), world.rig())
+        .expect_err("far outside the zed range");
+    assert!(err.contains("zed") && err.contains("outside"), "{err}");
+}
