@@ -347,13 +347,19 @@ pub fn orient(
         };
     };
     // The best reading of each distinct hand and target choice.
+    // In the order first met (a map from key to position finds them: up to
+    // 3^6 readings times the pair choices in a cluttered scene).
     let mut by_key: Vec<(PairKey, usize)> = Vec::new();
+    let mut position: std::collections::BTreeMap<PairKey, usize> = Default::default();
     for (i, s) in scored.iter().enumerate() {
         let key = s.key(&combos);
-        match by_key.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, j)) if scored[*j].cost <= s.cost => {}
-            Some((_, j)) => *j = i,
-            None => by_key.push((key, i)),
+        match position.get(&key) {
+            Some(&at) if scored[by_key[at].1].cost <= s.cost => {}
+            Some(&at) => by_key[at].1 = i,
+            None => {
+                position.insert(key, by_key.len());
+                by_key.push((key, i));
+            }
         }
     }
     let lowest = scored[best].cost;
