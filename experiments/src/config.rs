@@ -229,6 +229,9 @@ pub enum RigConfig {
 /// `rig.device` value that means: an emulated arm on a fresh pty per trial.
 pub const EMULATOR_DEVICE: &str = "emulator";
 
+/// The longest `rig.link.move_timeout_s` accepted, seconds (an hour).
+pub const MAX_MOVE_TIMEOUT_S: f64 = 3600.0;
+
 /// The serial RTX rig (`rig.kind = "rtx"`); every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
@@ -319,7 +322,8 @@ pub struct RtxLinkConfig {
     pub pacing_ms: u64,
     /// How long to wait for a reply, ms (RTX.md: ~100 ms).
     pub reply_timeout_ms: u64,
-    /// Give up on a move that has not finished after this long, s.
+    /// Give up on a move that has not finished after this long, s (at most
+    /// [`MAX_MOVE_TIMEOUT_S`]).
     pub move_timeout_s: f64,
 }
 
@@ -1133,10 +1137,18 @@ impl RtxConfig {
         if l.reply_timeout_ms == 0 {
             return bad("rig.link.reply_timeout_ms", "must be at least 1".into());
         }
-        if !(l.move_timeout_s.is_finite() && l.move_timeout_s > 0.0) {
+        // A move of the arm takes seconds; an hour is a typo, and a huge
+        // value would not fit a Duration at all.
+        if !(l.move_timeout_s.is_finite()
+            && l.move_timeout_s > 0.0
+            && l.move_timeout_s <= MAX_MOVE_TIMEOUT_S)
+        {
             return bad(
                 "rig.link.move_timeout_s",
-                format!("must be a positive number, got {}", l.move_timeout_s),
+                format!(
+                    "must be a positive number of seconds up to {MAX_MOVE_TIMEOUT_S}, got {}",
+                    l.move_timeout_s
+                ),
             );
         }
         let v = self.emulator.counts_per_sec_per_speed;
@@ -1272,6 +1284,7 @@ mod tests {
         for (set, key) in [
             ("trials=2", "trials"),
             ("rig.link.pacing_ms=2", "rig.link.pacing_ms"),
+            ("rig.link.move_timeout_s=1e300", "rig.link.move_timeout_s"),
             ("rig.speed=0", "rig.speed"),
             ("rig.cameras.width=0", "rig.cameras.width"),
             ("rig.sim.motors=[\"zed\"]", "rig.sim.motors"),
