@@ -5,7 +5,7 @@
 //! each observed move. All of it is the shared [`ServoLoop`]; the task only
 //! names the hand and target points and the stopping tolerances.
 
-use super::servo::{self, ARRIVAL_SIGMAS, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
+use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use crate::stereo_point;
 use nalgebra::{DVector, Point2, Rotation2, Vector3};
@@ -228,9 +228,7 @@ impl AlignTriangles {
         };
         self.at_pose.len() < self.params.max_averaged_captures
             && e.amax() >= tol
-            && e.iter()
-                .zip(s.iter())
-                .all(|(e, s)| e.abs() < tol + ARRIVAL_SIGMAS * s)
+            && servo::within_noise(e.iter(), s.iter(), tol)
     }
 
     fn measure(&self, observation: &StereoObservation) -> Result<Measured, String> {

@@ -8,7 +8,7 @@
 
 mod servo_loop;
 
-pub(crate) use servo_loop::ARRIVAL_SIGMAS;
+pub(crate) use servo_loop::within_noise;
 pub use servo_loop::{LoopRules, LostHand, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
 
 use super::{RigState, StereoObservation};

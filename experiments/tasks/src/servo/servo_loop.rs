@@ -44,6 +44,20 @@ use uvs_estimators::{EstimatorError, JacobianEstimator, Update, probe_jacobian};
 /// of its measured standard deviations.
 pub(crate) const ARRIVAL_SIGMAS: f64 = 2.0;
 
+/// Whether every component of `error` is within `tolerance_px` plus
+/// [`ARRIVAL_SIGMAS`] of its measured standard deviation `sigma`: what the
+/// noise alone could leave of an arrival.
+pub(crate) fn within_noise<'a>(
+    error: impl IntoIterator<Item = &'a f64>,
+    sigma: impl IntoIterator<Item = &'a f64>,
+    tolerance_px: f64,
+) -> bool {
+    error
+        .into_iter()
+        .zip(sigma)
+        .all(|(e, s)| e.abs() < tolerance_px + ARRIVAL_SIGMAS * s)
+}
+
 /// The rules a [`ServoLoop`] stops, re-probes and gates by.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoopRules {
@@ -651,12 +665,9 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
                 .clone()
                 .pseudo_inverse(1e-12)
                 .is_ok_and(|pinv| (pinv * &error).amax() < 0.5);
-            let within_noise = error_sigma.as_ref().is_some_and(|s| {
-                error
-                    .iter()
-                    .zip(s.iter())
-                    .all(|(e, s)| e.abs() < tolerance_px + ARRIVAL_SIGMAS * s)
-            });
+            let within_noise = error_sigma
+                .as_ref()
+                .is_some_and(|s| within_noise(error.iter(), s.iter(), tolerance_px));
             if (at_resolution || within_noise) && may_arrive {
                 self.stalled = 0;
                 self.damping = Damping::default();
