@@ -575,6 +575,7 @@ fn run_loop<R: TrialRig>(
         }
         match decision {
             Decision::Recapture => {}
+            Decision::Reacquire => extractors.iter_mut().for_each(|e| e.forget()),
             Decision::Finish { outcome, detail } => {
                 record.outcome = outcome;
                 record.detail = detail;

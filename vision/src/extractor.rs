@@ -824,6 +824,10 @@ impl FeatureExtractor for TriangleTipExtractor {
     fn report(&self) -> ExtractorReport {
         self.summary.clone()
     }
+
+    fn forget(&mut self) {
+        self.reset();
+    }
 }
 
 #[cfg(test)]

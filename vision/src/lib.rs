@@ -282,4 +282,9 @@ pub trait FeatureExtractor: Send {
     fn report(&self) -> ExtractorReport {
         ExtractorReport::default()
     }
+
+    /// Forget what earlier frames told (a region of interest, where the
+    /// features were), so the next frame is searched afresh. The default,
+    /// for extractors that keep nothing between frames, does nothing.
+    fn forget(&mut self) {}
 }

@@ -359,6 +359,7 @@ impl TrialObserver for TrialRecorder {
             ),
             Decision::Grip(command) => format!("grip: {command:?}"),
             Decision::Recapture => "recapture".to_string(),
+            Decision::Reacquire => "reacquire: both images searched whole".to_string(),
             Decision::Finish { outcome, detail } => format!("finish: {outcome:?}: {detail}"),
         };
         self.log(&["decision"], &rerun::TextLog::new(text));

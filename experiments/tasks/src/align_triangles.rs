@@ -7,8 +7,8 @@
 
 use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
-use crate::stereo_point;
-use nalgebra::{DVector, Point2, Rotation2, Vector3};
+use crate::{ViewAgreement, image_point, stereo_point};
+use nalgebra::{DVector, Point2, Rotation2, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::JacobianEstimator;
@@ -58,6 +58,15 @@ pub struct AlignTrianglesParams {
     /// many captures at one pose (1: never), instead of moving the hand
     /// about the goal on noise.
     pub max_averaged_captures: usize,
+    /// The two views disagree ([`ViewAgreement`]) when the hand's motion
+    /// since its last agreed reading, or the hand-to-target offset, leaves
+    /// the subspace the probes spanned by more than `tolerance_px`, plus
+    /// this fraction of its length, plus what the tips' noise explains.
+    /// The capture is then searched again whole (within
+    /// `max_recaptures`), and when the disagreement stays, J and the
+    /// subspace are probed again (within `max_reprobes`; with none left the
+    /// trial goes on unchecked until a probe sequence).
+    pub view_disagreement: f64,
 }
 
 impl Default for AlignTrianglesParams {
@@ -78,6 +87,10 @@ impl Default for AlignTrianglesParams {
             reprobe_prediction_error: 0.3,
             max_recaptures: 3,
             max_averaged_captures: 4,
+            // Perspective turns the subspace by about the span of the
+            // points over their distance from the cameras: a tenth for the
+            // workspace at about ten times its size from them.
+            view_disagreement: 0.2,
         }
     }
 }
@@ -115,6 +128,12 @@ impl ParamGuard for AlignTrianglesParams {
                 "must be greater than 1",
             ));
         }
+        if !(self.view_disagreement.is_finite() && self.view_disagreement >= 0.0) {
+            return Err(ParamError::new(
+                "view_disagreement",
+                "must be a fraction of the offset, 0 or more",
+            ));
+        }
         if !(self.reprobe_prediction_error.is_finite() && self.reprobe_prediction_error > 0.0) {
             return Err(ParamError::new(
                 "reprobe_prediction_error",
@@ -144,6 +163,39 @@ fn error_sigma(observation: &StereoObservation) -> Option<Vector3<f64>> {
     };
     let (l, r) = (sigma(&observation.left)?, sigma(&observation.right)?);
     Some(Vector3::new(l[0], r[0], l[1]))
+}
+
+/// The hand's and the target's tips in both images, as the cameras give
+/// them ([`image_point`]), each with its standard deviations if known.
+struct SeenInBoth {
+    hand: Vector4<f64>,
+    target: Vector4<f64>,
+    hand_sigma: Option<Vector4<f64>>,
+    target_sigma: Option<Vector4<f64>>,
+}
+
+impl SeenInBoth {
+    fn of(observation: &StereoObservation) -> Option<Self> {
+        let (l, r) = (
+            observation.left.as_ref().ok()?,
+            observation.right.as_ref().ok()?,
+        );
+        let tip = |name| {
+            let (a, b) = (l.point(name)?, r.point(name)?);
+            let sigma = a.sigma_px.zip(b.sigma_px);
+            Some((
+                image_point(&a.position, &b.position),
+                sigma.map(|(a, b)| Vector4::new(a[0], a[1], b[0], b[1])),
+            ))
+        };
+        let ((hand, hand_sigma), (target, target_sigma)) = (tip(HAND_TIP)?, tip(TARGET_TIP)?);
+        Some(Self {
+            hand,
+            target,
+            hand_sigma,
+            target_sigma,
+        })
+    }
 }
 
 impl Measured {
@@ -183,6 +235,14 @@ pub struct AlignTriangles {
     /// upright in: measured when a probe sequence starts, fixed until the
     /// next one, so J and the features share one frame.
     upright_deg: [Option<f64>; 2],
+    /// Whether the two views see the same hand and target.
+    views: ViewAgreement,
+    /// The hand's last reading the views agreed on.
+    last_agreed: Option<Vector4<f64>>,
+    /// Captures searched again whole because the views disagreed.
+    reacquires: usize,
+    /// The last capture was searched again whole for that.
+    reacquired: bool,
 }
 
 /// `hand` turned about `target` by `-tilt_deg`: in the frame where the
@@ -216,7 +276,52 @@ impl AlignTriangles {
             recaptures: 0,
             at_pose: Vec::new(),
             upright_deg: [None; 2],
+            views: ViewAgreement::default(),
+            last_agreed: None,
+            reacquires: 0,
+            reacquired: false,
         }
+    }
+
+    /// Whether the two views disagree on this capture (see
+    /// [`AlignTrianglesParams::view_disagreement`]).
+    fn disagreement(&self, seen: &SeenInBoth) -> bool {
+        let (tol, fraction) = (self.params.tolerance_px, self.params.view_disagreement);
+        let motion = self.last_agreed.map(|before| seen.hand - before);
+        let motion_sigma = seen.hand_sigma.map(|s| s * std::f64::consts::SQRT_2);
+        let offset = seen.target - seen.hand;
+        let offset_sigma = seen
+            .hand_sigma
+            .zip(seen.target_sigma)
+            .map(|(h, t)| h.zip_map(&t, f64::hypot));
+        motion.is_some_and(|m| {
+            self.views
+                .disagree(&m, motion_sigma.as_ref(), tol, fraction)
+        }) || self
+            .views
+            .disagree(&offset, offset_sigma.as_ref(), tol, fraction)
+    }
+
+    /// The views disagree: search the images again whole; if they still
+    /// do, probe J and the subspace again; with no re-probe left, go on
+    /// unchecked until the next probe sequence (a fresh search found what
+    /// it found, and the relation of the views cannot be learnt again
+    /// without probing). `None`: go on with this capture.
+    fn views_disagree(&mut self) -> Option<Decision> {
+        if !self.reacquired && self.reacquires < self.params.max_recaptures {
+            self.reacquires += 1;
+            self.reacquired = true;
+            self.servo.count_recovery("views-reacquired");
+            return Some(Decision::Reacquire);
+        }
+        self.reacquired = false;
+        // Nothing is learnt from the move the disagreement followed.
+        self.servo.forget_move();
+        if !self.servo.reprobe(Some("reprobed-views-disagree")) {
+            self.views.forget();
+            self.servo.count_recovery("views-unchecked");
+        }
+        None
     }
 
     /// Whether to capture again and average: the error `e` (sigma `s`) is
@@ -303,10 +408,29 @@ impl Task for AlignTriangles {
             }
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
+        // Both tips were measured, so both are seen in both views.
+        let seen = SeenInBoth::of(observation).expect("measured in both views");
+        if !self.servo.probing()
+            && self.disagreement(&seen)
+            && let Some(decision) = self.views_disagree()
+        {
+            self.at_pose.clear();
+            return decision;
+        }
+        self.reacquired = false;
+        self.last_agreed = Some(seen.hand);
         // Learn from the move that brought us here.
         self.servo.learn((), &hand);
         // A probe sequence (the first, or again after J went bad) starts:
-        // form p upright in each camera's vertical as measured now.
+        // form p upright in each camera's vertical as measured now, and
+        // learn the views' subspace from its motions.
+        if self.servo.probing() {
+            if self.servo.probes_taken() == 0 {
+                self.views.restart(seen.hand);
+            } else {
+                self.views.probed(seen.hand);
+            }
+        }
         let (m, hand) = if self.servo.probing() && self.servo.probes_taken() == 0 {
             self.upright_deg = [&observation.left, &observation.right]
                 .map(|o| o.as_ref().ok().and_then(|o| o.vertical_tilt_deg));
@@ -334,7 +458,11 @@ impl Task for AlignTriangles {
                     kind: MoveKind::Probe,
                 };
             }
-            Ok(None) => {}
+            Ok(None) => {
+                if self.views.pending() {
+                    self.views.learn(seen.hand_sigma.map_or(0.0, |s| s.norm()));
+                }
+            }
             Err(e) => return Self::finish(Outcome::ProbeFailed, e.to_string()),
         }
         // Servo stage: the mean of the captures at this pose.
@@ -428,11 +556,18 @@ mod tests {
         jitter_px: f64,
         /// The standard deviation the vision reports for the hand's tips.
         hand_sigma_px: Option<[f64; 2]>,
+        /// In these captures the left view reads the hand's tip this many
+        /// pixels below it (something else there, in that view only).
+        misread: (std::ops::Range<usize>, f64),
         captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
         /// Captures the task asked for again without moving.
         recaptures: usize,
+        /// The capture after which each move in `moves` was made.
+        moved_at: Vec<usize>,
+        /// The captures after which the task asked to search both images whole.
+        reacquires: Vec<usize>,
     }
 
     impl World {
@@ -453,9 +588,12 @@ mod tests {
                 flicker: 0..0,
                 jitter_px: 0.0,
                 hand_sigma_px: None,
+                misread: (0..0, 0.0),
                 captures: 0,
                 moves: Vec::new(),
                 recaptures: 0,
+                moved_at: Vec::new(),
+                reacquires: Vec::new(),
             }
         }
 
@@ -477,7 +615,7 @@ mod tests {
             let hand = self.hand();
             let hidden = self.glint.is_some_and(|(at, r)| (hand - at).norm() < r)
                 || self.flicker.contains(&self.captures);
-            let side = |x: f64, hand: &Vector3<f64>, hand_x: f64| {
+            let side = |x: f64, hand: &Vector3<f64>, hand_x: f64, hand_dv: f64| {
                 let v = |p: &Vector3<f64>| f64::from(HEIGHT) - p.z;
                 let inside = |u: f64, v: f64| {
                     u > BLOB_PX
@@ -500,7 +638,7 @@ mod tests {
                 let target_sigma = self.hand_sigma_px.map(|_| [0.0; 2]);
                 Ok(Observation {
                     points: vec![
-                        point(HAND_TIP, hand_x, v(hand), self.hand_sigma_px),
+                        point(HAND_TIP, hand_x, v(hand) + hand_dv, self.hand_sigma_px),
                         point(TARGET_TIP, x, v(&self.target), target_sigma),
                     ],
                     lines: Vec::new(),
@@ -516,8 +654,17 @@ mod tests {
                 -self.jitter_px
             };
             StereoObservation {
-                left: side(self.target.x, &hand, hand.x + jitter),
-                right: side(self.target.y, &hand, hand.y),
+                left: side(
+                    self.target.x,
+                    &hand,
+                    hand.x + jitter,
+                    if self.misread.0.contains(&self.captures) {
+                        self.misread.1
+                    } else {
+                        0.0
+                    },
+                ),
+                right: side(self.target.y, &hand, hand.y, 0.0),
                 image_width: WIDTH,
                 image_height: HEIGHT,
             }
@@ -543,9 +690,11 @@ mod tests {
                             *p += d;
                         }
                         self.moves.push((delta, kind));
+                        self.moved_at.push(self.captures - 1);
                     }
                     Decision::Finish { outcome, detail } => return (outcome, detail),
                     Decision::Recapture => self.recaptures += 1,
+                    Decision::Reacquire => self.reacquires.push(self.captures - 1),
                     Decision::Grip(_) => panic!("no gripper"),
                 }
             }
@@ -767,6 +916,51 @@ mod tests {
         let (_, moves, recaptures) = run(1);
         assert!(moves > 1, "{moves} servo moves");
         assert_eq!(recaptures, 0);
+    }
+
+    /// The world's hand far from its target, for a servo of several moves.
+    fn far_world() -> World {
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        World::new(jacobian(), hand0, hand0 + Vector3::new(60.0, -40.0, -120.0))
+    }
+
+    #[test]
+    fn a_hand_one_view_misreads_is_searched_again_and_not_moved_on() {
+        // After the three probes (captures 0-3) and a servo move, one
+        // capture's left view reads the hand 30 px below where it is.
+        let mut world = far_world();
+        world.misread = (5..6, 30.0);
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert_eq!(world.reacquires, [5]);
+        assert!(!world.moved_at.contains(&5), "{:?}", world.moved_at);
+        let recoveries = task.snapshot().counts.recoveries;
+        assert_eq!(recoveries.get("views-reacquired"), Some(&1));
+        assert_eq!(recoveries.get("reprobed-views-disagree"), None);
+    }
+
+    #[test]
+    fn views_that_keep_disagreeing_are_probed_again_then_go_unchecked() {
+        // From capture 5 on, the left view reads the hand 30 px low, near
+        // enough the target for that to stand out of the perspective's share.
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        let mut world = World::new(jacobian(), hand0, hand0 + Vector3::new(20.0, -15.0, -25.0));
+        world.misread = (5..usize::MAX, 30.0);
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        // The servo then goes where the misread says (the world cannot
+        // tell it apart from the target): what a check-free loop would do.
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        let recoveries = task.snapshot().counts.recoveries;
+        let max_reprobes = AlignTrianglesParams::default().max_reprobes;
+        assert_eq!(
+            recoveries.get("reprobed-views-disagree"),
+            Some(&max_reprobes)
+        );
+        // Each disagreement was searched again whole first.
+        assert_eq!(world.reacquires.len(), max_reprobes + 1);
+        assert_eq!(recoveries.get("views-unchecked"), Some(&1));
     }
 
     #[test]

@@ -15,7 +15,9 @@ pub mod stereo;
 
 pub use align_triangles::{AlignTriangles, AlignTrianglesParams};
 pub use stack_blocks::{StackBlocks, StackBlocksParams};
-pub use stereo::{picture_jacobian, stereo_point, upright_picture_jacobian};
+pub use stereo::{
+    ViewAgreement, image_point, picture_jacobian, stereo_point, upright_picture_jacobian,
+};
 pub use uvs_params::{Checked, ParamError, ParamGuard};
 pub use uvs_rig_api::RigState;
 
@@ -97,6 +99,10 @@ pub enum Decision {
     /// Capture again without moving (a detection that failed may come
     /// back with the next frame's noise; not a move).
     Recapture,
+    /// Capture again without moving, each camera's image searched whole,
+    /// forgetting where the features were seen (a tracked reading the other
+    /// view disagrees with; not a move).
+    Reacquire,
     /// The trial is over.
     Finish {
         /// How it ended.

@@ -4,7 +4,7 @@
 //! choice of features, so it lives here: the rigs report pixels, the
 //! recorder maps the simulator's true image Jacobian through the same map.
 
-use nalgebra::{DMatrix, Point2, Vector3};
+use nalgebra::{DMatrix, Matrix4, Point2, SymmetricEigen, Vector3, Vector4};
 
 /// p = (x_L, x_R, y_L) from one point's pixel positions in the left and
 /// right image of height `image_height`.
@@ -44,6 +44,112 @@ pub fn picture_jacobian(image: &DMatrix<f64>) -> DMatrix<f64> {
     let mut p = image.select_rows(&[0, 2, 1]);
     p.row_mut(2).neg_mut();
     p
+}
+
+/// A point's four image coordinates (x_L, y_L, x_R, y_R), pixels as the
+/// cameras give them.
+pub fn image_point(left: &Point2<f64>, right: &Point2<f64>) -> Vector4<f64> {
+    Vector4::new(left.x, left.y, right.x, right.y)
+}
+
+/// The probe motions span three dimensions when their third-largest spread
+/// is beyond this many of the noise's.
+const SPAN_SIGMAS: f64 = 3.0;
+
+/// Whether the two views see the same points. A point seen in both images
+/// has four image coordinates but only three degrees of freedom, so the
+/// images of its small motions, and of the offsets between nearby points,
+/// lie in one 3-D subspace of the 4-D image space (locally, the affine
+/// epipolar constraint). Its normal is learnt from the hand's motions in a
+/// probe sequence, with no calibration; a later motion of the hand, or the
+/// hand-to-target offset, with a large part along that normal means one
+/// view is not seeing what the other sees (a misread tip) or the views'
+/// relation changed (a knocked camera).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ViewAgreement {
+    /// Unit normal of the subspace; `None` until learnt.
+    normal: Option<Vector4<f64>>,
+    /// The hand's readings in the current probe sequence.
+    readings: Vec<Vector4<f64>>,
+}
+
+impl ViewAgreement {
+    /// A probe sequence starts at `hand`: forget the subspace, to be learnt
+    /// again from this sequence's motions.
+    pub fn restart(&mut self, hand: Vector4<f64>) {
+        self.normal = None;
+        self.readings = vec![hand];
+    }
+
+    /// The hand seen at `hand` during the probe sequence.
+    pub fn probed(&mut self, hand: Vector4<f64>) {
+        self.readings.push(hand);
+    }
+
+    /// Whether a probe sequence's readings wait for [`ViewAgreement::learn`].
+    pub fn pending(&self) -> bool {
+        self.normal.is_none() && !self.readings.is_empty()
+    }
+
+    /// The probe sequence is over: the normal is the direction in which its
+    /// motions (between consecutive readings) vary least, the smallest
+    /// eigenvector of their scatter (total least squares). None when the
+    /// motions do not span three dimensions well beyond `noise_px`, the
+    /// size of a reading's noise.
+    pub fn learn(&mut self, noise_px: f64) {
+        let motions = self.readings.len().saturating_sub(1);
+        let scatter = self
+            .readings
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(Matrix4::zeros(), |s, d| s + d * d.transpose());
+        self.readings.clear();
+        let eigen = SymmetricEigen::new(scatter);
+        let mut order: Vec<usize> = (0..4).collect();
+        order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
+        let spread = |k: usize| eigen.eigenvalues[order[k]].max(0.0).sqrt();
+        // The third-largest spread of the motions against what the noise of
+        // two readings per motion gives along any direction.
+        let noise = SPAN_SIGMAS * (2.0 * motions as f64).sqrt() * noise_px;
+        self.normal = (spread(1) > noise && spread(1) > 1e-9 * spread(3))
+            .then(|| eigen.eigenvectors.column(order[0]).into_owned());
+    }
+
+    /// Forget the subspace (no check until the next probe sequence).
+    pub fn forget(&mut self) {
+        self.normal = None;
+        self.readings.clear();
+    }
+
+    /// The part of `offset` (the 4-D difference of two points or of one
+    /// point's two readings) along the normal, pixels; `None` before one is learnt.
+    pub fn off_subspace(&self, offset: &Vector4<f64>) -> Option<f64> {
+        self.normal.map(|n| n.dot(offset))
+    }
+
+    /// Whether `offset`, whose coordinates have standard deviations
+    /// `sigma`, leaves the subspace by more than `floor_px`, plus
+    /// `fraction` of its length (the subspace turns as the points move
+    /// across the images, perspective), plus what the noise explains
+    /// ([`crate::servo`]'s arrival sigmas). Never before a subspace is learnt.
+    pub fn disagree(
+        &self,
+        offset: &Vector4<f64>,
+        sigma: Option<&Vector4<f64>>,
+        floor_px: f64,
+        fraction: f64,
+    ) -> bool {
+        let Some(n) = self.normal else {
+            return false;
+        };
+        let off = n.dot(offset);
+        let noise = sigma.map_or(0.0, |s| n.component_mul(s).norm());
+        !crate::servo::within_noise(
+            [off].iter(),
+            [noise].iter(),
+            floor_px + fraction * offset.norm(),
+        )
+    }
 }
 
 #[cfg(test)]
@@ -87,5 +193,106 @@ mod tests {
             upright_picture_jacobian(&image, [None, None]),
             picture_jacobian(&image)
         );
+    }
+
+    /// A stereo pair of pinhole cameras looking at the origin from
+    /// `distance` mm, `baseline` apart, the right one rolled by `roll_deg`:
+    /// a 3-D point's four image coordinates.
+    fn cameras(roll_deg: f64) -> impl Fn(Vector3<f64>) -> Vector4<f64> {
+        move |p: Vector3<f64>| {
+            let (f, distance, half) = (800.0, 1000.0, 150.0);
+            let project = |x: f64| {
+                let z = distance + p.z;
+                Point2::new(400.0 + f * (p.x - x) / z, 300.0 + f * p.y / z)
+            };
+            let turn = nalgebra::Rotation2::new(roll_deg.to_radians());
+            let right = Point2::from(turn * (project(half) - Point2::new(400.0, 300.0)))
+                + nalgebra::Vector2::new(400.0, 300.0);
+            image_point(&project(-half), &right)
+        }
+    }
+
+    fn learnt(see: &impl Fn(Vector3<f64>) -> Vector4<f64>) -> ViewAgreement {
+        let mut views = ViewAgreement::default();
+        let start = Vector3::new(10.0, -20.0, 30.0);
+        views.restart(see(start));
+        let mut at = start;
+        for probe in [
+            Vector3::new(15.0, 0.0, 0.0),
+            Vector3::new(0.0, 12.0, 0.0),
+            Vector3::new(0.0, 0.0, 20.0),
+        ] {
+            at += probe;
+            views.probed(see(at));
+        }
+        assert!(views.pending());
+        views.learn(0.1);
+        views
+    }
+
+    #[test]
+    fn the_views_agree_on_one_point_moving_and_on_a_second_point_nearby() {
+        for roll in [0.0, 20.0] {
+            let see = cameras(roll);
+            let views = learnt(&see);
+            let at = Vector3::new(30.0, -5.0, 40.0);
+            let (moved, other) = (
+                at + Vector3::new(-25.0, 18.0, -30.0),
+                Vector3::new(-40.0, 30.0, 0.0),
+            );
+            for offset in [see(moved) - see(at), see(other) - see(at)] {
+                // The subspace turns with perspective: a tenth of the offset covers it here.
+                let off = views
+                    .off_subspace(&offset)
+                    .expect("a subspace from three probes");
+                assert!(
+                    off.abs() < 0.05 * offset.norm(),
+                    "roll {roll}: {off} of {offset}"
+                );
+                assert!(!views.disagree(&offset, None, 1.0, 0.1));
+            }
+        }
+    }
+
+    #[test]
+    fn a_view_that_sees_something_else_disagrees() {
+        let see = cameras(10.0);
+        let views = learnt(&see);
+        let (at, moved) = (
+            Vector3::new(30.0, -5.0, 40.0),
+            Vector3::new(0.0, 30.0, 10.0),
+        );
+        // The left view still reads the tip where it was (a distractor
+        // standing there), the right follows the hand.
+        let mut read = see(moved);
+        read.fixed_rows_mut::<2>(0)
+            .copy_from(&see(at).fixed_rows::<2>(0));
+        let offset = read - see(at);
+        assert!(
+            views.disagree(&offset, None, 1.0, 0.1),
+            "{:?}",
+            views.off_subspace(&offset)
+        );
+        // A distractor 40 px beside the target in one view only.
+        let target = see(Vector3::new(20.0, 10.0, 0.0)) + Vector4::new(0.0, 40.0, 0.0, 0.0);
+        assert!(views.disagree(&(target - see(at)), None, 1.0, 0.1));
+        // Within the noise it explains, a small offset agrees.
+        let small = views.normal.expect("a subspace from three probes") * 2.0;
+        assert!(views.disagree(&small, None, 1.0, 0.1));
+        assert!(!views.disagree(&small, Some(&Vector4::repeat(0.5)), 1.0, 0.1));
+    }
+
+    #[test]
+    fn no_subspace_from_probes_that_do_not_span_three_dimensions() {
+        let see = cameras(0.0);
+        let mut views = ViewAgreement::default();
+        let start = Vector3::new(0.0, 0.0, 0.0);
+        views.restart(see(start));
+        views.probed(see(start + Vector3::new(20.0, 0.0, 0.0)));
+        views.probed(see(start + Vector3::new(40.0, 0.0, 0.0)));
+        views.learn(0.1);
+        assert!(!views.pending());
+        assert_eq!(views.off_subspace(&Vector4::repeat(1.0)), None);
+        assert!(!views.disagree(&Vector4::repeat(100.0), None, 1.0, 0.1));
     }
 }

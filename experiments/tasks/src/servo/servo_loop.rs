@@ -521,19 +521,29 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
                 .error
                 .as_ref()
                 .is_some_and(|e| e.norm() > self.probe_reach_px);
-        if wrong && self.counts.reprobes < self.rules.max_reprobes {
-            self.counts.count_recovery("reprobed-wrong-j");
-        }
-        if (self.estimator.ill_conditioned() || wrong)
-            && self.counts.reprobes < self.rules.max_reprobes
-        {
-            self.counts.reprobes += 1;
-            self.prediction_error = None;
-            self.probing = true;
-            self.probes = (Vec::new(), Vec::new());
-            self.probe_try = ProbeTry::default();
+        if wrong {
+            self.reprobe(Some("reprobed-wrong-j"));
+        } else if self.estimator.ill_conditioned() {
+            self.reprobe(None);
         }
         Some(update)
+    }
+
+    /// Probe again, if [`LoopRules::max_reprobes`] allows, counting it as
+    /// the recovery `kind` (if any); whether it will.
+    pub fn reprobe(&mut self, kind: Option<&'static str>) -> bool {
+        if self.counts.reprobes >= self.rules.max_reprobes {
+            return false;
+        }
+        if let Some(kind) = kind {
+            self.counts.count_recovery(kind);
+        }
+        self.counts.reprobes += 1;
+        self.prediction_error = None;
+        self.probing = true;
+        self.probes = (Vec::new(), Vec::new());
+        self.probe_try = ProbeTry::default();
+        true
     }
 
     /// A move made outside [`ServoLoop::servo`] (blind), measured on

@@ -249,7 +249,7 @@ impl World {
                 self.held = None;
                 self.gripper = Some(90);
             }
-            Decision::Finish { .. } | Decision::Recapture => {}
+            Decision::Finish { .. } | Decision::Recapture | Decision::Reacquire => {}
         }
     }
 }
