@@ -104,6 +104,14 @@ pub struct GroupSummary {
     pub estimator_updates: BTreeMap<String, usize>,
     /// Images by what the extractors made of them, summed over trials.
     pub vision: BTreeMap<String, usize>,
+    /// What the tasks did to keep or get their features back, by kind,
+    /// summed over trials (see the trial record's `recoveries`).
+    pub recoveries: BTreeMap<String, usize>,
+    /// Set-up corrections per trial, the mean: cameras re-aimed because
+    /// their rough placement did not show the workspace; stacking: layouts
+    /// drawn again before one passed the layout screen (the trial record's
+    /// `setup_redraws`).
+    pub setup_redraws: f64,
     /// Stacking: image-guided moves spent on each block, over every block of
     /// every trial (absent for other tasks).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -255,6 +263,12 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 law_statuses: totals(rs.iter().map(|r| &r.law_statuses)),
                 estimator_updates: totals(rs.iter().map(|r| &r.estimator_updates)),
                 vision: totals(rs.iter().map(|r| &r.vision)),
+                recoveries: totals(rs.iter().map(|r| &r.recoveries)),
+                setup_redraws: if rs.is_empty() {
+                    0.0
+                } else {
+                    rs.iter().map(|r| f64::from(r.setup_redraws)).sum::<f64>() / rs.len() as f64
+                },
                 outcomes,
                 jacobian_error_first: Spread::of(
                     rs.iter().filter_map(|r| r.jacobian_error.first().copied()),
@@ -358,6 +372,14 @@ pub fn table(summary: &Summary) -> String {
             listed(&g.law_statuses),
             listed(&g.estimator_updates)
         ));
+        if !g.recoveries.is_empty() || g.setup_redraws > 0.0 {
+            out.push_str(&format!(
+                "{:<28} recoveries: {}; set-up redraws {:.2} per trial\n",
+                "",
+                listed(&g.recoveries),
+                g.setup_redraws
+            ));
+        }
         if let Some(m) = &g.moves_per_block {
             out.push_str(&format!(
                 "{:<28} moves per block: median {:.1}, p95 {:.1}, max {:.0}\n",

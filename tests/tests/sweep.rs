@@ -187,3 +187,21 @@ fn shards_and_resumes_split_a_sweep_by_trial() {
     assert_eq!(rest.len(), 15);
     assert!(!rest.contains(&(3, 2)));
 }
+
+#[test]
+fn the_summary_sums_the_recoveries_and_averages_the_set_up_redraws() {
+    let c = config::load(DEFAULT_CONFIG, "default.toml", &["trials=2".into()]).expect("valid");
+    let mut records = sweep::run(&Registry::builtin(), &c, false);
+    // Two trials of the one group: as if the first had drawn its layout
+    // three times over and recaptured twice, the second once and once.
+    for (r, (redraws, recaptured)) in records.iter_mut().zip([(3, 2), (1, 1)]) {
+        r.setup_redraws = redraws;
+        r.recoveries.insert("recaptured".into(), recaptured);
+    }
+    let g = &summary::summarize(&c, &records).groups[0];
+    assert_eq!(g.trials, 2);
+    assert_eq!(g.setup_redraws, 2.0);
+    assert_eq!(g.recoveries["recaptured"], 3);
+    let table = summary::table(&summary::summarize(&c, &records));
+    assert!(table.contains("set-up redraws 2.00 per trial"), "{table}");
+}
