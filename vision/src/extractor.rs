@@ -8,7 +8,7 @@ use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
-use crate::wedge::{WedgeFit, WedgeStart, fit_wedge};
+use crate::wedge::{Neighbour, WedgeFit, WedgeStart, fit_wedge};
 use crate::{
     ExtractorReport, FeatureExtractor, HAND_TIP, Observation, PointFeature, SearchKind, TARGET_TIP,
     VisionError,
@@ -389,7 +389,11 @@ impl TriangleTipExtractor {
                             blur: blurs[k],
                             noise,
                         };
-                        fit_wedge(image, &start, geo[1 - k].as_ref())
+                        let neighbour = geo[1 - k].map(|corners| Neighbour {
+                            corners,
+                            blur: blurs[1 - k],
+                        });
+                        fit_wedge(image, &start, neighbour.as_ref())
                             .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
                             .and_then(|w| {
                                 let line = lines.as_ref().ok().map(|f| (f, f.sigma_px(scatter)));

@@ -227,3 +227,70 @@ fn the_tip_sigma_matches_the_tip_errors_it_explains() {
     assert!((0.6..=1.8).contains(&rms), "rms of error/sigma {rms}");
     assert!(beyond3 * 100 <= 3 * z.len(), "{beyond3} beyond 3 sigma");
 }
+
+/// A hand tip `gap` px above a target tip, `lateral` px to the side: the
+/// last moves of an alignment, where the two tips' blurred images overlap.
+pub(crate) fn touching(rng: &mut Rng, side: f64, gap: f64, lateral: f64) -> (Tri, Tri) {
+    let c = Point2::new(f64::from(SIZE.0) / 2.0, f64::from(SIZE.1) / 2.0);
+    let hand = isosceles(
+        c + Vector2::new(lateral, -gap),
+        side * rng.uniform(0.8, 1.0),
+        rng.uniform(45.0, 60.0),
+        true,
+    );
+    let target = isosceles(
+        c,
+        side * rng.uniform(1.0, 1.6),
+        rng.uniform(45.0, 60.0),
+        false,
+    );
+    (hand, target)
+}
+
+#[test]
+fn tips_nearly_touching_at_any_scale_and_blur() {
+    // The hand's blurred tip reaches into the target's: cut out, the
+    // pixels left to a 20 px hand at blur 2 were read 2.9 px off (0.66 px
+    // RMS); with the target in the wedge model they are evidence.
+    let mut rng = Rng::new(907);
+    let mut ex = full_frame_extractor(None);
+    let mut failures = Vec::new();
+    let mut all = Stats::new();
+    for side in [20.0, 35.0, 60.0] {
+        for blur in [0.7, 1.4, 2.0] {
+            let mut stats = Stats::new();
+            for noise in [1.5, 4.5] {
+                for gap in [0.3, 0.8, 1.5, 3.0] {
+                    for _ in 0..3 {
+                        let lateral = rng.uniform(-1.0, 1.0);
+                        let (hand, target) = touching(&mut rng, side, gap, lateral);
+                        let levels = (BACKGROUND + 25.0, BACKGROUND + 125.0);
+                        let img = render(SIZE, &[hand, target], &[], levels, blur, noise, &mut rng);
+                        match tip_errors(&mut ex, &img, &hand, &target) {
+                            Ok(e) => stats.errors.extend(e),
+                            Err(e) => failures.push(format!(
+                                "side {side}, blur {blur}, noise {noise}, gap {gap}: {e}"
+                            )),
+                        }
+                    }
+                }
+            }
+            eprintln!(
+                "side {side} px, blur {blur}: rms {:.3} px, max {:.3} px over {} tips",
+                stats.rms(),
+                stats.max(),
+                stats.errors.len()
+            );
+            // As separate triangles of these sizes (see above), no worse.
+            let bound = if side >= 35.0 { 0.1 } else { 0.3 };
+            assert!(
+                stats.rms() < bound,
+                "side {side}, blur {blur}: rms {}",
+                stats.rms()
+            );
+            all.errors.extend(stats.errors);
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    assert!(all.max() < 1.0, "max {}", all.max());
+}

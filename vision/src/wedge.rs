@@ -62,6 +62,47 @@ pub struct WedgeStart {
     pub noise: f64,
 }
 
+/// Another triangle near the apex (the target under a hand coming down onto
+/// it), of the same grey: where their blurred images overlap, its share of
+/// each pixel's grey is in the model, so the pixels between the two tips
+/// count as evidence instead of being cut out. Its coverage near its own
+/// apex is its blurred wedge (sides to its base corners, its blur) times
+/// the blurred half-plane inside its base; pixels within the window's reach
+/// of its base edge, where that product is off at the base corners, are
+/// left out.
+#[derive(Debug, Clone, Copy)]
+pub struct Neighbour {
+    /// Its apex and base corners.
+    pub corners: [Point2<f64>; 3],
+    /// Its blur (Gaussian sigma, px).
+    pub blur: f64,
+}
+
+impl Neighbour {
+    /// The neighbour's blurred coverage at pixel centre `c`, 0 to 1, or
+    /// `None` where the model of it is not trusted (near its base edge,
+    /// within `reach`).
+    fn coverage(&self, c: Point2<f64>, reach: f64) -> Option<f64> {
+        let [a, b0, b1] = self.corners;
+        if crate::polygon::distance_to_segment(c, b0, b1) < reach {
+            return None;
+        }
+        let mut phi = [b0, b1].map(|b| (b - a).y.atan2((b - a).x));
+        if (phi[1] - phi[0]).sin() < 0.0 {
+            phi.swap(0, 1);
+        }
+        let x =
+            Params::from_column_slice(&[a.x, a.y, phi[0], phi[1], self.blur.max(0.3), 0.0, 1.0]);
+        let base = (b1 - b0).normalize();
+        let mut inward = Vector2::new(-base.y, base.x);
+        if inward.dot(&(a - b0)) < 0.0 {
+            inward = -inward;
+        }
+        let inside_base = inward.dot(&(c - b0)) / self.blur.max(0.3);
+        Some(Wedge::new(&x).at(c).0 * cdf(inside_base))
+    }
+}
+
 /// The window reaches this many blur sigmas (plus [`WINDOW_BASE_PX`])
 /// beyond the edges: the blurred edge is flat there.
 const WINDOW_BLURS: f64 = 3.0;
@@ -192,11 +233,11 @@ fn cdf(t: f64) -> f64 {
 /// The pixels (centre, grey) the fit uses: within the blurred band of
 /// either side or just inside it, near enough the apex to say something
 /// about it, clear of the base edge and of `avoid`.
-fn window(
-    image: &GrayImage,
-    start: &WedgeStart,
-    avoid: Option<&[Point2<f64>; 3]>,
-) -> Vec<(Point2<f64>, f64)> {
+/// A pixel of the window: its centre, its grey, and the neighbour's
+/// modelled coverage of it (0 without one).
+type Pixel = (Point2<f64>, f64, f64);
+
+fn window(image: &GrayImage, start: &WedgeStart, neighbour: Option<&Neighbour>) -> Vec<Pixel> {
     let a = start.apex;
     let r = WINDOW_BLURS * start.blur + WINDOW_BASE_PX;
     let dirs = start.base.map(|b| (b - a).normalize());
@@ -236,10 +277,14 @@ fn window(
             if base_normal.dot(&(c - start.base[0])) < base_floor {
                 continue;
             }
-            if avoid.is_some_and(|t| distance_to_triangle(c, t) < r) {
-                continue;
-            }
-            out.push((c, f64::from(image.get_pixel(i, j)[0])));
+            let covered = match neighbour {
+                Some(nb) if distance_to_triangle(c, &nb.corners) < r => match nb.coverage(c, r) {
+                    Some(p) => p,
+                    None => continue,
+                },
+                _ => 0.0,
+            };
+            out.push((c, f64::from(image.get_pixel(i, j)[0]), covered));
         }
     }
     out
@@ -254,15 +299,18 @@ struct Evaluation {
 }
 
 impl Evaluation {
-    fn new(pixels: &[(Point2<f64>, f64)], x: &Params, huber: f64) -> Self {
+    fn new(pixels: &[Pixel], x: &Params, huber: f64) -> Self {
         let mut e = Evaluation {
             cost: 0.0,
             normal: Normal::zeros(),
             grad: Params::zeros(),
         };
         let wedge = Wedge::new(x);
-        for &(c, v) in pixels {
-            let (m, g) = wedge.at(c);
+        for &(c, v, covered) in pixels {
+            let (m, mut g) = wedge.at(c);
+            let m = m + (x[6] - x[5]) * covered;
+            g[5] -= covered;
+            g[6] += covered;
             let r = v - m;
             let (w, cost) = if r.abs() <= huber {
                 (1.0, 0.5 * r * r)
@@ -277,13 +325,13 @@ impl Evaluation {
     }
 }
 
-/// Fits the blurred wedge at `start` to `image`, keeping clear of the
-/// triangle `avoid` (the other triangle, if any). Errors say why no
-/// plausible fit was found.
+/// Fits the blurred wedge at `start` to `image`, with the other triangle
+/// (if any) in the model where its blur reaches the window ([`Neighbour`]).
+/// Errors say why no plausible fit was found.
 pub fn fit_wedge(
     image: &GrayImage,
     start: &WedgeStart,
-    avoid: Option<&[Point2<f64>; 3]>,
+    neighbour: Option<&Neighbour>,
 ) -> Result<WedgeFit, String> {
     let sides = start.base.map(|b| (b - start.apex).norm());
     if !(sides.iter().all(|&l| l >= 1.0 && l.is_finite()) && start.blur.is_finite()) {
@@ -292,7 +340,7 @@ pub fn fit_wedge(
             sides[0], sides[1], start.blur
         ));
     }
-    let pixels = window(image, start, avoid);
+    let pixels = window(image, start, neighbour);
     if pixels.len() < MIN_PIXELS {
         return Err(format!(
             "only {} pixels near the apex to fit (need {MIN_PIXELS})",
@@ -315,9 +363,9 @@ pub fn fit_wedge(
     {
         let (mut s00, mut s01, mut s11, mut r0, mut r1) = (0.0, 0.0, 0.0, 0.0, 0.0);
         let wedge = Wedge::new(&x);
-        for &(c, v) in &pixels {
+        for &(c, v, covered) in &pixels {
             let (_, g) = wedge.at(c);
-            let (p, q) = (g[5], g[6]);
+            let (p, q) = (g[5] - covered, g[6] + covered);
             s00 += p * p;
             s01 += p * q;
             s11 += q * q;
