@@ -43,6 +43,9 @@ pub struct ExperimentConfig {
     /// How trials are scored from ground truth (simulated rigs only).
     #[serde(default)]
     pub metrics: MetricsConfig,
+    /// Caps on one trial, so a runaway ends with its own outcome.
+    #[serde(default)]
+    pub limits: TrialLimits,
     /// The compared estimator/law pairs: one summary group each (per sweep cell).
     pub groups: Vec<GroupConfig>,
     /// Conditions to sweep: each key is a dotted config key (as for `--set`,
@@ -399,6 +402,32 @@ pub struct MetricsConfig {
 impl Default for MetricsConfig {
     fn default() -> Self {
         Self { success_mm: 2.0 }
+    }
+}
+
+/// Caps on one trial. A trial that reaches one ends as `capped`, with the
+/// cap in its detail; what it measured until then is kept.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrialLimits {
+    /// The most decisions (captures) a trial may take. The tasks' own
+    /// budgets end a trial long before (the align task: about 60 captures
+    /// at most; stacking: a few hundred); this catches a loop that never
+    /// ends.
+    pub max_decisions: usize,
+    /// The most wall-clock seconds a trial may run; none by default: the
+    /// cap depends on the machine, so with it the results would too. For a
+    /// real arm, where a hung device would otherwise stop the sweep.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_seconds: Option<f64>,
+}
+
+impl Default for TrialLimits {
+    fn default() -> Self {
+        Self {
+            max_decisions: 5000,
+            max_seconds: None,
+        }
     }
 }
 
@@ -831,6 +860,20 @@ impl ExperimentConfig {
                 "must be a positive number",
             ));
         }
+        if self.limits.max_decisions == 0 {
+            return Err(ParamError::new(
+                "limits.max_decisions",
+                "must be at least 1",
+            ));
+        }
+        if let Some(t) = self.limits.max_seconds
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(ParamError::new(
+                "limits.max_seconds",
+                format!("must be a positive number of seconds, got {t}"),
+            ));
+        }
         match &mut self.rig {
             RigConfig::Sim(sim) => sim.check_ref(()).map_err(|e| e.within("rig"))?,
             RigConfig::Rtx(rtx) => {
@@ -1108,6 +1151,16 @@ impl RtxConfig {
                         format!("frame {width}x{height} is empty"),
                     );
                 }
+                let pixels = u64::from(*width) * u64::from(*height);
+                if pixels > uvs_rigs::rtx::MAX_FRAME_PIXELS {
+                    return bad(
+                        "rig.cameras.width",
+                        format!(
+                            "frame {width}x{height} is {pixels} pixels, more than {}",
+                            uvs_rigs::rtx::MAX_FRAME_PIXELS
+                        ),
+                    );
+                }
             }
         }
         if !(1..=1000).contains(&self.speed) {
@@ -1287,6 +1340,7 @@ mod tests {
             ("rig.link.move_timeout_s=1e300", "rig.link.move_timeout_s"),
             ("rig.speed=0", "rig.speed"),
             ("rig.cameras.width=0", "rig.cameras.width"),
+            ("rig.cameras.width=4000000", "rig.cameras.width"),
             ("rig.sim.motors=[\"zed\"]", "rig.sim.motors"),
             ("rig.sim.cameras.pixel_um=-1", "rig.sim.cameras.pixel_um"),
             (

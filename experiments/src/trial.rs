@@ -430,6 +430,7 @@ fn run_on<R: TrialRig>(
     run_loop(
         rig,
         interrupt,
+        &config.limits,
         task.as_mut(),
         &mut extractors,
         record,
@@ -505,6 +506,7 @@ fn distance(truth: &dyn GroundTruth) -> f64 {
 fn run_loop<R: TrialRig>(
     rig: &mut R,
     interrupt: Option<&crate::config::Interrupt>,
+    limits: &crate::config::TrialLimits,
     task: &mut dyn Task,
     extractors: &mut [Box<dyn FeatureExtractor>; 2],
     record: &mut TrialRecord,
@@ -519,7 +521,22 @@ fn run_loop<R: TrialRig>(
             .map(|t| TruthSnapshot::of(t, rig.cameras()))
     };
     let mut step = 0;
+    let started = std::time::Instant::now();
     loop {
+        let over_time = limits
+            .max_seconds
+            .filter(|&cap| started.elapsed().as_secs_f64() > cap);
+        if step >= limits.max_decisions || over_time.is_some() {
+            record.outcome = Outcome::Capped;
+            record.detail = match over_time {
+                Some(cap) => format!("ran past limits.max_seconds = {cap} s"),
+                None => format!("took limits.max_decisions = {step} decisions"),
+            };
+            if let Err(e) = rig.stop() {
+                record.detail.push_str(&format!("; {e}"));
+            }
+            return;
+        }
         if interrupt.is_some_and(crate::config::Interrupt::is_set) {
             record.outcome = Outcome::RigFailed;
             record.detail = match rig.stop() {

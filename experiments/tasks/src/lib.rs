@@ -81,6 +81,9 @@ pub enum Outcome {
     Dropped,
     /// A placed block fell off the one below.
     Toppled,
+    /// The trial reached its cap on decisions or wall time
+    /// (`limits.max_decisions`, `limits.max_seconds`): a runaway ended.
+    Capped,
 }
 
 /// A task's decision after one capture.

@@ -103,6 +103,11 @@ impl CameraSource for ImageSequence {
     }
 }
 
+/// The most pixels a raw frame may have (64 Mpx, 64 MB a camera): a size
+/// beyond it is a typo, not a servo camera, and is refused before anything
+/// is allocated for it.
+pub const MAX_FRAME_PIXELS: u64 = 1 << 26;
+
 /// Raw `width * height` grey bytes per frame, from one stream per camera.
 pub struct RawPipe {
     left: Box<dyn Read + Send>,
@@ -170,6 +175,12 @@ fn read_frame(
     width: u32,
     height: u32,
 ) -> Result<GrayImage, RigError> {
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > MAX_FRAME_PIXELS {
+        return Err(device(format!(
+            "{side} camera: a {width}x{height} frame is {pixels} pixels, more than {MAX_FRAME_PIXELS}"
+        )));
+    }
     let mut buf = vec![0u8; width as usize * height as usize];
     from.read_exact(&mut buf).map_err(|e| {
         device(format!(
@@ -219,5 +230,13 @@ mod tests {
         let g = pipe.capture().expect("second frame");
         assert_eq!(g.left.get_pixel(0, 0).0, [12]);
         assert!(pipe.capture().is_err(), "the streams are used up");
+    }
+
+    #[test]
+    fn a_frame_size_beyond_the_bound_is_refused_before_it_is_allocated() {
+        let empty = || Box::new(std::io::Cursor::new(Vec::new()));
+        let mut pipe = RawPipe::from_readers(empty(), empty(), u32::MAX, u32::MAX);
+        let err = pipe.capture().expect_err("too large").to_string();
+        assert!(err.contains("more than 67108864"), "{err}");
     }
 }

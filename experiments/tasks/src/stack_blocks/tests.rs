@@ -87,6 +87,11 @@ struct World {
     merged: Option<(usize, i32)>,
     /// Added to the left image's hand features (a mismeasurement).
     left_bias: Vector2<f64>,
+    /// The wrist does not turn for yaw moves (its motor slips): the encoder
+    /// counts them, the fingertip line stays.
+    yaw_slips: bool,
+    /// Yaw counts the wrist slipped through so far.
+    slipped: i32,
     gripper: Option<i32>,
     /// The gripper's reading after a close.
     closes_on: i32,
@@ -123,6 +128,8 @@ impl World {
             held: None,
             merged: None,
             left_bias: Vector2::zeros(),
+            yaw_slips: false,
+            slipped: 0,
             gripper: Some(90),
             closes_on: 45,
         };
@@ -157,6 +164,11 @@ impl World {
             .map(|(block, _)| block)
     }
 
+    /// The fingertip line's image angle at the wrist's real turn.
+    fn wrist_deg(&self) -> f64 {
+        finger_deg(self.positions[YAW] - self.slipped)
+    }
+
     /// Block `b`'s centre, in p.
     fn centre(&self, b: usize) -> Vector3<f64> {
         match self.held {
@@ -168,7 +180,7 @@ impl World {
     /// Block `b`'s top edge's image angle, degrees.
     fn edge(&self, b: usize) -> f64 {
         match self.held {
-            Some((h, _, at)) if h == b => self.edges[b] + finger_deg(self.positions[YAW]) - at,
+            Some((h, _, at)) if h == b => self.edges[b] + self.wrist_deg() - at,
             _ => self.edges[b],
         }
     }
@@ -206,7 +218,7 @@ impl World {
                 self.left_bias
             };
             let mid = pixels(self.hand())[c] + bias;
-            let a = finger_deg(self.positions[YAW]).to_radians();
+            let a = self.wrist_deg().to_radians();
             let d = Vector2::new(a.cos(), a.sin()) * PAD_PX;
             o.points.push(point(FINGERTIP_0, mid - d));
             o.points.push(point(FINGERTIP_1, mid + d));
@@ -233,12 +245,15 @@ impl World {
                     *p += d;
                     assert!((m.min..=m.max).contains(p), "{delta:?} took {} out", m.name);
                 }
+                if self.yaw_slips {
+                    self.slipped += delta[YAW];
+                }
             }
             Decision::Grip(GripperCommand::Close) => {
                 let hand = self.hand();
                 self.held = (0..self.blocks.len())
                     .find(|&b| (self.blocks[b] - hand).amax() < 2.0)
-                    .map(|b| (b, self.blocks[b] - hand, finger_deg(self.positions[YAW])));
+                    .map(|b| (b, self.blocks[b] - hand, self.wrist_deg()));
                 self.gripper = Some(self.closes_on);
             }
             Decision::Grip(GripperCommand::Open) => {
@@ -400,6 +415,26 @@ fn the_yaw_loop_turns_toward_the_edge_and_stops_within_tolerance() {
     // Aligned: the zed check before the descent.
     assert!(zed_check(last, 160), "{last:?}");
     assert!(matches!(t.phase, Phase::Descend(_)));
+}
+
+#[test]
+fn a_turn_that_does_not_show_keeps_the_measured_gain() {
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 15, |p| matches!(p, Phase::Align(_)));
+    // The wrist slips: the next turn is counted but the line stays. A
+    // measured turn of 0 degrees is no gain (dividing the error by it gave
+    // a full-range swing), so the gain stays and the next turn is planned
+    // by it as before.
+    world.yaw_slips = true;
+    // The edge 20 degrees on, the turns positive: a zero turn over
+    // positive counts measured a gain of +0, the sign the secant accepts.
+    world.edges[0] = world.wrist_deg() + 20.0;
+    let first = yaw_turn(&step(&mut t, &mut world)).expect("a turn");
+    let gain = t.yaw.gain;
+    let second = yaw_turn(&step(&mut t, &mut world)).expect("another turn");
+    assert_eq!(t.yaw.gain, gain);
+    assert_eq!(second, first, "{first} then {second}");
 }
 
 #[test]

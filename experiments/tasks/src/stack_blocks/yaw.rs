@@ -161,11 +161,16 @@ impl StackBlocks {
                 let Some((a, b)) = now[c].zip(before[c]) else {
                     continue;
                 };
-                let turned = angle_diff(a, b);
-                // Secant update, only from a move big enough to measure.
-                if counts.abs() >= MIN_SECANT_COUNTS && (turned / counts).signum() == gain.signum()
+                let measured = angle_diff(a, b) / counts;
+                // Secant update, only from a move big enough to measure
+                // that turned the line the gain's way. A turn that does not
+                // show (a slipping wrist) is no gain: dividing the next
+                // error by it would swing the wrist across its range.
+                if counts.abs() >= MIN_SECANT_COUNTS
+                    && measured.signum() == gain.signum()
+                    && measured.abs() >= MIN_GAIN_DEG_PER_COUNT
                 {
-                    *gain = turned / counts;
+                    *gain = measured;
                 }
             }
         }
