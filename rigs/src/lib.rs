@@ -38,7 +38,8 @@ pub struct Collision {
 pub trait GroundTruth {
     /// The true 3-D position of the hand's control point, mm: the hand
     /// triangle's tip; in a stacking scene the midpoint between the fingertip
-    /// pads with the hand empty, the held block's centre when it holds one.
+    /// pads with the hand empty, the held block's bottom-face centre when it
+    /// holds one (the points the tasks servo, so the true J is theirs).
     fn hand_point_mm(&self) -> Point3<f64>;
     /// The true 3-D position of the target point, mm: the target triangle's
     /// tip; in a stacking scene the top-face centre of the tallest stack.

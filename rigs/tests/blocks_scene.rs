@@ -10,7 +10,7 @@ use common::blocks_config;
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use uvs_rigs::sim::blocks::{BlocksConfig, Cuboid, Support, wrap_quarter};
+use uvs_rigs::sim::blocks::{BlocksConfig, Cuboid, LayoutScreen, Support, wrap_quarter};
 use uvs_rigs::sim::camera::{CamerasConfig, nominal_pair};
 use uvs_rigs::sim::render::{RenderConfig, render_solids};
 use uvs_rigs::{
@@ -93,8 +93,9 @@ fn a_centred_aligned_close_grasps_and_the_lift_carries_the_block() {
         "lifted with the hand: {}",
         held.centre
     );
-    // The hand point is now the held block's centre.
-    assert!((rig.hand_point_mm() - held.centre).norm() < 1e-9);
+    // The hand point is now the held block's bottom-face centre.
+    let bottom = held.centre - Vector3::new(0.0, 0.0, SIZE / 2.0);
+    assert!((rig.hand_point_mm() - bottom).norm() < 1e-9);
     assert_eq!(
         rig.blocks().expect("blocks truth").events,
         vec![BlockEvent::Grasped { block: 1 }]
@@ -514,4 +515,40 @@ fn solid_coverage_is_exact_and_inner_edges_leave_no_seams() {
             }
         }
     }
+}
+
+#[test]
+fn a_person_screen_keeps_more_layouts_and_each_shows_every_block_at_the_start() {
+    let with = |screen: LayoutScreen, seed: u64| {
+        let mut config = blocks_config();
+        config.blocks.as_mut().expect("blocks").layout_screen = screen;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        SimRig::new(config.check(()).expect("valid"), &mut rng, seed).expect("sets up")
+    };
+    let (mut person, mut strict) = (0, 0);
+    for seed in 0..20 {
+        let p = with(LayoutScreen::Person, seed);
+        person += p.setup_redraws;
+        strict += with(LayoutScreen::Strict, seed).setup_redraws;
+        // The kept layout: every block's corners inside both images.
+        let blocks = p.blocks_state().expect("blocks scene").blocks;
+        assert_eq!(blocks.len(), 3);
+        for camera in p.cameras() {
+            for b in &blocks {
+                let cube = Cuboid::cube(b.centre, SIZE, b.yaw);
+                for corner in cube.corners() {
+                    let q = camera.project(&corner).expect("in front of the camera");
+                    assert!(
+                        camera.sees(&q, 0.0),
+                        "seed {seed}: {corner} outside the image"
+                    );
+                }
+            }
+        }
+    }
+    // The strict screen rejects a superset: the same draws, more redrawn.
+    assert!(
+        person < strict,
+        "person {person} vs strict {strict} redraws"
+    );
 }

@@ -108,6 +108,27 @@ pub struct BlocksConfig {
     /// Setup only: blocks' silhouettes must be at least this far apart in both
     /// images at the start, pixels.
     pub min_separation_px: f64,
+    /// Which drawn layouts a trial keeps (the rest are drawn again, counted
+    /// in `setup_redraws`).
+    pub layout_screen: LayoutScreen,
+}
+
+/// How drawn stacking layouts are screened before a trial.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+#[serde(rename_all = "kebab-case")]
+pub enum LayoutScreen {
+    /// As a person arranges the blocks: the start pose reachable, every
+    /// block and both pads inside both images at the start, and every block
+    /// within reach at grasp height, square to it (the gaps keep blocks
+    /// from touching).
+    Person,
+    /// Also what the task has been measured with: the pads inside both
+    /// images with the hand over each block (`pregrasp_height_mm`), the
+    /// silhouettes `min_separation_px` apart in both images, and every
+    /// block reachable `lift_mm` above a tower of all of them.
+    #[default]
+    Strict,
 }
 
 impl Default for BlocksConfig {
@@ -136,6 +157,7 @@ impl Default for BlocksConfig {
             pregrasp_height_mm: 60.0,
             lift_mm: 80.0,
             min_separation_px: 8.0,
+            layout_screen: LayoutScreen::Strict,
         }
     }
 }
@@ -635,11 +657,14 @@ impl BlockWorld {
         })
     }
 
-    /// The hand point the paper servoes: the pads' midpoint with the hand
-    /// empty, the held block's centre when holding one.
+    /// The hand point the task servoes: the pads' midpoint with the hand
+    /// empty, the held block's bottom-face centre when holding one (it goes
+    /// to the top-face centre of the tower, [`BlockWorld::target_point`]).
     pub fn hand_point(&self, hand: &HandFrame) -> Point3<f64> {
         match &self.held {
-            Some(h) => hand.world_of(&h.carried[0].1),
+            Some(h) => {
+                hand.world_of(&h.carried[0].1) - Vector3::new(0.0, 0.0, self.config.size_mm / 2.0)
+            }
             None => hand.point,
         }
     }
@@ -1256,12 +1281,14 @@ mod tests {
         let b = w.blocks()[0];
         assert!((b.centre.x - 403.0).abs() < 1e-9 && (b.centre.y + 2.0).abs() < 1e-9);
         assert!(wrap_quarter(b.yaw - 32f64.to_radians()).abs() < 1e-12);
-        // Lift and turn: the block follows rigidly; its centre is the hand point.
+        // Lift and turn: the block follows rigidly; its bottom-face centre,
+        // the point the task servoes over the tower, is the hand point.
         let up = hand(380.0, 10.0, 120.0, 50.0);
         w.carry(&up);
         let b = w.blocks()[0];
         assert!((b.centre - Point3::new(380.0, 10.0, 120.0)).norm() < 1e-9);
-        assert!((w.hand_point(&up) - b.centre).norm() < 1e-12);
+        let bottom = b.centre - Vector3::new(0.0, 0.0, w.config.size_mm / 2.0);
+        assert!((w.hand_point(&up) - bottom).norm() < 1e-12);
         assert!(wrap_quarter(b.yaw - 50f64.to_radians()).abs() < 1e-12);
         assert_eq!(
             w.truth().tallest_stack,

@@ -3,7 +3,7 @@
 //! the vision's accuracy checks.
 
 use super::arm::{Arm, ArmErrors, JOINT_NAMES, YAW};
-use super::blocks::{BlockWorld, BlocksConfig, HandFrame, wrap_quarter};
+use super::blocks::{BlockWorld, BlocksConfig, HandFrame, LayoutScreen, wrap_quarter};
 use super::camera::{Camera, jittered_pair};
 use super::render::{Solid, render_solids_over};
 use super::{BlockPixels, BlocksPixels, BlocksState, Objects, SetupError, SimConfig, SimRig};
@@ -198,16 +198,22 @@ impl SimRig {
             return false;
         }
         let tower = b.count as f64 * b.size_mm + b.lift_mm;
+        let strict = b.layout_screen == LayoutScreen::Strict;
         for (i, block) in world.blocks().iter().enumerate() {
             let c = block.centre;
             let Some(dir0) = self.finger_dir_unturned(&c) else {
                 return false;
             };
             let square = dir0 + wrap_quarter(block.yaw - dir0);
-            if self.counts_for_hand(&c, square).is_none()
-                || self
-                    .counts_for_hand(&Point3::new(c.x, c.y, tower), square)
-                    .is_none()
+            if self.counts_for_hand(&c, square).is_none() {
+                return false;
+            }
+            if !strict {
+                continue;
+            }
+            if self
+                .counts_for_hand(&Point3::new(c.x, c.y, tower), square)
+                .is_none()
             {
                 return false;
             }
@@ -228,26 +234,27 @@ impl SimRig {
                 }
             }
         }
-        self.cameras.iter().all(|cam| {
-            let hulls: Option<Vec<Vec<Point2<f64>>>> = (0..world.blocks().len())
-                .map(|i| {
-                    let pts = world
-                        .cuboid(i)
-                        .corners()
-                        .iter()
-                        .map(|p| cam.project(p))
-                        .collect::<Option<Vec<_>>>()?;
-                    Some(convex_hull(&pts))
+        !strict
+            || self.cameras.iter().all(|cam| {
+                let hulls: Option<Vec<Vec<Point2<f64>>>> = (0..world.blocks().len())
+                    .map(|i| {
+                        let pts = world
+                            .cuboid(i)
+                            .corners()
+                            .iter()
+                            .map(|p| cam.project(p))
+                            .collect::<Option<Vec<_>>>()?;
+                        Some(convex_hull(&pts))
+                    })
+                    .collect();
+                let Some(hulls) = hulls else {
+                    return false;
+                };
+                (0..hulls.len()).all(|i| {
+                    (i + 1..hulls.len())
+                        .all(|j| polygon_distance(&hulls[i], &hulls[j]) >= b.min_separation_px)
                 })
-                .collect();
-            let Some(hulls) = hulls else {
-                return false;
-            };
-            (0..hulls.len()).all(|i| {
-                (i + 1..hulls.len())
-                    .all(|j| polygon_distance(&hulls[i], &hulls[j]) >= b.min_separation_px)
             })
-        })
     }
 
     /// The gripper's pose at real-valued counts `q`: the hand point (wrist axis,
