@@ -46,7 +46,9 @@ pub struct ExperimentConfig {
     /// Caps on one trial, so a runaway ends with its own outcome.
     #[serde(default)]
     pub limits: TrialLimits,
-    /// The compared estimator/law pairs: one summary group each (per sweep cell).
+    /// The compared estimator/law pairs: one summary group each (per sweep
+    /// cell). Missing or empty is refused at load with its own message.
+    #[serde(default)]
     pub groups: Vec<GroupConfig>,
     /// Conditions to sweep: each key is a dotted config key (as for `--set`,
     /// in quotes: `"rig.render.noise_sigma" = [0.5, 1, 2]`) with the list of
@@ -1199,7 +1201,7 @@ impl RtxConfig {
             return bad(
                 "rig.link.move_timeout_s",
                 format!(
-                    "must be a positive number of seconds up to {MAX_MOVE_TIMEOUT_S}, got {}",
+                    "must be a positive number of seconds up to {MAX_MOVE_TIMEOUT_S}, got {:e}",
                     l.move_timeout_s
                 ),
             );

@@ -117,7 +117,10 @@ impl ParamGuard for AlignTrianglesParams {
             ));
         }
         if !(self.tolerance_px.is_finite() && self.tolerance_px > 0.0) {
-            return Err(ParamError::new("tolerance_px", "must be a positive number"));
+            return Err(ParamError::new(
+                "tolerance_px",
+                format!("must be a positive number, got {}", self.tolerance_px),
+            ));
         }
         if self.max_moves == 0 {
             return Err(ParamError::new("max_moves", "must be at least 1"));
