@@ -8,7 +8,7 @@ use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
-use crate::wedge::{Neighbour, WedgeFit, WedgeStart, fit_wedge};
+use crate::wedge::{Neighbour, WedgeFit, WedgeStart, fit_wedge, reach_px};
 use crate::{
     ExtractorReport, FeatureExtractor, HAND_TIP, Observation, PointFeature, SearchKind, TARGET_TIP,
     VisionError,
@@ -372,6 +372,36 @@ impl TriangleTipExtractor {
                 }
             }
         }
+        // Tips whose blurred images overlap (the last moves of an
+        // alignment): each is in the other's wedge model, so each is first
+        // fitted alone against the other's polygon, and that fit, nearer
+        // the truth than the polygon, stands for it in the other's model.
+        let start = |k: usize| {
+            geo[k].map(|[apex, b0, b1]| WedgeStart {
+                apex,
+                base: [b0, b1],
+                blur: blurs[k],
+                noise,
+            })
+        };
+        let polygon = |k: usize| {
+            geo[k].map(|corners| Neighbour {
+                corners,
+                blur: blurs[k],
+            })
+        };
+        let neighbours: [Option<Neighbour>; 2] = [1, 0].map(|other: usize| {
+            let overlaps = geo[other].zip(geo[1 - other]).is_some_and(|(g, o)| {
+                crate::polygon::distance_to_triangle(g[0], &o) < reach_px(blurs[other])
+            });
+            let first = start(other)
+                .filter(|_| overlaps)
+                .and_then(|s| fit_wedge(image, &s, polygon(1 - other).as_ref()).ok());
+            match (first, geo[other]) {
+                (Some(w), Some(corners)) => Some(Neighbour::from_fit(&w, &corners)),
+                _ => polygon(other),
+            }
+        });
         let mut points = Vec::new();
         let mut first_err = None;
         for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
@@ -389,11 +419,7 @@ impl TriangleTipExtractor {
                             blur: blurs[k],
                             noise,
                         };
-                        let neighbour = geo[1 - k].map(|corners| Neighbour {
-                            corners,
-                            blur: blurs[1 - k],
-                        });
-                        fit_wedge(image, &start, neighbour.as_ref())
+                        fit_wedge(image, &start, neighbours[k].as_ref())
                             .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
                             .and_then(|w| {
                                 let line = lines.as_ref().ok().map(|f| (f, f.sigma_px(scatter)));

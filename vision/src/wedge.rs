@@ -233,13 +233,36 @@ fn cdf(t: f64) -> f64 {
 /// The pixels (centre, grey) the fit uses: within the blurred band of
 /// either side or just inside it, near enough the apex to say something
 /// about it, clear of the base edge and of `avoid`.
+/// How far beyond the edges a wedge's window reaches at blur `blur`, px:
+/// another triangle nearer the apex than this is in the window.
+pub fn reach_px(blur: f64) -> f64 {
+    WINDOW_BLURS * blur + WINDOW_BASE_PX
+}
+
+impl Neighbour {
+    /// The triangle `[apex, base0, base1]` as its own wedge fit `w` (made
+    /// with these base corners) has it: the fitted apex and side
+    /// directions, the sides as long as before, the fitted blur.
+    pub fn from_fit(w: &WedgeFit, corners: &[Point2<f64>; 3]) -> Self {
+        let [a, b0, b1] = *corners;
+        Self {
+            corners: [
+                w.tip,
+                w.tip + w.dirs[0] * (b0 - a).norm(),
+                w.tip + w.dirs[1] * (b1 - a).norm(),
+            ],
+            blur: w.blur_px,
+        }
+    }
+}
+
 /// A pixel of the window: its centre, its grey, and the neighbour's
 /// modelled coverage of it (0 without one).
 type Pixel = (Point2<f64>, f64, f64);
 
 fn window(image: &GrayImage, start: &WedgeStart, neighbour: Option<&Neighbour>) -> Vec<Pixel> {
     let a = start.apex;
-    let r = WINDOW_BLURS * start.blur + WINDOW_BASE_PX;
+    let r = reach_px(start.blur);
     let dirs = start.base.map(|b| (b - a).normalize());
     // Outward normals of the two sides (the other side leads inside).
     let normals = [0, 1].map(|k| outward_normal(dirs[k], dirs[1 - k]));
