@@ -11,6 +11,10 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(command) = decode_command(data) {
         let frame = command.encode();
         assert_eq!(frame.len(), data.len(), "decoded {command:?}");
-        assert_eq!(decode_command(&frame).ok(), Some(command), "re-encoded {frame:02x?}");
+        assert_eq!(
+            decode_command(&frame).ok(),
+            Some(command),
+            "re-encoded {frame:02x?}"
+        );
     }
 });

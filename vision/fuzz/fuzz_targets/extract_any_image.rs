@@ -19,7 +19,12 @@ fuzz_target!(|data: &[u8]| {
     let fill: Vec<u8> = if pixels.is_empty() {
         vec![0; (w * h) as usize]
     } else {
-        pixels.iter().copied().cycle().take((w * h) as usize).collect()
+        pixels
+            .iter()
+            .copied()
+            .cycle()
+            .take((w * h) as usize)
+            .collect()
     };
     let image = GrayImage::from_raw(w, h, fill).expect("w * h bytes");
     let mut triangles =
