@@ -1153,15 +1153,8 @@ impl RtxConfig {
                         format!("frame {width}x{height} is empty"),
                     );
                 }
-                let pixels = u64::from(*width) * u64::from(*height);
-                if pixels > uvs_rigs::rtx::MAX_FRAME_PIXELS {
-                    return bad(
-                        "rig.cameras.width",
-                        format!(
-                            "frame {width}x{height} is {pixels} pixels, more than {}",
-                            uvs_rigs::rtx::MAX_FRAME_PIXELS
-                        ),
-                    );
+                if let Some(why) = uvs_rigs::rtx::frame_too_large(*width, *height) {
+                    return bad("rig.cameras.width", why);
                 }
             }
         }

@@ -410,15 +410,9 @@ impl TriangleTipExtractor {
                 let lines = fit
                     .map_err(|e| format!("tip fit failed: {e}"))
                     .and_then(|f| check_fit(&f, cand, scatter, p).map(|()| f));
-                let model = geo[k]
-                    .filter(|g| lines.is_err() || needs_model(g, blurs[k]))
-                    .map(|[apex, b0, b1]| {
-                        let start = WedgeStart {
-                            apex,
-                            base: [b0, b1],
-                            blur: blurs[k],
-                            noise,
-                        };
+                let model = start(k)
+                    .filter(|_| geo[k].is_some_and(|g| lines.is_err() || needs_model(&g, blurs[k])))
+                    .map(|start| {
                         fit_wedge(image, &start, neighbours[k].as_ref())
                             .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
                             .and_then(|w| {

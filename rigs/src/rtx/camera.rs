@@ -108,6 +108,15 @@ impl CameraSource for ImageSequence {
 /// is allocated for it.
 pub const MAX_FRAME_PIXELS: u64 = 1 << 26;
 
+/// Why a `width x height` raw frame is refused, if it is: more than
+/// [`MAX_FRAME_PIXELS`] pixels. Checked at config load and before each read.
+pub fn frame_too_large(width: u32, height: u32) -> Option<String> {
+    let pixels = u64::from(width) * u64::from(height);
+    (pixels > MAX_FRAME_PIXELS).then(|| {
+        format!("a {width}x{height} frame is {pixels} pixels, more than {MAX_FRAME_PIXELS}")
+    })
+}
+
 /// Raw `width * height` grey bytes per frame, from one stream per camera.
 pub struct RawPipe {
     left: Box<dyn Read + Send>,
@@ -175,11 +184,8 @@ fn read_frame(
     width: u32,
     height: u32,
 ) -> Result<GrayImage, RigError> {
-    let pixels = u64::from(width) * u64::from(height);
-    if pixels > MAX_FRAME_PIXELS {
-        return Err(device(format!(
-            "{side} camera: a {width}x{height} frame is {pixels} pixels, more than {MAX_FRAME_PIXELS}"
-        )));
+    if let Some(why) = frame_too_large(width, height) {
+        return Err(device(format!("{side} camera: {why}")));
     }
     let mut buf = vec![0u8; width as usize * height as usize];
     from.read_exact(&mut buf).map_err(|e| {

@@ -17,7 +17,7 @@ pub mod pty;
 pub mod rig;
 pub mod transport;
 
-pub use camera::{CameraSource, ImageSequence, MAX_FRAME_PIXELS, RawPipe};
+pub use camera::{CameraSource, ImageSequence, MAX_FRAME_PIXELS, RawPipe, frame_too_large};
 pub use driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
 pub use emulated::EmulatedRtx;
 pub use emulator::{Emulator, EmulatorConfig, Faults};
