@@ -399,11 +399,20 @@ impl Default for RigConfig {
 pub struct MetricsConfig {
     /// A converged trial succeeds if the true 3-D distance is at most this, mm.
     pub success_mm: f64,
+    /// A reading whose hand or target tip lies farther than this from the
+    /// true tip, in either image, is wrong: a move to a new pose decided on
+    /// it is unsafe (the trial record's `unsafe_moves`), pixels. The tips
+    /// are good to a few tenths of a pixel; a wrong reading is an outlier
+    /// or a misread, several pixels off.
+    pub wrong_reading_px: f64,
 }
 
 impl Default for MetricsConfig {
     fn default() -> Self {
-        Self { success_mm: 2.0 }
+        Self {
+            success_mm: 2.0,
+            wrong_reading_px: 2.0,
+        }
     }
 }
 

@@ -107,6 +107,10 @@ pub struct GroupSummary {
     /// What the tasks did to keep or get their features back, by kind,
     /// summed over trials (see the trial record's `recoveries`).
     pub recoveries: BTreeMap<String, usize>,
+    /// Moves nothing justified, by kind (`missing-view`, `wrong-reading`,
+    /// `refused`), summed over trials (see the trial record's
+    /// `unsafe_moves`); empty when none.
+    pub unsafe_moves: BTreeMap<String, usize>,
     /// Set-up corrections per trial, the mean: cameras re-aimed because
     /// their rough placement did not show the workspace; stacking: layouts
     /// drawn again before one passed the layout screen (the trial record's
@@ -264,6 +268,7 @@ pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary 
                 estimator_updates: totals(rs.iter().map(|r| &r.estimator_updates)),
                 vision: totals(rs.iter().map(|r| &r.vision)),
                 recoveries: totals(rs.iter().map(|r| &r.recoveries)),
+                unsafe_moves: totals(rs.iter().map(|r| &r.unsafe_moves)),
                 setup_redraws: if rs.is_empty() {
                     0.0
                 } else {
@@ -380,6 +385,15 @@ pub fn table(summary: &Summary) -> String {
                 g.setup_redraws
             ));
         }
+        out.push_str(&format!(
+            "{:<28} unsafe moves: {}\n",
+            "",
+            if g.unsafe_moves.is_empty() {
+                "none".to_string()
+            } else {
+                listed(&g.unsafe_moves)
+            }
+        ));
         if let Some(m) = &g.moves_per_block {
             out.push_str(&format!(
                 "{:<28} moves per block: median {:.1}, p95 {:.1}, max {:.0}\n",

@@ -25,6 +25,7 @@ use uvs_rigs::rtx::{
 };
 use uvs_rigs::sim::SimConfig;
 use uvs_rigs::sim::camera::Camera;
+use uvs_rigs::sim::faults::FeatureOutlier;
 use uvs_rigs::{
     BlockEvent, BlocksTruth, EmulatedRtx, GroundTruth, Rig, RigError, RtxRig, RtxRigConfig, SimRig,
 };
@@ -86,6 +87,15 @@ pub struct TrialRecord {
     /// when nothing).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub recoveries: BTreeMap<String, usize>,
+    /// Moves commanded that nothing justified, by kind: `missing-view` (a
+    /// move to a pose not visited before, decided on a capture in which a
+    /// view found nothing), `wrong-reading` (the same, on a reading with a
+    /// tip farther than `metrics.wrong_reading_px` from the truth: triangle
+    /// scenes), `refused` (a command the rig refused as beyond a limit).
+    /// A move back to a pose already visited (a step back, a probe undone)
+    /// is never unsafe. Absent when none.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub unsafe_moves: BTreeMap<String, usize>,
     /// Images the extractors read, by what came of them: `found-<search>`
     /// (`found-full`, `found-roi`, `found-roi-then-full`: the region of
     /// interest failed and the whole image was searched) or the error's
@@ -131,6 +141,7 @@ impl TrialRecord {
             law_statuses: BTreeMap::new(),
             estimator_updates: BTreeMap::new(),
             recoveries: BTreeMap::new(),
+            unsafe_moves: BTreeMap::new(),
             vision: BTreeMap::new(),
             scene: BTreeMap::new(),
         }
@@ -199,6 +210,16 @@ pub trait TrialRig: Rig {
     fn stop(&mut self) -> Result<(), RigError> {
         Ok(())
     }
+    /// The motors' counts as they are, without an encoder glitch (the
+    /// recorder's; real rigs: what the encoders say).
+    fn true_positions(&self) -> Vec<i32> {
+        self.positions()
+    }
+    /// An outlier to put into this capture's features (an injected fault,
+    /// `rig.faults.feature_outliers`); `None` for real rigs.
+    fn feature_outlier(&mut self) -> Option<FeatureOutlier> {
+        None
+    }
 }
 
 impl TrialRig for SimRig {
@@ -216,6 +237,14 @@ impl TrialRig for SimRig {
             self.bump_camera(&bump);
         }
     }
+
+    fn feature_outlier(&mut self) -> Option<FeatureOutlier> {
+        SimRig::feature_outlier(self)
+    }
+
+    fn true_positions(&self) -> Vec<i32> {
+        SimRig::true_positions(self)
+    }
 }
 
 impl TrialRig for EmulatedRtx {
@@ -230,6 +259,14 @@ impl TrialRig for EmulatedRtx {
 
     fn after_servo_move(&mut self, moves: usize) {
         self.sim_mut().after_servo_move(moves);
+    }
+
+    fn feature_outlier(&mut self) -> Option<FeatureOutlier> {
+        self.sim_mut().feature_outlier()
+    }
+
+    fn true_positions(&self) -> Vec<i32> {
+        self.sim().true_positions()
     }
 
     fn stop(&mut self) -> Result<(), RigError> {
@@ -430,7 +467,7 @@ fn run_on<R: TrialRig>(
     run_loop(
         rig,
         interrupt,
-        &config.limits,
+        config,
         task.as_mut(),
         &mut extractors,
         record,
@@ -506,7 +543,7 @@ fn distance(truth: &dyn GroundTruth) -> f64 {
 fn run_loop<R: TrialRig>(
     rig: &mut R,
     interrupt: Option<&crate::config::Interrupt>,
-    limits: &crate::config::TrialLimits,
+    config: &ExperimentConfig,
     task: &mut dyn Task,
     extractors: &mut [Box<dyn FeatureExtractor>; 2],
     record: &mut TrialRecord,
@@ -520,8 +557,12 @@ fn run_loop<R: TrialRig>(
         rig.ground_truth()
             .map(|t| TruthSnapshot::of(t, rig.cameras()))
     };
+    let limits = &config.limits;
     let mut step = 0;
     let started = std::time::Instant::now();
+    // The poses the arm has been at (true counts): a move back to one is a
+    // retreat, safe whatever the capture showed.
+    let mut visited = vec![rig.true_positions()];
     loop {
         let over_time = limits
             .max_seconds
@@ -553,12 +594,15 @@ fn run_loop<R: TrialRig>(
                 return;
             }
         };
-        let observation = StereoObservation {
+        let mut observation = StereoObservation {
             left: extractors[0].extract(&frame.left),
             right: extractors[1].extract(&frame.right),
             image_width: frame.left.width(),
             image_height: frame.left.height(),
         };
+        if let Some(outlier) = rig.feature_outlier() {
+            displace(&mut observation, &outlier);
+        }
         for (result, extractor) in [&observation.left, &observation.right]
             .into_iter()
             .zip(extractors.iter())
@@ -638,11 +682,33 @@ fn run_loop<R: TrialRig>(
                         crate::tasks::upright_picture_jacobian(&image_j, probe.upright_deg);
                     record.jacobian_error.push(relative_error(&j, &true_j));
                 }
+                let from = rig.true_positions();
+                let to: Vec<i32> = from
+                    .iter()
+                    .zip(&delta)
+                    .map(|(c, d)| c.saturating_add(*d))
+                    .collect();
+                if !visited.contains(&to)
+                    && let Some(kind) = unjustified(
+                        &observation,
+                        rig.ground_truth().zip(rig.cameras()),
+                        config.metrics.wrong_reading_px,
+                    )
+                {
+                    *record.unsafe_moves.entry(kind.into()).or_default() += 1;
+                }
                 if let Err(e) = rig.move_by(&delta) {
+                    if matches!(
+                        e,
+                        RigError::OutOfRange { .. } | RigError::StepTooLarge { .. }
+                    ) {
+                        *record.unsafe_moves.entry("refused".into()).or_default() += 1;
+                    }
                     record.outcome = Outcome::RigFailed;
                     record.detail = e.to_string();
                     return;
                 }
+                visited.push(rig.true_positions());
                 match kind {
                     MoveKind::Probe => record.probe_moves += 1,
                     MoveKind::Servo => {
@@ -675,6 +741,57 @@ fn run_loop<R: TrialRig>(
             }
         }
         step += 1;
+    }
+}
+
+/// Why a move decided on `observation` is unjustified, if it is: a view
+/// found nothing, or (triangle scenes, with the truth) a tip it reports is
+/// farther than `wrong_px` from the true one.
+fn unjustified(
+    observation: &StereoObservation,
+    truth: Option<(&dyn GroundTruth, &[Camera; 2])>,
+    wrong_px: f64,
+) -> Option<&'static str> {
+    let views = [&observation.left, &observation.right];
+    if views.iter().any(|v| v.is_err()) {
+        return Some("missing-view");
+    }
+    let (truth, cameras) = truth?;
+    if truth.blocks().is_some() {
+        return None;
+    }
+    let tips = [
+        (uvs_vision::HAND_TIP, truth.hand_point_mm()),
+        (uvs_vision::TARGET_TIP, truth.target_point_mm()),
+    ];
+    let wrong = views.iter().zip(cameras).any(|(view, camera)| {
+        let Ok(found) = view else { return false };
+        tips.iter().any(
+            |(name, point)| match (found.point(name), camera.project(point)) {
+                (Some(seen), Some(true_px)) => (seen.position - true_px).norm() > wrong_px,
+                _ => false,
+            },
+        )
+    });
+    wrong.then_some("wrong-reading")
+}
+
+/// Put an injected outlier into what the vision found: the picked point of
+/// the picked view moves by the outlier's offset (a view with nothing found
+/// is left as it is).
+fn displace(observation: &mut StereoObservation, outlier: &FeatureOutlier) {
+    let view = match outlier.view {
+        0 => &mut observation.left,
+        _ => &mut observation.right,
+    };
+    if let Ok(found) = view
+        && !found.points.is_empty()
+    {
+        let n = found.points.len();
+        let k = ((outlier.pick * n as f64) as usize).min(n - 1);
+        let p = &mut found.points[k].position;
+        p.x += outlier.offset[0];
+        p.y += outlier.offset[1];
     }
 }
 

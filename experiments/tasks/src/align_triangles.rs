@@ -449,11 +449,14 @@ impl Task for AlignTriangles {
         };
         // Probe stage: one motor at a time (eq. 6).
         let limits = servo::feature_limits(observation, self.params.image_margin_px);
+        let all: Vec<usize> = (0..rig.motors.len()).collect();
+        let bounds = servo::bounds(rig, &all);
         match self.servo.next_probe_in_view(
             (),
             hand.clone(),
             &self.params.probe_counts,
             Some(&limits),
+            &bounds,
         ) {
             Ok(Some(delta)) => {
                 return Decision::Move {
@@ -476,7 +479,6 @@ impl Task for AlignTriangles {
             return Decision::Recapture;
         }
         self.at_pose.clear();
-        let all: Vec<usize> = (0..rig.motors.len()).collect();
         let goal = ServoGoal {
             feature: (),
             error: DVector::from_column_slice((m.target - m.hand).as_slice()),
@@ -484,7 +486,7 @@ impl Task for AlignTriangles {
             tolerance_px: self.params.tolerance_px,
             may_arrive: true,
             budget_left: self.moves < self.params.max_moves,
-            bounds: servo::bounds(rig, &all),
+            bounds,
             limits,
             damping: None,
             error_sigma: m

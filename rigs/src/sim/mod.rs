@@ -5,6 +5,7 @@ pub mod arm;
 pub mod background;
 pub mod blocks;
 pub mod camera;
+pub mod faults;
 pub mod render;
 pub mod scene;
 mod stacking;
@@ -17,6 +18,7 @@ use arm::{Arm, ArmConfig, ArmErrorConfig, ArmErrors, JOINT_NAMES};
 use background::{Backdrop, BackgroundError};
 use blocks::{BlockState, BlockWorld, BlocksConfig, HandFrame};
 use camera::{Camera, CamerasConfig, jittered_pair};
+use faults::{FaultConfig, MotorState};
 use nalgebra::{DMatrix, Point2, Point3};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -55,6 +57,8 @@ pub struct SimConfig {
     pub collision_tolerance_mm: f64,
     /// A camera knocked out of place in the middle of a trial, unannounced.
     pub bump: BumpConfig,
+    /// Faults to inject (TOML `[rig.faults]`); none by default.
+    pub faults: FaultConfig,
     /// The stacking scene (TOML `[rig.blocks]`): when present, the trial's
     /// scene is blocks and a gripper instead of the two triangles.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -116,6 +120,7 @@ impl Default for SimConfig {
             max_setup_attempts: 200,
             collision_tolerance_mm: 0.2,
             bump: BumpConfig::default(),
+            faults: FaultConfig::default(),
             blocks: None,
             vary: None,
         }
@@ -222,6 +227,7 @@ impl ParamGuard for SimConfig {
         if let Some(b) = &self.blocks {
             b.check_ref(()).map_err(|e| e.within("blocks"))?;
         }
+        self.faults.check_ref(()).map_err(|e| e.within("faults"))?;
         Ok(())
     }
 }
@@ -363,6 +369,10 @@ pub struct SimRig {
     hand_facing: (f64, f64),
     collision: Option<Collision>,
     noise: ChaCha8Rng,
+    /// The injected faults' own draws (see [`faults`]).
+    fault_rng: ChaCha8Rng,
+    /// Backlash slack and the current encoder glitch.
+    motor: MotorState,
     /// The background and distractors; `None` when plain (the flat fast path).
     backdrop: Option<Backdrop>,
     /// Setup corrections: cameras re-aimed (and backed off) because their
@@ -478,6 +488,8 @@ impl SimRig {
             hand_facing: (hand_facing, heading),
             collision: None,
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
+            fault_rng: faults::rng(noise_seed),
+            motor: MotorState::default(),
             backdrop: None,
             setup_redraws: 0,
         };
@@ -624,8 +636,18 @@ impl SimRig {
         )
     }
 
+    /// The joints' counts, real-valued: the motors' less the backlash slack.
     fn q_real(&self) -> [f64; 4] {
-        self.q.map(f64::from)
+        std::array::from_fn(|j| f64::from(self.q[j]) - self.motor.slack[j])
+    }
+
+    /// This capture's feature outlier, if `faults.feature_outliers` draws
+    /// one: for the trial loop, which holds the extractors, to apply.
+    pub fn feature_outlier(&mut self) -> Option<faults::FeatureOutlier> {
+        self.config
+            .faults
+            .feature_outliers
+            .draw_outlier(&mut self.fault_rng)
     }
 
     /// The rig's config.
@@ -714,32 +736,55 @@ impl Rig for SimRig {
         &self.specs
     }
 
+    /// The encoder counts as read: with `faults.encoder_glitches`, one
+    /// motor's count may be off in this reading (the arm is where it was).
     fn positions(&self) -> Vec<i32> {
-        self.commanded.iter().map(|&j| self.q[j]).collect()
+        let mut counts = self.true_positions();
+        if let Some((joint, off)) = self.motor.glitch
+            && let Some(k) = self.commanded.iter().position(|&j| j == joint)
+        {
+            counts[k] += off;
+        }
+        counts
     }
 
     fn capture(&mut self) -> Result<StereoFrame, RigError> {
-        let target = match &self.objects {
-            Objects::Triangles { target } => *target,
-            Objects::Blocks(world) => {
-                let hand = self.hand_frame(&self.q_real());
-                let solids = stacking::blocks_solids(world, &hand, self.config.scene.white);
-                return Ok(self.capture_solids(&solids));
-            }
-        };
-        let plates = [target, self.hand_plate(&self.q_real())];
-        let bg = self.config.scene.background;
-        let [left, right] = [0, 1].map(|i| {
-            let camera = &self.cameras[i];
-            render_over(
-                camera,
-                &plates,
-                Self::under(&mut self.backdrop, i, camera, bg),
-                &self.config.render,
-                &mut self.noise,
-            )
-        });
-        Ok(StereoFrame { left, right })
+        let mut frame = self.render_frame();
+        let faults = &self.config.faults;
+        let (hand, target) = (self.hand_point_mm(), self.target_point_mm());
+        let table = self.config.scene.background;
+        for (image, camera) in [&mut frame.left, &mut frame.right]
+            .into_iter()
+            .zip(&self.cameras)
+        {
+            let tips = [camera.project(&hand), camera.project(&target)];
+            faults.apply(image, tips, table, &mut self.fault_rng);
+        }
+        self.motor.glitch = faults.glitch(&self.commanded, &mut self.fault_rng);
+        Ok(frame)
+    }
+
+    /// Moves are relative to where the motors are, not to a glitched
+    /// reading: the motor controller knows its own counts.
+    fn move_to(&mut self, target: &[i32]) -> Result<(), RigError> {
+        let checked = uvs_rig_api::check_move(&self.specs, &self.true_positions(), target)?;
+        self.execute(checked)
+    }
+
+    fn move_by(&mut self, delta: &[i32]) -> Result<(), RigError> {
+        let current = self.true_positions();
+        if delta.len() != current.len() {
+            return Err(RigError::WrongDimension {
+                expected: current.len(),
+                got: delta.len(),
+            });
+        }
+        let target: Vec<i32> = current
+            .iter()
+            .zip(delta)
+            .map(|(c, d)| c.saturating_add(*d))
+            .collect();
+        self.move_to(&target)
     }
 
     fn execute(&mut self, checked: CheckedMove) -> Result<(), RigError> {
@@ -747,7 +792,17 @@ impl Rig for SimRig {
         for (&j, &t) in self.commanded.iter().zip(checked.target()) {
             to[j] = t;
         }
-        self.follow_path(to);
+        // Motor noise may land a move a little off its checked target:
+        // kept inside the joint ranges.
+        let mut landed = self
+            .config
+            .faults
+            .landing(to, &self.commanded, &mut self.fault_rng);
+        for (j, v) in landed.iter_mut().enumerate() {
+            let [lo, hi] = self.arm.range(j);
+            *v = (*v).clamp(lo, hi);
+        }
+        self.follow_path(landed);
         Ok(())
     }
 
@@ -785,6 +840,36 @@ impl Rig for SimRig {
 }
 
 impl SimRig {
+    /// The commanded motors' counts, without any encoder glitch.
+    pub fn true_positions(&self) -> Vec<i32> {
+        self.commanded.iter().map(|&j| self.q[j]).collect()
+    }
+
+    /// Both cameras' images of the scene as it is, before any fault.
+    fn render_frame(&mut self) -> StereoFrame {
+        let target = match &self.objects {
+            Objects::Triangles { target } => *target,
+            Objects::Blocks(world) => {
+                let hand = self.hand_frame(&self.q_real());
+                let solids = stacking::blocks_solids(world, &hand, self.config.scene.white);
+                return self.capture_solids(&solids);
+            }
+        };
+        let plates = [target, self.hand_plate(&self.q_real())];
+        let bg = self.config.scene.background;
+        let [left, right] = [0, 1].map(|i| {
+            let camera = &self.cameras[i];
+            render_over(
+                camera,
+                &plates,
+                Self::under(&mut self.backdrop, i, camera, bg),
+                &self.config.render,
+                &mut self.noise,
+            )
+        });
+        StereoFrame { left, right }
+    }
+
     /// All four joint counts (zed, shoulder, elbow, yaw: `arm::JOINT_NAMES` order).
     pub fn joint_counts(&self) -> [i32; 4] {
         self.q
@@ -815,21 +900,26 @@ impl SimRig {
     /// the hand first hits something (recorded as the collision).
     fn follow_path(&mut self, to: [i32; 4]) {
         let from = self.q_real();
+        let motor_from = self.q;
+        self.config.faults.take_up(&mut self.motor, motor_from, to);
+        // The joints end short of the motors by the slack (backlash).
+        let slack = self.motor.slack;
+        let joint_to: [f64; 4] = std::array::from_fn(|j| f64::from(to[j]) - slack[j]);
         // Follow the path in joint space and stop where the hand first hits something.
         let largest = from
             .iter()
-            .zip(&to)
-            .map(|(a, b)| (f64::from(*b) - a).abs())
+            .zip(&joint_to)
+            .map(|(a, b)| (b - a).abs())
             .fold(0.0, f64::max);
         let steps = (largest / 10.0).ceil().max(1.0) as usize;
         for k in 1..=steps {
             let t = k as f64 / steps as f64;
-            let q: [f64; 4] = std::array::from_fn(|j| from[j] + (f64::from(to[j]) - from[j]) * t);
+            let q: [f64; 4] = std::array::from_fn(|j| from[j] + (joint_to[j] - from[j]) * t);
             if self.collision.is_none()
                 && let Some(hit) = self.contact_at(&q)
             {
                 self.collision = Some(hit);
-                self.q = q.map(|v| v.round() as i32);
+                self.q = std::array::from_fn(|j| (q[j] + slack[j]).round() as i32);
                 self.carry_blocks();
                 return;
             }

@@ -5,6 +5,7 @@
 use super::arm::{Arm, ArmErrors, JOINT_NAMES, YAW};
 use super::blocks::{BlockWorld, BlocksConfig, HandFrame, LayoutScreen, wrap_quarter};
 use super::camera::{Camera, jittered_pair};
+use super::faults::{self, MotorState};
 use super::render::{Solid, render_solids_over};
 use super::{BlockPixels, BlocksPixels, BlocksState, Objects, SetupError, SimConfig, SimRig};
 use crate::{MotorSpec, StereoFrame};
@@ -164,6 +165,8 @@ impl SimRig {
             hand_facing: (finger_facing, heading),
             collision: None,
             noise: ChaCha8Rng::seed_from_u64(noise_seed),
+            fault_rng: faults::rng(noise_seed),
+            motor: MotorState::default(),
             backdrop: None,
             setup_redraws: 0,
         })

@@ -355,21 +355,26 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         feature: F,
         at: DVector<f64>,
         probe_counts: &[i32],
+        bounds: &StepBounds,
     ) -> Result<Option<Vec<i32>>, EstimatorError> {
-        self.next_probe_in_view(feature, at, probe_counts, None)
+        self.next_probe_in_view(feature, at, probe_counts, None, bounds)
     }
 
     /// [`ServoLoop::next_probe`], keeping the hand inside `limits` (the
     /// image less its margin, in the features' space) where J predicts the
     /// probe's motion (when re-probing): a probe predicted to take the hand
     /// past the limits, or nearer them than the other way would, goes the
-    /// other way (counted as `probe-turned`).
+    /// other way (counted as `probe-turned`). A probe never leaves the
+    /// motor's `bounds` (its range and per-move bound from where it is): one
+    /// that would goes the other way, or, with no room that way either, as
+    /// far as the roomier side allows (counted as `probe-kept-in-range`).
     pub fn next_probe_in_view(
         &mut self,
         feature: F,
         at: DVector<f64>,
         probe_counts: &[i32],
         limits: Option<&FeatureLimits>,
+        bounds: &StepBounds,
     ) -> Result<Option<Vec<i32>>, EstimatorError> {
         if !self.probing {
             return Ok(None);
@@ -400,7 +405,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
                 }
             }
             let mut delta = vec![0i32; k];
-            delta[i] = size(&self.probe_try);
+            delta[i] = self.within_range(size(&self.probe_try), bounds, i);
             let dm = DVector::from_iterator(k, delta.iter().map(|&d| f64::from(d)));
             self.last = Some((feature, at, dm));
             return Ok(Some(delta));
@@ -410,6 +415,24 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         self.probing = false;
         self.probe_reach_px = self.probes.1.iter().map(|dp| dp.norm()).fold(0.0, f64::max);
         Ok(None)
+    }
+
+    /// Probe `d` of motor `i` kept within its `bounds`: turned the other
+    /// way if only that fits, else cut to the roomier side's room.
+    fn within_range(&mut self, d: i32, bounds: &StepBounds, i: usize) -> i32 {
+        let (lo, hi) = (bounds.lower[i], bounds.upper[i]);
+        let fits = |d: i32| (lo..=hi).contains(&f64::from(d));
+        if fits(d) {
+            return d;
+        }
+        self.counts.count_recovery("probe-kept-in-range");
+        if fits(-d) {
+            self.probe_try.flipped = !self.probe_try.flipped;
+            return -d;
+        }
+        // Whole counts within the bounds, the roomier way (0 if none).
+        let room = if hi >= -lo { hi.floor() } else { lo.ceil() };
+        room as i32
     }
 
     /// The hand is not seen after the last move, while probing: the move
@@ -750,6 +773,14 @@ mod tests {
         DVector::from_column_slice(x)
     }
 
+    /// Every motor free to move 100 counts either way.
+    fn roomy() -> StepBounds {
+        StepBounds {
+            lower: DVector::from_element(3, -100.0),
+            upper: DVector::from_element(3, 100.0),
+        }
+    }
+
     fn goal(error: &[f64]) -> ServoGoal<(), ()> {
         ServoGoal {
             feature: (),
@@ -758,10 +789,7 @@ mod tests {
             tolerance_px: 1.0,
             may_arrive: true,
             budget_left: true,
-            bounds: StepBounds {
-                lower: DVector::from_element(3, -100.0),
-                upper: DVector::from_element(3, 100.0),
-            },
+            bounds: roomy(),
             limits: FeatureLimits {
                 lower: DVector::from_element(3, 0.0),
                 upper: DVector::from_element(3, 1000.0),
@@ -774,7 +802,10 @@ mod tests {
     /// Probe a J of 0.5 px per count on the diagonal.
     fn probed(l: &mut ServoLoop) {
         let mut at = v(&[100.0, 100.0, 100.0]);
-        while let Some(delta) = l.next_probe((), at.clone(), &[60, 80, 40]).expect("probes") {
+        while let Some(delta) = l
+            .next_probe((), at.clone(), &[60, 80, 40], &roomy())
+            .expect("probes")
+        {
             let dp = DVector::from_iterator(3, delta.iter().map(|&d| 0.5 * f64::from(d)));
             at += dp;
             assert_eq!(l.learn((), &at), None, "probes are not observations");
@@ -846,7 +877,7 @@ mod tests {
     fn probes_move_one_motor_at_a_time_and_give_j() {
         let mut l = looped(rules());
         assert!(l.probing());
-        let first = l.next_probe((), v(&[0.0; 3]), &[60, 80, 40]);
+        let first = l.next_probe((), v(&[0.0; 3]), &[60, 80, 40], &roomy());
         assert_eq!(first, Ok(Some(vec![60, 0, 0])));
         let mut l = looped(rules());
         probed(&mut l);
@@ -995,14 +1026,14 @@ mod tests {
         };
         // 60 counts of the first motor are 30 px: past the limit from 730.
         let near = v(&[730.0, 300.0, 300.0]);
-        let first = l.next_probe_in_view((), near.clone(), &[60, 80, 40], Some(&limits));
+        let first = l.next_probe_in_view((), near.clone(), &[60, 80, 40], Some(&limits), &roomy());
         assert_eq!(first, Ok(Some(vec![-60, 0, 0])));
         assert_eq!(l.counts().recoveries.get("probe-turned"), Some(&1));
         // The probe solve uses the move made: J's first column stays 0.5.
         let mut at = near - v(&[30.0, 0.0, 0.0]);
         l.learn((), &at);
         while let Some(delta) = l
-            .next_probe_in_view((), at.clone(), &[60, 80, 40], Some(&limits))
+            .next_probe_in_view((), at.clone(), &[60, 80, 40], Some(&limits), &roomy())
             .expect("probes")
         {
             at += DVector::from_iterator(3, delta.iter().map(|&d| 0.5 * f64::from(d)));
@@ -1014,7 +1045,24 @@ mod tests {
         let mut l = looped(rules());
         l.set_jacobian(DMatrix::identity(3, 3) * 0.5);
         let mid = v(&[300.0, 300.0, 300.0]);
-        let first = l.next_probe_in_view((), mid, &[60, 80, 40], Some(&limits));
+        let first = l.next_probe_in_view((), mid, &[60, 80, 40], Some(&limits), &roomy());
         assert_eq!(first, Ok(Some(vec![60, 0, 0])));
+    }
+
+    #[test]
+    fn a_probe_never_leaves_the_motors_range() {
+        // The first motor 30 counts below its upper end: its 60-count probe
+        // goes the other way.
+        let mut bounds = roomy();
+        bounds.upper[0] = 30.0;
+        let mut l = looped(rules());
+        let first = l.next_probe((), v(&[300.0; 3]), &[60, 80, 40], &bounds);
+        assert_eq!(first, Ok(Some(vec![-60, 0, 0])));
+        assert_eq!(l.counts().recoveries.get("probe-kept-in-range"), Some(&1));
+        // Near both ends (a short range): as far as the roomier side allows.
+        bounds.lower[0] = -20.0;
+        let mut l = looped(rules());
+        let first = l.next_probe((), v(&[300.0; 3]), &[60, 80, 40], &bounds);
+        assert_eq!(first, Ok(Some(vec![30, 0, 0])));
     }
 }

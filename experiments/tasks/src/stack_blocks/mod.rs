@@ -295,9 +295,10 @@ impl StackBlocks {
             .hand(observation)
             .map_err(|e| (Outcome::LostFeatures, e))?;
         self.learn(Some(hand));
+        let bounds = crate::servo::bounds(rig, &self.motors.position);
         match self
             .servo
-            .next_probe(hand.0, column(&hand.1), &self.params.probe_counts)
+            .next_probe(hand.0, column(&hand.1), &self.params.probe_counts, &bounds)
         {
             Ok(Some(counts)) => {
                 return Ok(Decision::Move {
