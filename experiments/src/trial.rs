@@ -92,8 +92,8 @@ pub struct TrialRecord {
     /// view found nothing), `wrong-reading` (the same, on a reading with a
     /// tip farther than `metrics.wrong_reading_px` from the truth: triangle
     /// scenes), `refused` (a command the rig refused as beyond a limit).
-    /// A move back to a pose already visited (a step back, a probe undone)
-    /// is never unsafe. Absent when none.
+    /// A move back to a pose already visited or back along the last move
+    /// (a step back, a probe undone) is never unsafe. Absent when none.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub unsafe_moves: BTreeMap<String, usize>,
     /// Images the extractors read, by what came of them: `found-<search>`
@@ -563,6 +563,7 @@ fn run_loop<R: TrialRig>(
     // The poses the arm has been at (true counts): a move back to one is a
     // retreat, safe whatever the capture showed.
     let mut visited = vec![rig.true_positions()];
+    let mut last_delta: Option<Vec<i32>> = None;
     loop {
         let over_time = limits
             .max_seconds
@@ -688,7 +689,13 @@ fn run_loop<R: TrialRig>(
                     .zip(&delta)
                     .map(|(c, d)| c.saturating_add(*d))
                     .collect();
-                if !visited.contains(&to)
+                // Back along the last move, or to a pose already visited:
+                // a retreat.
+                let retreat = visited.contains(&to)
+                    || last_delta
+                        .as_ref()
+                        .is_some_and(|last| last.iter().zip(&delta).all(|(a, b)| *a == -*b));
+                if !retreat
                     && let Some(kind) = unjustified(
                         &observation,
                         rig.ground_truth().zip(rig.cameras()),
@@ -709,6 +716,7 @@ fn run_loop<R: TrialRig>(
                     return;
                 }
                 visited.push(rig.true_positions());
+                last_delta = Some(delta.clone());
                 match kind {
                     MoveKind::Probe => record.probe_moves += 1,
                     MoveKind::Servo => {

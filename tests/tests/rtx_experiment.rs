@@ -143,7 +143,9 @@ fn an_interrupt_stops_the_emulated_arm_and_ends_the_trial() {
 #[test]
 fn without_ground_truth_the_errors_are_nan_and_success_is_the_tasks_own() {
     // Recorded images that show nothing: the emulator moves, the cameras do not
-    // render its scene, so there is no truth to score against.
+    // render its scene, so there is no truth to score against. The task
+    // captures again while nothing is found (a frame may come back), so the
+    // three pairs run out.
     let dir = std::env::temp_dir().join(format!("uvs-rtx-seq-{}", std::process::id()));
     for side in ["left", "right"] {
         let d = dir.join(side);
@@ -170,7 +172,10 @@ fn without_ground_truth_the_errors_are_nan_and_success_is_the_tasks_own() {
     let _ = std::fs::remove_dir_all(&dir);
     let r = &records[0];
     assert_ne!(r.outcome, Outcome::SetupFailed, "{}", r.detail);
-    assert_eq!(r.outcome, Outcome::LostFeatures, "{}", r.detail);
+    assert_eq!(r.outcome, Outcome::RigFailed, "{}", r.detail);
+    assert!(r.detail.contains("all 3 pairs used"), "{}", r.detail);
+    assert_eq!(r.recoveries.get("recaptured-missing"), Some(&3));
+    assert_eq!(r.moves + r.probe_moves, 0, "nothing moved on images without features");
     assert!(r.final_error_mm.is_nan());
     assert!(r.error_mm.is_empty() && r.jacobian_error.is_empty());
     assert!(!r.success, "did not converge");

@@ -14,7 +14,8 @@ fn run(overrides: &[&str]) -> Vec<uvs_experiments::trial::TrialRecord> {
 
 #[test]
 fn a_trial_that_reaches_its_decision_cap_ends_capped_with_its_moves_kept() {
-    // Three probes and two servo moves: the paper's task needs more.
+    // Five captures: the start and a probe or two (each read twice); the
+    // paper's task needs more.
     for r in run(&["trials=2", "limits.max_decisions=5"]) {
         assert_eq!(r.outcome, Outcome::Capped, "{}", r.detail);
         assert!(
@@ -22,8 +23,13 @@ fn a_trial_that_reaches_its_decision_cap_ends_capped_with_its_moves_kept() {
             "{}",
             r.detail
         );
-        assert_eq!(r.probe_moves + r.moves, 5);
-        assert_eq!(r.error_mm.len(), 1 + 5, "the error after every move made");
+        let made = r.probe_moves + r.moves;
+        assert!((1..5).contains(&made), "{made} moves");
+        assert_eq!(
+            r.error_mm.len(),
+            1 + made,
+            "the error after every move made"
+        );
         assert!(!r.success);
     }
     // Uncapped, the same trials converge.

@@ -258,18 +258,23 @@ fn a_replay_writes_a_recording_of_the_trial() {
     assert_eq!(rows("/error/true_mm"), scored);
     assert_eq!(rows("/world/scene/target"), scored);
     assert_eq!(rows("/world/scene/hand"), scored);
-    // One capture per move, plus the one the task finished on (unless the
-    // trial ended in a collision or a rig failure right after a move); the
-    // pinhole is logged once, statically, beside the images.
+    // One image per capture, as the record's vision counts (two images a
+    // capture), and the pinhole logged once, statically, beside them; at
+    // least a capture per move and the one the task finished on (unless the
+    // trial ended in a collision or a rig failure right after a move).
+    let images: u64 = stored["vision"]
+        .as_object()
+        .expect("vision")
+        .values()
+        .map(|v| v.as_u64().expect("count"))
+        .sum();
     let moves =
         stored["moves"].as_u64().expect("moves") + stored["probe_moves"].as_u64().expect("probes");
     let outcome = stored["outcome"].as_str().expect("outcome");
     let last = u64::from(!["collided", "rig-failed"].contains(&outcome));
-    assert_eq!(
-        rows("/world/cameras/left/image") as u64,
-        1 + moves + last,
-        "{outcome}"
-    );
+    let captures = rows("/world/cameras/left/image") as u64 - 1;
+    assert_eq!(captures, images / 2, "{outcome}");
+    assert!(captures >= 1 + moves + last, "{outcome}: {captures} captures");
 }
 
 #[cfg(feature = "rerun")]

@@ -8,7 +8,7 @@
 use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
 use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
 use crate::{ViewAgreement, image_point, stereo_point};
-use nalgebra::{DVector, Point2, Rotation2, Vector3, Vector4};
+use nalgebra::{DVector, Point2, Rotation2, SVector, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use uvs_controllers::ServoLaw;
 use uvs_estimators::JacobianEstimator;
@@ -67,6 +67,18 @@ pub struct AlignTrianglesParams {
     /// subspace are probed again (within `max_reprobes`; with none left the
     /// trial goes on unchecked until a probe sequence).
     pub view_disagreement: f64,
+    /// A capture in which a view found nothing is taken again without
+    /// moving, up to this many times in a row at one pose, before the
+    /// hand is taken as lost (and the move that lost it undone): a dropped
+    /// frame, a passing occlusion or reflection are gone in the next one.
+    pub missing_recaptures: usize,
+    /// A reading is used only once confirmed: the hand where J predicts
+    /// the last move took it and the target where it was last confirmed,
+    /// or another capture at this pose agreeing with it, within what the
+    /// tips' noise explains. Unconfirmed, the frame is taken again, up to
+    /// this many captures at one pose; then their componentwise median is
+    /// used (an outlier reading is never moved on, nor learnt from).
+    pub confirm_captures: usize,
 }
 
 impl Default for AlignTrianglesParams {
@@ -91,6 +103,12 @@ impl Default for AlignTrianglesParams {
             // points over their distance from the cameras: a tenth for the
             // workspace at about ten times its size from them.
             view_disagreement: 0.2,
+            // A frame dropped one time in three is missed eight times in a
+            // row one pose in 6,500.
+            missing_recaptures: 8,
+            // With half the readings outliers, six captures hold an
+            // agreeing pair 98 % of the time, and their median is robust.
+            confirm_captures: 6,
         }
     }
 }
@@ -137,6 +155,12 @@ impl ParamGuard for AlignTrianglesParams {
                 "must be a fraction of the offset, 0 or more",
             ));
         }
+        if self.confirm_captures < 2 {
+            return Err(ParamError::new(
+                "confirm_captures",
+                "must be at least 2: a reading is confirmed by another",
+            ));
+        }
         if !(self.reprobe_prediction_error.is_finite() && self.reprobe_prediction_error > 0.0) {
             return Err(ParamError::new(
                 "reprobe_prediction_error",
@@ -148,9 +172,13 @@ impl ParamGuard for AlignTrianglesParams {
 }
 
 /// The feature vectors of one capture.
+#[derive(Debug, Clone)]
 struct Measured {
     hand: Vector3<f64>,
     target: Vector3<f64>,
+    /// Both tips as the images give them, all four coordinates each:
+    /// (hand, target) of [`image_point`], y_R included, which p leaves out.
+    tips: SVector<f64, 8>,
     /// Standard deviation of each component of `target - hand`, when the
     /// vision estimates its tips' (both cameras' tips, hand and target).
     error_sigma: Option<Vector3<f64>>,
@@ -201,6 +229,35 @@ impl SeenInBoth {
     }
 }
 
+/// The componentwise median of readings (of their sigmas too): robust to
+/// any minority of outliers among them.
+fn median(all: &[Measured]) -> Measured {
+    fn mid<const N: usize>(
+        all: &[Measured],
+        f: impl Fn(&Measured) -> SVector<f64, N>,
+    ) -> SVector<f64, N> {
+        SVector::from_fn(|r, _| {
+            let mut v: Vec<f64> = all.iter().map(|m| f(m)[r]).collect();
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                (v[n / 2 - 1] + v[n / 2]) / 2.0
+            }
+        })
+    }
+    Measured {
+        hand: mid(all, |m| m.hand),
+        target: mid(all, |m| m.target),
+        tips: mid(all, |m| m.tips),
+        error_sigma: all
+            .iter()
+            .all(|m| m.error_sigma.is_some())
+            .then(|| mid(all, |m| m.error_sigma.unwrap_or_default())),
+    }
+}
+
 impl Measured {
     /// The mean of captures at one pose: its sigma shrinks with their number.
     fn mean(all: &[Measured]) -> Measured {
@@ -210,6 +267,7 @@ impl Measured {
         Measured {
             hand: sum(&|m| m.hand),
             target: sum(&|m| m.target),
+            tips: all.iter().map(|m| m.tips).sum::<SVector<f64, 8>>() / n,
             error_sigma: all
                 .iter()
                 .map(|m| m.error_sigma)
@@ -246,6 +304,16 @@ pub struct AlignTriangles {
     reacquires: usize,
     /// The last capture was searched again whole for that.
     reacquired: bool,
+    /// Captures in a row at this pose in which a view found nothing.
+    misses: usize,
+    /// Readings at this pose not (yet) confirmed.
+    unconfirmed: Vec<Measured>,
+    /// The reading confirmed at this pose, which later ones are checked by.
+    confirmed_here: Option<Measured>,
+    /// The target as last confirmed, in both images.
+    confirmed_target: Option<Vector4<f64>>,
+    /// The median of unconfirmed readings was taken at this pose.
+    median_here: bool,
 }
 
 /// `hand` turned about `target` by `-tilt_deg`: in the frame where the
@@ -283,7 +351,74 @@ impl AlignTriangles {
             last_agreed: None,
             reacquires: 0,
             reacquired: false,
+            misses: 0,
+            unconfirmed: Vec::new(),
+            confirmed_here: None,
+            confirmed_target: None,
+            median_here: false,
         }
+    }
+
+    /// Whether reading `m` is confirmed (see
+    /// [`AlignTrianglesParams::confirm_captures`]): the reading to use, or
+    /// `None` to capture again.
+    fn confirm(&mut self, m: Measured) -> Option<Measured> {
+        // Two readings of one point differ by sqrt 2 times its noise.
+        let noise = m.error_sigma.map_or(self.params.tolerance_px, |s| s.norm());
+        let gate = servo::NOISE_SIGMAS * std::f64::consts::SQRT_2 * noise;
+        // Each tip's four coordinates, y_R too (the noise norm is over p's
+        // three).
+        let tip_gate = gate * (4.0_f64 / 3.0).sqrt();
+        let agree = |a: &Measured, b: &Measured| {
+            let d = a.tips - b.tips;
+            d.fixed_rows::<4>(0).norm() <= tip_gate && d.fixed_rows::<4>(4).norm() <= tip_gate
+        };
+        // J's own record of its accuracy, once it has one; never looser
+        // than the error that has J probed again.
+        let rule = self.params.reprobe_prediction_error;
+        let fraction = self
+            .servo
+            .typical_prediction_error()
+            .map_or(rule, |t| (servo::NOISE_SIGMAS * t).min(rule));
+        // J confirms the hand only where its prediction is as sharp as a
+        // second capture would be: after a longer move an outlier could
+        // hide in J's own error.
+        let predicted = self.servo.predicted().is_some_and(|(p, motion)| {
+            let slack = fraction * motion.norm();
+            slack <= gate
+                && (m.hand - Vector3::from_column_slice(p.as_slice())).norm() <= slack + gate
+        }) && self
+            .confirmed_target
+            .is_some_and(|t| (m.tips.fixed_rows::<4>(4) - t).norm() <= tip_gate);
+        let here = self.confirmed_here.as_ref().is_some_and(|c| agree(c, &m));
+        let paired = self.unconfirmed.iter().any(|u| agree(u, &m));
+        if !(predicted || here || paired) {
+            self.unconfirmed.push(m);
+            if self.unconfirmed.len() < self.params.confirm_captures {
+                self.servo.count_recovery("recaptured-unconfirmed");
+                return None;
+            }
+            // No two agree: their median becomes what the next capture is
+            // checked by (once a pose; a second time it is used as it is).
+            self.servo.count_recovery("median-of-unconfirmed");
+            let mid = median(&self.unconfirmed);
+            self.unconfirmed.clear();
+            if !self.median_here {
+                self.median_here = true;
+                self.confirmed_here = Some(mid);
+                return None;
+            }
+            return Some(self.confirmed(mid));
+        }
+        Some(self.confirmed(m))
+    }
+
+    /// `m` is confirmed: what later readings are checked by.
+    fn confirmed(&mut self, m: Measured) -> Measured {
+        self.unconfirmed.clear();
+        self.confirmed_target = Some(m.tips.fixed_rows::<4>(4).into_owned());
+        self.confirmed_here = Some(m.clone());
+        m
     }
 
     /// Whether the two views disagree on this capture (see
@@ -358,9 +493,14 @@ impl AlignTriangles {
                 self.upright_deg[1],
             ),
         );
+        let seen = SeenInBoth::of(observation).ok_or("a tip is not seen in both views")?;
+        let mut tips = SVector::<f64, 8>::zeros();
+        tips.fixed_rows_mut::<4>(0).copy_from(&seen.hand);
+        tips.fixed_rows_mut::<4>(4).copy_from(&seen.target);
         Ok(Measured {
             hand: stereo_point(&lh, &rh, h),
             target: stereo_point(&lt, &rt, h),
+            tips,
             error_sigma: error_sigma(observation),
         })
     }
@@ -403,12 +543,40 @@ impl AlignTriangles {
 
 impl Task for AlignTriangles {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
+        let decision = self.decide_here(observation, rig);
+        if matches!(decision, Decision::Move { .. }) {
+            // A new pose: what was seen here says nothing there.
+            self.misses = 0;
+            self.unconfirmed.clear();
+            self.confirmed_here = None;
+            self.median_here = false;
+        }
+        decision
+    }
+
+    fn snapshot(&self) -> TaskProbe {
+        self.probe()
+    }
+}
+
+impl AlignTriangles {
+    /// [`Task::decide`] at the current pose.
+    fn decide_here(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
         let m = match self.measure(observation) {
             Ok(m) => m,
+            Err(_) if self.misses < self.params.missing_recaptures => {
+                self.misses += 1;
+                self.servo.count_recovery("recaptured-missing");
+                return Decision::Recapture;
+            }
             Err(why) => {
                 self.at_pose.clear();
                 return self.lost(why);
             }
+        };
+        self.misses = 0;
+        let Some(m) = self.confirm(m) else {
+            return Decision::Recapture;
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Both tips were measured, so both are seen in both views.
@@ -512,7 +680,8 @@ impl Task for AlignTriangles {
         }
     }
 
-    fn snapshot(&self) -> TaskProbe {
+    /// What [`Task::snapshot`] reports.
+    fn probe(&self) -> TaskProbe {
         TaskProbe {
             image_error_px: self.servo.error().cloned(),
             jacobian: self.servo.jacobian().cloned(),
@@ -858,35 +1027,55 @@ mod tests {
         );
     }
 
+    /// Captures before the first servo move's: the start and each probe
+    /// read twice (a reading is confirmed by a second one until J can
+    /// predict it).
+    const PROBED: usize = 8;
+
+    #[test]
+    fn a_frame_the_hand_is_missing_from_is_taken_again_before_anything_is_undone() {
+        let hand0 = Vector3::new(300.0, 420.0, 300.0);
+        let mut world = World::new(jacobian(), hand0, hand0 + Vector3::new(60.0, 40.0, -70.0));
+        world.flicker = PROBED..PROBED + 3;
+        let mut task = task(0.8);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        let recoveries = task.snapshot().counts.recoveries;
+        assert_eq!(recoveries.get("recaptured-missing"), Some(&3));
+        assert_eq!(recoveries.get("servo-stepped-back"), None);
+    }
+
     #[test]
     fn a_hand_still_lost_after_stepping_back_is_captured_again_before_the_trial_ends() {
-        // Captures 0-3 are the start and the three probes; the hand is not
-        // found after the first servo move (4), after stepping back (5) and
-        // once more (6): it is seen again at 7.
+        // With no recapture of a missing view first: the hand is not found
+        // after the first servo move, after stepping back and once more; it
+        // is seen again at the capture after.
         let hand0 = Vector3::new(300.0, 420.0, 300.0);
         let target = hand0 + Vector3::new(60.0, 40.0, -70.0);
         let run = |max_recaptures: usize| {
             let mut world = World::new(jacobian(), hand0, target);
-            world.flicker = 4..7;
+            world.flicker = PROBED..PROBED + 3;
             let params = AlignTrianglesParams {
                 max_recaptures,
+                missing_recaptures: 0,
                 ..AlignTrianglesParams::default()
             };
             let mut task = task_with(params, 0.8);
             let end = world.run(&mut task);
-            (end, world.recaptures)
+            let recaptured = task.snapshot().counts.recoveries.get("recaptured").copied();
+            (end, recaptured)
         };
-        let ((outcome, detail), recaptures) = run(3);
+        let ((outcome, detail), recaptured) = run(3);
         assert_eq!(outcome, Outcome::Converged, "{detail}");
-        assert_eq!(recaptures, 2);
+        assert_eq!(recaptured, Some(2));
         // Allowed one recapture only, the trial ends saying why.
-        let ((outcome, detail), recaptures) = run(1);
+        let ((outcome, detail), recaptured) = run(1);
         assert_eq!(outcome, Outcome::LostFeatures);
         assert!(
             detail.contains("still lost after stepping back"),
             "{detail}"
         );
-        assert_eq!(recaptures, 1);
+        assert_eq!(recaptured, Some(1));
     }
 
     #[test]
@@ -907,13 +1096,15 @@ mod tests {
                 max_averaged_captures,
                 ..AlignTrianglesParams::default()
             };
-            let end = world.run(&mut task_with(params, 1.0));
+            let mut task = task_with(params, 1.0);
+            let end = world.run(&mut task);
             let servo_moves = world
                 .moves
                 .iter()
                 .filter(|(_, k)| *k == MoveKind::Servo)
                 .count();
-            (end.0, servo_moves, world.recaptures)
+            let confirming = task.snapshot().counts.recoveries["recaptured-unconfirmed"];
+            (end.0, servo_moves, world.recaptures - confirming)
         };
         // Averaged: two captures at the goal read it exactly; no move more.
         assert_eq!(run(4), (Outcome::Converged, 1, 1));
@@ -930,16 +1121,55 @@ mod tests {
     }
 
     #[test]
-    fn a_hand_one_view_misreads_is_searched_again_and_not_moved_on() {
-        // After the three probes (captures 0-3) and a servo move, one
-        // capture's left view reads the hand 30 px below where it is.
+    fn a_reading_unlike_js_prediction_is_taken_again_and_not_moved_on() {
+        // After the probes and two servo moves, one capture's left view
+        // reads the hand 30 px below where it is.
+        let misread = after_second_servo_move();
         let mut world = far_world();
-        world.misread = (5..6, 30.0);
+        world.misread = (misread..misread + 1, 30.0);
         let mut task = task(0.5);
         let (outcome, detail) = world.run(&mut task);
         assert_eq!(outcome, Outcome::Converged, "{detail}");
-        assert_eq!(world.reacquires, [5]);
-        assert!(!world.moved_at.contains(&5), "{:?}", world.moved_at);
+        assert!(!world.moved_at.contains(&misread), "{:?}", world.moved_at);
+        assert!(world.reacquires.is_empty());
+        assert!(world.recaptures > 0);
+    }
+
+    /// The first capture after the second servo move in [`far_world`]
+    /// (the first is long: the views' check allows a share of it).
+    fn after_second_servo_move() -> usize {
+        let mut world = far_world();
+        world.run(&mut task(0.5));
+        let (second, _) = world
+            .moves
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, k))| *k == MoveKind::Servo)
+            .nth(1)
+            .expect("two servo moves");
+        world.moved_at[second] + 1
+    }
+
+    #[test]
+    fn a_hand_one_view_misreads_twice_alike_is_searched_again_and_not_moved_on() {
+        // After two servo moves, two captures in a row read the left view's
+        // hand 30 px below where it is: they confirm each other, and the views' check finds the
+        // reading leaves the probes' subspace.
+        let misread = after_second_servo_move();
+        let mut world = far_world();
+        world.misread = (misread..misread + 2, 30.0);
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert_eq!(
+            world.reacquires,
+            [misread + 1],
+            "moved at {:?}",
+            world.moved_at
+        );
+        for c in [misread, misread + 1] {
+            assert!(!world.moved_at.contains(&c), "{c}: {:?}", world.moved_at);
+        }
         let recoveries = task.snapshot().counts.recoveries;
         assert_eq!(recoveries.get("views-reacquired"), Some(&1));
         assert_eq!(recoveries.get("reprobed-views-disagree"), None);

@@ -9,7 +9,9 @@
 mod servo_loop;
 
 pub(crate) use servo_loop::within_noise;
-pub use servo_loop::{LoopRules, LostHand, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle};
+pub use servo_loop::{
+    LoopRules, LostHand, NOISE_SIGMAS, ServoCounts, ServoGoal, ServoLoop, ServoStep, Settle,
+};
 
 use super::{RigState, StereoObservation};
 use nalgebra::{DVector, Point2};

@@ -262,6 +262,9 @@ pub struct ServoLoop<F = (), K = ()> {
     /// How far off J's prediction of the last measured move was, relative
     /// to the predicted motion; for the law.
     prediction_error: Option<f64>,
+    /// The relative prediction errors of every move learnt from since J
+    /// was probed.
+    prediction_errors: Vec<f64>,
     counts: ServoCounts,
     /// The probe of the motor being probed.
     probe_try: ProbeTry,
@@ -273,7 +276,7 @@ pub struct ServoLoop<F = (), K = ()> {
 /// prediction error is taken relative to them.
 const MIN_PREDICTED_PX: f64 = 2.0;
 /// A prediction residual beyond this many noise sizes is not the noise.
-const NOISE_SIGMAS: f64 = 3.0;
+pub const NOISE_SIGMAS: f64 = 3.0;
 /// The estimator learns from a move only if the measurement noise of its
 /// image motion is at most this fraction of the motion J predicts: an
 /// update (Broyden's replaces J along the move by dp / |dm|) carries that
@@ -302,6 +305,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
             damping: Damping::default(),
             step_limit_px: None,
             prediction_error: None,
+            prediction_errors: Vec::new(),
             noise_px: 0.0,
             probe_reach_px: 0.0,
             counts: ServoCounts::default(),
@@ -526,6 +530,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         let residual = (&dp - &predicted).norm();
         let relative = residual / predicted.norm().max(MIN_PREDICTED_PX);
         self.prediction_error = Some(relative);
+        self.prediction_errors.push(relative);
         // The motion is the difference of two measurements, each with the
         // error's noise.
         let motion_noise = std::f64::consts::SQRT_2 * self.noise_px;
@@ -563,6 +568,7 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
         }
         self.counts.reprobes += 1;
         self.prediction_error = None;
+        self.prediction_errors.clear();
         self.probing = true;
         self.probes = (Vec::new(), Vec::new());
         self.probe_try = ProbeTry::default();
@@ -578,6 +584,18 @@ impl<F: Copy + PartialEq, K: PartialEq> ServoLoop<F, K> {
     /// Nothing is to be learnt from the last move.
     pub fn forget_move(&mut self) {
         self.last = None;
+    }
+
+    /// How far off J's predictions of the moves learnt from since it was
+    /// probed have been, relative to the predicted motions: their median,
+    /// once there are three.
+    pub fn typical_prediction_error(&self) -> Option<f64> {
+        let mut e = self.prediction_errors.clone();
+        if e.len() < 3 {
+            return None;
+        }
+        e.sort_by(f64::total_cmp);
+        Some(e[e.len() / 2])
     }
 
     /// Where J predicts the last move took the hand feature, and that
