@@ -110,3 +110,34 @@ fn a_bad_fault_rate_is_refused_with_its_key() {
         assert!(err.contains(key) || err.contains("model"), "{set}: {err}");
     }
 }
+
+#[test]
+fn faulty_trials_of_many_groups_are_the_same_for_any_thread_count() {
+    // Several groups and cells share the workers, in whatever order the
+    // threads take them; the faults draw from their own generator.
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../experiments/configs/robustness.toml"
+    );
+    let config = config::load_file(
+        std::path::Path::new(path),
+        &[
+            "trials=4".into(),
+            "sweep={ \"rig.faults\" = [{}, { feature_outliers = { probability = 0.4 } }, \
+             { motor_noise_counts = 1.0, backlash_counts = 4, dropped_frames = 0.2 }] }"
+                .into(),
+        ],
+    )
+    .expect("config loads");
+    let run = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        let mut records = pool.install(|| sweep::run(&Registry::builtin(), &config, false));
+        records.sort_by(|a, b| (&a.group, a.trial).cmp(&(&b.group, b.trial)));
+        serde_json::to_string(&records).expect("records")
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+}

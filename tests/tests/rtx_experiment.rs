@@ -175,7 +175,11 @@ fn without_ground_truth_the_errors_are_nan_and_success_is_the_tasks_own() {
     assert_eq!(r.outcome, Outcome::RigFailed, "{}", r.detail);
     assert!(r.detail.contains("all 3 pairs used"), "{}", r.detail);
     assert_eq!(r.recoveries.get("recaptured-missing"), Some(&3));
-    assert_eq!(r.moves + r.probe_moves, 0, "nothing moved on images without features");
+    assert_eq!(
+        r.moves + r.probe_moves,
+        0,
+        "nothing moved on images without features"
+    );
     assert!(r.final_error_mm.is_nan());
     assert!(r.error_mm.is_empty() && r.jacobian_error.is_empty());
     assert!(!r.success, "did not converge");

@@ -274,7 +274,10 @@ fn a_replay_writes_a_recording_of_the_trial() {
     let last = u64::from(!["collided", "rig-failed"].contains(&outcome));
     let captures = rows("/world/cameras/left/image") as u64 - 1;
     assert_eq!(captures, images / 2, "{outcome}");
-    assert!(captures >= 1 + moves + last, "{outcome}: {captures} captures");
+    assert!(
+        captures >= 1 + moves + last,
+        "{outcome}: {captures} captures"
+    );
 }
 
 #[cfg(feature = "rerun")]

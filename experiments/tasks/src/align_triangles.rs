@@ -229,6 +229,17 @@ impl SeenInBoth {
     }
 }
 
+/// The median of `v` (the mean of the middle two for an even count).
+fn median_value(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
 /// The componentwise median of readings (of their sigmas too): robust to
 /// any minority of outliers among them.
 fn median(all: &[Measured]) -> Measured {
@@ -236,16 +247,7 @@ fn median(all: &[Measured]) -> Measured {
         all: &[Measured],
         f: impl Fn(&Measured) -> SVector<f64, N>,
     ) -> SVector<f64, N> {
-        SVector::from_fn(|r, _| {
-            let mut v: Vec<f64> = all.iter().map(|m| f(m)[r]).collect();
-            v.sort_by(f64::total_cmp);
-            let n = v.len();
-            if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                (v[n / 2 - 1] + v[n / 2]) / 2.0
-            }
-        })
+        SVector::from_fn(|r, _| median_value(all.iter().map(|m| f(m)[r]).collect()))
     }
     Measured {
         hand: mid(all, |m| m.hand),
@@ -312,8 +314,43 @@ pub struct AlignTriangles {
     confirmed_here: Option<Measured>,
     /// The target as last confirmed, in both images.
     confirmed_target: Option<Vector4<f64>>,
-    /// The median of unconfirmed readings was taken at this pose.
-    median_here: bool,
+    /// Times the median of unconfirmed readings was taken at this pose.
+    medians_here: usize,
+}
+
+/// What [`AlignTriangles::confirm`] made of a reading.
+enum Confirmation {
+    /// Confirmed: the reading to use.
+    Use(Measured),
+    /// Not (yet): capture again.
+    Again,
+    /// Nothing at this pose can be confirmed: the trial ends, saying why.
+    Stop(String),
+}
+
+/// Medians of unconfirmed readings taken at one pose, each checked by the
+/// captures after it, before the trial ends: a third round without one
+/// agreeing capture means the readings here do not settle.
+const MAX_MEDIANS: usize = 2;
+
+/// The tips' noise as `readings` of one pose scatter, once there are
+/// three: 1.4826 times each coordinate's median absolute deviation (the
+/// standard deviation for normal noise, and robust to a minority of
+/// outliers), as a norm over three coordinates like the reported noise.
+fn scatter_noise(readings: &[&Measured]) -> Option<f64> {
+    if readings.len() < 3 {
+        return None;
+    }
+    let variance: f64 = (0..8)
+        .map(|k| {
+            let values: Vec<f64> = readings.iter().map(|m| m.tips[k]).collect();
+            let centre = median_value(values.clone());
+            let mad = median_value(values.iter().map(|v| (v - centre).abs()).collect());
+            (1.4826 * mad).powi(2)
+        })
+        .sum::<f64>()
+        / 8.0;
+    Some((3.0 * variance).sqrt())
 }
 
 /// `hand` turned about `target` by `-tilt_deg`: in the frame where the
@@ -355,16 +392,23 @@ impl AlignTriangles {
             unconfirmed: Vec::new(),
             confirmed_here: None,
             confirmed_target: None,
-            median_here: false,
+            medians_here: 0,
         }
     }
 
     /// Whether reading `m` is confirmed (see
-    /// [`AlignTrianglesParams::confirm_captures`]): the reading to use, or
-    /// `None` to capture again.
-    fn confirm(&mut self, m: Measured) -> Option<Measured> {
-        // Two readings of one point differ by sqrt 2 times its noise.
-        let noise = m.error_sigma.map_or(self.params.tolerance_px, |s| s.norm());
+    /// [`AlignTrianglesParams::confirm_captures`]): the reading to use,
+    /// `Again` to capture again, or why the trial stops.
+    fn confirm(&mut self, m: Measured) -> Confirmation {
+        // Two readings of one point differ by sqrt 2 times its noise: as
+        // the vision reports it, or as the readings here scatter where
+        // they scatter more (the reported sigma misses what the fit cannot
+        // see), though never beyond the tolerance: readings scattered more
+        // than that cannot servo to it.
+        let tol = self.params.tolerance_px;
+        let reported = m.error_sigma.map_or(tol, |s| s.norm());
+        let here: Vec<&Measured> = self.unconfirmed.iter().chain([&m]).collect();
+        let noise = scatter_noise(&here).map_or(reported, |s| reported.max(s.min(tol)));
         let gate = servo::NOISE_SIGMAS * std::f64::consts::SQRT_2 * noise;
         // Each tip's four coordinates, y_R too (the noise norm is over p's
         // three).
@@ -392,25 +436,28 @@ impl AlignTriangles {
             .is_some_and(|t| (m.tips.fixed_rows::<4>(4) - t).norm() <= tip_gate);
         let here = self.confirmed_here.as_ref().is_some_and(|c| agree(c, &m));
         let paired = self.unconfirmed.iter().any(|u| agree(u, &m));
-        if !(predicted || here || paired) {
-            self.unconfirmed.push(m);
-            if self.unconfirmed.len() < self.params.confirm_captures {
-                self.servo.count_recovery("recaptured-unconfirmed");
-                return None;
-            }
-            // No two agree: their median becomes what the next capture is
-            // checked by (once a pose; a second time it is used as it is).
-            self.servo.count_recovery("median-of-unconfirmed");
-            let mid = median(&self.unconfirmed);
-            self.unconfirmed.clear();
-            if !self.median_here {
-                self.median_here = true;
-                self.confirmed_here = Some(mid);
-                return None;
-            }
-            return Some(self.confirmed(mid));
+        if predicted || here || paired {
+            return Confirmation::Use(self.confirmed(m));
         }
-        Some(self.confirmed(m))
+        self.unconfirmed.push(m);
+        if self.unconfirmed.len() < self.params.confirm_captures {
+            self.servo.count_recovery("recaptured-unconfirmed");
+            return Confirmation::Again;
+        }
+        // No two agree: their median (robust to a minority of outliers)
+        // becomes what the next capture is checked by, so the move is
+        // decided on a capture that agrees with it.
+        self.medians_here += 1;
+        if self.medians_here > MAX_MEDIANS {
+            return Confirmation::Stop(format!(
+                "no reading confirmed at this pose in {} captures",
+                self.medians_here * self.params.confirm_captures
+            ));
+        }
+        self.servo.count_recovery("median-of-unconfirmed");
+        self.confirmed_here = Some(median(&self.unconfirmed));
+        self.unconfirmed.clear();
+        Confirmation::Again
     }
 
     /// `m` is confirmed: what later readings are checked by.
@@ -549,7 +596,7 @@ impl Task for AlignTriangles {
             self.misses = 0;
             self.unconfirmed.clear();
             self.confirmed_here = None;
-            self.median_here = false;
+            self.medians_here = 0;
         }
         decision
     }
@@ -575,8 +622,10 @@ impl AlignTriangles {
             }
         };
         self.misses = 0;
-        let Some(m) = self.confirm(m) else {
-            return Decision::Recapture;
+        let m = match self.confirm(m) {
+            Confirmation::Use(m) => m,
+            Confirmation::Again => return Decision::Recapture,
+            Confirmation::Stop(why) => return Self::finish(Outcome::LostFeatures, why),
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Both tips were measured, so both are seen in both views.
@@ -733,6 +782,9 @@ mod tests {
         /// In these captures the left view reads the hand's tip this many
         /// pixels below it (something else there, in that view only).
         misread: (std::ops::Range<usize>, f64),
+        /// The misread grows by its size from capture to capture: no two
+        /// readings alike.
+        flutter: bool,
         captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
@@ -763,6 +815,7 @@ mod tests {
                 jitter_px: 0.0,
                 hand_sigma_px: None,
                 misread: (0..0, 0.0),
+                flutter: false,
                 captures: 0,
                 moves: Vec::new(),
                 recaptures: 0,
@@ -833,7 +886,12 @@ mod tests {
                     &hand,
                     hand.x + jitter,
                     if self.misread.0.contains(&self.captures) {
-                        self.misread.1
+                        // With `flutter`, it grows by its size each capture.
+                        if self.flutter {
+                            self.misread.1 * (1 + self.captures) as f64
+                        } else {
+                            self.misread.1
+                        }
                     } else {
                         0.0
                     },
@@ -1148,6 +1206,23 @@ mod tests {
             .nth(1)
             .expect("two servo moves");
         world.moved_at[second] + 1
+    }
+
+    #[test]
+    fn readings_that_never_agree_at_a_pose_end_the_trial_without_a_move() {
+        // From the first capture on, the left view reads the hand off by
+        // 10 px more each time: no two readings agree, nor any with their
+        // median.
+        let mut world = far_world();
+        world.misread = (0..1000, 10.0);
+        world.flutter = true;
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::LostFeatures, "{detail}");
+        assert!(detail.contains("no reading confirmed"), "{detail}");
+        assert!(world.moves.is_empty(), "{:?}", world.moves);
+        let recoveries = task.snapshot().counts.recoveries;
+        assert_eq!(recoveries.get("median-of-unconfirmed"), Some(&MAX_MEDIANS));
     }
 
     #[test]
