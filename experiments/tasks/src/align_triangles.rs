@@ -77,7 +77,9 @@ pub struct AlignTrianglesParams {
     /// or another capture at this pose agreeing with it, within what the
     /// tips' noise explains. Unconfirmed, the frame is taken again, up to
     /// this many captures at one pose; then their componentwise median is
-    /// used (an outlier reading is never moved on, nor learnt from).
+    /// what the next captures must agree with, and a third round without
+    /// one ends the trial (an outlier reading is never moved on, nor learnt
+    /// from).
     pub confirm_captures: usize,
 }
 
@@ -314,6 +316,8 @@ pub struct AlignTriangles {
     confirmed_here: Option<Measured>,
     /// The target as last confirmed, in both images.
     confirmed_target: Option<Vector4<f64>>,
+    /// The hand as last confirmed, in both images.
+    confirmed_hand: Option<Vector4<f64>>,
     /// Times the median of unconfirmed readings was taken at this pose.
     medians_here: usize,
 }
@@ -332,26 +336,6 @@ enum Confirmation {
 /// captures after it, before the trial ends: a third round without one
 /// agreeing capture means the readings here do not settle.
 const MAX_MEDIANS: usize = 2;
-
-/// The tips' noise as `readings` of one pose scatter, once there are
-/// three: 1.4826 times each coordinate's median absolute deviation (the
-/// standard deviation for normal noise, and robust to a minority of
-/// outliers), as a norm over three coordinates like the reported noise.
-fn scatter_noise(readings: &[&Measured]) -> Option<f64> {
-    if readings.len() < 3 {
-        return None;
-    }
-    let variance: f64 = (0..8)
-        .map(|k| {
-            let values: Vec<f64> = readings.iter().map(|m| m.tips[k]).collect();
-            let centre = median_value(values.clone());
-            let mad = median_value(values.iter().map(|v| (v - centre).abs()).collect());
-            (1.4826 * mad).powi(2)
-        })
-        .sum::<f64>()
-        / 8.0;
-    Some((3.0 * variance).sqrt())
-}
 
 /// `hand` turned about `target` by `-tilt_deg`: in the frame where the
 /// image of the vertical is the y axis (the paper's p takes y_L as height).
@@ -392,6 +376,7 @@ impl AlignTriangles {
             unconfirmed: Vec::new(),
             confirmed_here: None,
             confirmed_target: None,
+            confirmed_hand: None,
             medians_here: 0,
         }
     }
@@ -400,15 +385,8 @@ impl AlignTriangles {
     /// [`AlignTrianglesParams::confirm_captures`]): the reading to use,
     /// `Again` to capture again, or why the trial stops.
     fn confirm(&mut self, m: Measured) -> Confirmation {
-        // Two readings of one point differ by sqrt 2 times its noise: as
-        // the vision reports it, or as the readings here scatter where
-        // they scatter more (the reported sigma misses what the fit cannot
-        // see), though never beyond the tolerance: readings scattered more
-        // than that cannot servo to it.
-        let tol = self.params.tolerance_px;
-        let reported = m.error_sigma.map_or(tol, |s| s.norm());
-        let here: Vec<&Measured> = self.unconfirmed.iter().chain([&m]).collect();
-        let noise = scatter_noise(&here).map_or(reported, |s| reported.max(s.min(tol)));
+        // Two readings of one point differ by sqrt 2 times its noise.
+        let noise = m.error_sigma.map_or(self.params.tolerance_px, |s| s.norm());
         let gate = servo::NOISE_SIGMAS * std::f64::consts::SQRT_2 * noise;
         // Each tip's four coordinates, y_R too (the noise norm is over p's
         // three).
@@ -433,7 +411,15 @@ impl AlignTriangles {
                 && (m.hand - Vector3::from_column_slice(p.as_slice())).norm() <= slack + gate
         }) && self
             .confirmed_target
-            .is_some_and(|t| (m.tips.fixed_rows::<4>(4) - t).norm() <= tip_gate);
+            .is_some_and(|t| (m.tips.fixed_rows::<4>(4) - t).norm() <= tip_gate)
+            // y_R, which p leaves out: the hand's motion since its last
+            // confirmed reading stays in the views' subspace.
+            && self.confirmed_hand.is_none_or(|before| {
+                let motion = m.tips.fixed_rows::<4>(0) - before;
+                self.views.off_subspace(&motion).is_none_or(|off| {
+                    off.abs() <= tip_gate + self.params.view_disagreement * motion.norm()
+                })
+            });
         let here = self.confirmed_here.as_ref().is_some_and(|c| agree(c, &m));
         let paired = self.unconfirmed.iter().any(|u| agree(u, &m));
         if predicted || here || paired {
@@ -464,6 +450,7 @@ impl AlignTriangles {
     fn confirmed(&mut self, m: Measured) -> Measured {
         self.unconfirmed.clear();
         self.confirmed_target = Some(m.tips.fixed_rows::<4>(4).into_owned());
+        self.confirmed_hand = Some(m.tips.fixed_rows::<4>(0).into_owned());
         self.confirmed_here = Some(m.clone());
         m
     }
