@@ -13,6 +13,19 @@ fn run(overrides: &[&str]) -> Vec<TrialRecord> {
     sweep::run(&Registry::builtin(), &config, false)
 }
 
+/// Every trial within 2 mm, with no unsafe move.
+fn succeeded_safely(records: &[TrialRecord]) {
+    for r in records {
+        assert!(r.success, "trial {}: {:?} {}", r.trial, r.outcome, r.detail);
+        assert!(
+            r.unsafe_moves.is_empty(),
+            "trial {}: {:?}",
+            r.trial,
+            r.unsafe_moves
+        );
+    }
+}
+
 fn recovered(records: &[TrialRecord], kind: &str) -> usize {
     records.iter().filter_map(|r| r.recoveries.get(kind)).sum()
 }
@@ -34,14 +47,8 @@ fn faults_all_off_leave_every_trial_as_it_was() {
 fn dropped_frames_are_captured_again_and_never_moved_on() {
     // A third of the images arrive black.
     let records = run(&["trials=8", "rig.faults.dropped_frames=0.3"]);
+    succeeded_safely(&records);
     for r in &records {
-        assert!(r.success, "trial {}: {:?} {}", r.trial, r.outcome, r.detail);
-        assert!(
-            r.unsafe_moves.is_empty(),
-            "trial {}: {:?}",
-            r.trial,
-            r.unsafe_moves
-        );
         assert_eq!(
             r.recoveries.get("servo-stepped-back"),
             None,
@@ -76,15 +83,7 @@ fn outlier_readings_are_confirmed_before_they_are_moved_on_or_learnt_from() {
 fn encoder_glitches_do_not_move_the_arm_off_its_relative_moves() {
     // Three readings in ten have one motor's count 300 off.
     let records = run(&["trials=6", "rig.faults.encoder_glitches=0.3"]);
-    for r in &records {
-        assert!(r.success, "trial {}: {:?} {}", r.trial, r.outcome, r.detail);
-        assert!(
-            r.unsafe_moves.is_empty(),
-            "trial {}: {:?}",
-            r.trial,
-            r.unsafe_moves
-        );
-    }
+    succeeded_safely(&records);
 }
 
 #[test]

@@ -119,6 +119,22 @@ impl CheckedMove {
     }
 }
 
+/// The absolute target of a move by `delta` from `current` (saturating),
+/// or the dimension mismatch.
+pub fn relative_target(current: &[i32], delta: &[i32]) -> Result<Vec<i32>, RigError> {
+    if delta.len() != current.len() {
+        return Err(RigError::WrongDimension {
+            expected: current.len(),
+            got: delta.len(),
+        });
+    }
+    Ok(current
+        .iter()
+        .zip(delta)
+        .map(|(c, d)| c.saturating_add(*d))
+        .collect())
+}
+
 /// Check a move from `current` to `target` against every motor's range and
 /// step bound; the checked move is what a rig executes.
 pub fn check_move(
@@ -177,18 +193,7 @@ pub trait Rig: Send {
 
     /// Move by relative counts; checked like [`Rig::move_to`].
     fn move_by(&mut self, delta: &[i32]) -> Result<(), RigError> {
-        let current = self.positions();
-        if delta.len() != current.len() {
-            return Err(RigError::WrongDimension {
-                expected: current.len(),
-                got: delta.len(),
-            });
-        }
-        let target: Vec<i32> = current
-            .iter()
-            .zip(delta)
-            .map(|(c, d)| c.saturating_add(*d))
-            .collect();
+        let target = relative_target(&self.positions(), delta)?;
         self.move_to(&target)
     }
 

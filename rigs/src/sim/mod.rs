@@ -772,18 +772,7 @@ impl Rig for SimRig {
     }
 
     fn move_by(&mut self, delta: &[i32]) -> Result<(), RigError> {
-        let current = self.true_positions();
-        if delta.len() != current.len() {
-            return Err(RigError::WrongDimension {
-                expected: current.len(),
-                got: delta.len(),
-            });
-        }
-        let target: Vec<i32> = current
-            .iter()
-            .zip(delta)
-            .map(|(c, d)| c.saturating_add(*d))
-            .collect();
+        let target = uvs_rig_api::relative_target(&self.true_positions(), delta)?;
         self.move_to(&target)
     }
 
