@@ -8,14 +8,14 @@ use crate::config::{ExperimentConfig, RigConfig, RtxCameras};
 use crate::registry::Registry;
 use crate::replay::{CaptureEvent, TrialObserver};
 use crate::trial::{sim_rig_from, trial_seed};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 use uvs_rigs::Rig;
 
 /// One exported stereo frame and the truth about it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FrameRecord {
     /// Trial index (its set-up is the one `uvs run` gives that trial).
     pub trial: usize,
@@ -34,7 +34,7 @@ pub struct FrameRecord {
 }
 
 /// The two true points in one image.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Tips {
     /// The hand's point (the hand triangle's tip).
     pub hand: Option<[f64; 2]>,

@@ -11,6 +11,7 @@ pub mod output;
 pub mod registry;
 pub mod replay;
 pub mod report;
+pub mod score;
 pub mod summary;
 pub mod sweep;
 pub mod trial;

@@ -70,3 +70,40 @@ fn a_trial_exports_every_capture_with_what_was_found() {
     assert!(err.to_string().contains("group 5 does not exist"), "{err}");
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// Issue 19's clutter criterion on the clutter config's hardest cells, a
+/// bright band through the view among 8 distractors, on the plain and the
+/// textured table: uvs's vision on the first frames of 100 set-ups each
+/// (`uvs frames`, then `uvs vision`) finds both tips in at least 97 % of
+/// the images, and the tips it finds are 0.15 px RMS from the truth. A
+/// tip the band runs along, or a distractor touches, is refitted to its
+/// clean stretch or refused; before that, such tips were read 1-12 px off.
+#[test]
+fn clutter_frames_are_read_to_a_tenth_of_a_pixel() {
+    let text = include_str!("../../experiments/configs/clutter.toml");
+    for table in ["plain", "texture"] {
+        let sets = [
+            "sweep={}".to_string(),
+            format!("rig.render.background.kind=\"{table}\""),
+            "rig.render.background.distractors=8".to_string(),
+            "rig.render.background.bright_edge=true".to_string(),
+        ];
+        let cfg = config::load(text, "clutter.toml", &sets).expect("clutter config");
+        let out = temp(&format!("clutter-{table}"));
+        export(&cfg, 100, &out).expect("export");
+        let scored = uvs_experiments::score::score(&cfg, &out, 1).expect("score");
+        let s = &scored.summary;
+        let found = s.both_found as f64 / s.images as f64;
+        assert!(
+            found >= 0.97,
+            "{table}: both tips in {found:.3} of {} images",
+            s.images
+        );
+        assert!(
+            s.tip_rms_px <= 0.15,
+            "{table}: tip RMS {:.3} px",
+            s.tip_rms_px
+        );
+        std::fs::remove_dir_all(&out).ok();
+    }
+}

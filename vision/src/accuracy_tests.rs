@@ -515,3 +515,40 @@ pub(crate) fn full_frame_extractor(fixed_threshold: Option<u8>) -> TriangleTipEx
         .expect("valid parameters"),
     )
 }
+
+#[test]
+fn a_tip_placed_no_better_than_max_tip_sigma_is_not_found() {
+    use crate::{FeatureExtractor, ParamGuard, TriangleTipParams, VisionError};
+    let mut rng = Rng::new(3);
+    let t_tip = Point2::new(384.0, 400.0);
+    let (hand, target) = (
+        random_hand(&mut rng, Point2::new(390.0, 330.0)),
+        random_target(&mut rng, t_tip),
+    );
+    let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
+    let strict = |max_tip_sigma_px| {
+        TriangleTipExtractor::new(
+            TriangleTipParams {
+                max_tip_sigma_px,
+                ..Default::default()
+            }
+            .check(())
+            .expect("valid"),
+        )
+    };
+    let obs = strict(1.0)
+        .extract(&img)
+        .expect("found with the default bound");
+    let sigma = obs
+        .point(HAND_TIP)
+        .and_then(|p| p.sigma_px)
+        .expect("hand sigma");
+    let spread = sigma[0].hypot(sigma[1]);
+    match strict(0.5 * spread).extract(&img) {
+        Err(VisionError::NotFound { feature, reason }) => {
+            assert_eq!(feature, HAND_TIP);
+            assert!(reason.contains("not localised"), "{reason}");
+        }
+        other => panic!("a bound under the tip's own sigma refuses it: {other:?}"),
+    }
+}

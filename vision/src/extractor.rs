@@ -5,7 +5,9 @@ use crate::edges::{EdgeSearch, Sampler};
 use crate::orientation::{Orientation, orient};
 use crate::params::TriangleTipParams;
 use crate::segment::{at_mid_level, by_levels, overlaps};
-use crate::threshold::{Levels, background, class_means, detection_levels, histogram_in};
+use crate::threshold::{
+    Levels, background, class_means, detection_levels, histogram_in, pixel_noise,
+};
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
 use crate::wedge::{Neighbour, WedgeFit, WedgeStart, fit_wedge, reach_px};
@@ -334,15 +336,24 @@ impl TriangleTipExtractor {
                 .and_then(|c| blur_sigma(&s, &c.corners(), edge_contrast))
                 .unwrap_or(DEFAULT_BLUR_PX)
         });
-        let cfgs = blurs.map(|blur| TipSearch {
+        // The sensor noise next to each triangle, which a textured or shaded
+        // background does not inflate as it does the histogram's spread.
+        let pixels = [0, 1].map(|k| {
+            selected[k]
+                .as_ref()
+                .ok()
+                .and_then(|c| pixel_noise(image, around(&c.corners(), NOISE_BOX_PX, image)))
+                .unwrap_or(noise)
+        });
+        let cfgs = [0, 1].map(|k| TipSearch {
             edge: EdgeSearch {
                 half_width: p
                     .edge_search_half_width_px
-                    .max(PROFILE_BASE_PX + PROFILE_BLURS * blur),
+                    .max(PROFILE_BASE_PX + PROFILE_BLURS * blurs[k]),
                 min_contrast: edge_contrast,
             },
             spacing: p.edge_sample_spacing_px,
-            clearance: p.edge_clearance_px.max(CLEARANCE_BLURS * blur),
+            clearance: p.edge_clearance_px.max(CLEARANCE_BLURS * blurs[k]),
             min_points: p.min_edge_points,
             min_fraction: p.min_edge_fraction,
             outlier_sigma: p.outlier_sigma,
@@ -406,15 +417,17 @@ impl TriangleTipExtractor {
         let mut first_err = None;
         for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
             let outcome = sel.and_then(|cand| {
-                let scatter = edge_scatter_px(noise, blurs[k], lv.contrast());
-                let lines = fit
+                let pixel = pixels[k];
+                let scatter = edge_scatter_px(pixel, blurs[k], lv.contrast());
+                let fit = fit
                     .map_err(|e| format!("tip fit failed: {e}"))
-                    .and_then(|f| check_fit(&f, cand, scatter, p).map(|()| f));
+                    .and_then(|f| straighten(f, scatter, p));
+                let lines = fit.and_then(|f| check_fit(&f, cand, scatter, p).map(|()| f));
                 let model = start(k)
                     .filter(|_| geo[k].is_some_and(|g| lines.is_err() || needs_model(&g, blurs[k])))
                     .map(|start| {
                         fit_wedge(image, &start, neighbours[k].as_ref())
-                            .and_then(|w| check_wedge(&w, cand, noise).map(|()| w))
+                            .and_then(|w| check_wedge(&w, cand, pixel).map(|()| w))
                             .and_then(|w| {
                                 let line = lines.as_ref().ok().map(|f| (f, f.sigma_px(scatter)));
                                 check_against_lines(&w, line).map(|()| w)
@@ -437,6 +450,16 @@ impl TriangleTipExtractor {
                     (Some(Err(m)), Err(l)) => Err(format!("{l}; tip model: {m}")),
                     (None, Err(l)) => Err(l),
                 }
+                .and_then(|(r, sigma)| {
+                    let spread = sigma[0].hypot(sigma[1]);
+                    if spread > p.max_tip_sigma_px {
+                        return Err(format!(
+                            "the tip is not localised: its fit's sigma is {spread:.2} px, over max_tip_sigma_px {}",
+                            p.max_tip_sigma_px
+                        ));
+                    }
+                    Ok((r, sigma))
+                })
                 .map_err(|reason| VisionError::NotFound {
                     feature: names[k],
                     reason,
@@ -597,6 +620,62 @@ fn check_fit(
     near_corner(f.tip, cand, "line intersection")
 }
 
+/// `f` with each side's points as scattered as the noise or the other side
+/// explain. The two sides share the triangle's contrast, blur and noise; a
+/// side scattered far more than that is not one straight edge (a band or a
+/// distractor touches part of it, and the robust fit kept some of its
+/// points): it is refitted to its longest straight stretch, or, if none is
+/// clean, the tip is refused. `scatter` is the expected scatter (px).
+fn straighten(mut f: TipFit, scatter: f64, p: &TriangleTipParams) -> Result<TipFit, String> {
+    for _ in 0..2 {
+        let explained = |f: &TipFit, k: usize| scatter.max(f.sides[1 - k].rms);
+        let Some(k) = (0..2).find(|&k| f.sides[k].rms > SIDE_SCATTER_RATIO * explained(&f, k))
+        else {
+            return Ok(f);
+        };
+        let inlier = CONSENSUS_SCATTERS * explained(&f, k);
+        let rms = f.sides[k].rms;
+        f = f
+            .with_side_refitted(k, inlier, p.outlier_sigma, p.min_edge_points)
+            .filter(|g| g.sides[k].rms <= SIDE_SCATTER_RATIO * explained(g, k))
+            .ok_or_else(|| {
+                format!(
+                    "tip fit failed: side {k} is not one straight edge: its points scatter {rms:.3} px, over {SIDE_SCATTER_RATIO} x the {:.3} px that the noise or the other side explain, and no straight stretch of it is clean",
+                    explained(&f, k)
+                )
+            })?;
+    }
+    Ok(f)
+}
+
+/// A side's edge points may scatter this many times more than the noise or
+/// the triangle's other side explain. Clean sides of rendered triangles over
+/// varied scenes (blur 0.5-2 px, noise 1-6, contrast 60-205, sizes 20-250
+/// px, textured and plain tables) stay under about 2.3; a side that a band
+/// or a distractor touches reaches 4-20.
+const SIDE_SCATTER_RATIO: f64 = 3.0;
+/// A touched side is refitted to the points within this many times the
+/// explained scatter of its straightest stretch.
+const CONSENSUS_SCATTERS: f64 = 3.0;
+
+/// The sensor noise is measured this far around a triangle's corners (px).
+const NOISE_BOX_PX: f64 = 8.0;
+
+/// The rectangle around `corners` grown by `margin`, within `image`.
+fn around(corners: &[Point2<f64>; 3], margin: f64, image: &GrayImage) -> Rect {
+    let (w, h) = image.dimensions();
+    let lo = |v: f64| (v - margin).floor().max(0.0) as u32;
+    let hi = |v: f64, n: u32| ((v + margin).ceil().max(0.0) as u32).min(n);
+    let min = |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::INFINITY, f64::min);
+    let max = |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+    Rect {
+        x0: lo(min(|c| c.x)),
+        y0: lo(min(|c| c.y)),
+        x1: hi(max(|c| c.x), w),
+        y1: hi(max(|c| c.y), h),
+    }
+}
+
 /// A fitted tip may lie this far (px, plus a quarter of the shortest side)
 /// from the boundary polygon's apex it started from.
 const CORNER_SLACK_PX: f64 = 3.0;
@@ -634,6 +713,8 @@ fn needs_model(g: &[Point2<f64>; 3], blur: f64) -> bool {
 const MODEL_RMS_NOISES: f64 = 2.5;
 
 /// Plausibility of a fitted wedge against the polygon it started from.
+/// `noise` is the sensor noise next to the triangle (pixel to pixel: the
+/// model has no room for anything else).
 fn check_wedge(w: &WedgeFit, cand: &TriangleCandidate, noise: f64) -> Result<(), String> {
     let allowed = MODEL_RMS_NOISES * noise.max(1.0);
     if w.rms_grey > allowed {

@@ -59,6 +59,12 @@ pub struct TriangleTipParams {
     /// edge points' scatter that the measured noise, blur and contrast
     /// explain, is rejected (px).
     pub max_residual_px: f64,
+    /// A tip whose own fit places it no better than this (the length of its
+    /// x and y standard deviations, px) is reported not found: a side or the
+    /// corner is hidden or merged with something, and a reading that loose
+    /// cannot steer to sub-pixel tolerances (clean tips are within about
+    /// 0.02-0.2 px).
+    pub max_tip_sigma_px: f64,
     /// Margin around the previous detections searched first in the next frame (px); 0 disables the region of interest.
     pub roi_margin_px: f64,
 }
@@ -84,6 +90,7 @@ impl Default for TriangleTipParams {
             min_edge_fraction: 0.0,
             outlier_sigma: 3.0,
             max_residual_px: 0.6,
+            max_tip_sigma_px: 1.0,
             roi_margin_px: 40.0,
         }
     }
@@ -192,6 +199,7 @@ impl ParamGuard for TriangleTipParams {
         )?;
         positive(self.outlier_sigma, "outlier_sigma")?;
         positive(self.max_residual_px, "max_residual_px")?;
+        positive(self.max_tip_sigma_px, "max_tip_sigma_px")?;
         check(
             self.roi_margin_px.is_finite() && self.roi_margin_px >= 0.0,
             "roi_margin_px",

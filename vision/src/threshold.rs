@@ -231,6 +231,61 @@ pub fn quantile_above(hist: &[u32; 256], above: u8, fraction: f64) -> Option<f64
     Some(255.0)
 }
 
+/// Pixels sampled by [`pixel_noise`]: every this many rows and columns.
+const NOISE_SAMPLE_STEP: u32 = 2;
+
+/// The standard deviation of the pixel-to-pixel sensor noise in `rect`
+/// (grey levels), by Immerkaer's Laplacian-difference estimator (Fast Noise
+/// Variance Estimation, CVIU 1996) with the median of the absolute
+/// responses instead of their mean, so that edges and corners do not count.
+/// Unlike the background histogram's spread it ignores a textured or
+/// shaded background's slow variation: the mask cancels anything locally
+/// linear. `None` when `rect` is under 3 x 3 pixels. Hand-written: the
+/// image crates at hand have no noise estimator, and this one is a few
+/// lines on a sparse grid (1 pixel in 4).
+pub fn pixel_noise(image: &GrayImage, rect: Rect) -> Option<f64> {
+    let (x0, y0) = (rect.x0 + 1, rect.y0 + 1);
+    let (x1, y1) = (rect.x1.checked_sub(1)?, rect.y1.checked_sub(1)?);
+    if x0 >= x1 || y0 >= y1 {
+        return None;
+    }
+    // Counts of |response|, which is at most 16 x 255.
+    let mut counts = vec![0u32; 16 * 255 + 1];
+    let g = |x: u32, y: u32| i32::from(image.get_pixel(x, y).0[0]);
+    let mut n = 0u32;
+    for y in (y0..y1).step_by(NOISE_SAMPLE_STEP as usize) {
+        for x in (x0..x1).step_by(NOISE_SAMPLE_STEP as usize) {
+            let corners = g(x - 1, y - 1) + g(x + 1, y - 1) + g(x - 1, y + 1) + g(x + 1, y + 1);
+            let sides = g(x, y - 1) + g(x - 1, y) + g(x + 1, y) + g(x, y + 1);
+            let r = corners - 2 * sides + 4 * g(x, y);
+            counts[r.unsigned_abs() as usize] += 1;
+            n += 1;
+        }
+    }
+    // The median, interpolated inside its bin: |response| = k stands for
+    // the interval [k - 0.5, k + 0.5] ([0, 0.5] for 0).
+    let half = 0.5 * f64::from(n);
+    let mut below = 0.0;
+    let mut median = None;
+    for (k, &c) in counts.iter().enumerate() {
+        let c = f64::from(c);
+        if below + c >= half && c > 0.0 {
+            let (lo, width) = if k == 0 {
+                (0.0, 0.5)
+            } else {
+                (k as f64 - 0.5, 1.0)
+            };
+            median = Some(lo + width * (half - below) / c);
+            break;
+        }
+        below += c;
+    }
+    // The mask's weights have a sum of squares of 36: on white noise of
+    // sigma s the response is normal with sigma 6 s, whose median absolute
+    // value is 0.6745 x 6 s.
+    Some(median? / (0.674_49 * 6.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -244,6 +299,54 @@ mod tests {
             // Bimodal: mostly dark, some bright.
             Luma([if r < 200 { 20 + r / 16 } else { 180 + r / 8 }])
         })
+    }
+
+    #[test]
+    fn pixel_noise_ignores_shading_and_texture_but_not_noise() {
+        // Gaussian noise of sigma 3 (Box-Muller from a fixed LCG) on a
+        // background shaded across the frame and with slow texture of
+        // +-20 levels, and a bright square: the histogram's spread sees
+        // the texture, the pixel noise only the noise.
+        let mut state = 11u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (w, h) = (200u32, 150u32);
+        let img = GrayImage::from_fn(w, h, |x, y| {
+            let (u, v) = (f64::from(x), f64::from(y));
+            let base = if (60..120).contains(&x) && (40..100).contains(&y) {
+                200.0
+            } else {
+                50.0 + 0.2 * u + 20.0 * (u / 17.0).sin() * (v / 23.0).cos()
+            };
+            let z = (-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos();
+            Luma([(base + 3.0 * z).round().clamp(0.0, 255.0) as u8])
+        });
+        let rect = Rect::full(w, h);
+        let noise = pixel_noise(&img, rect).expect("big enough");
+        assert!((noise - 3.0).abs() < 0.3, "pixel noise {noise}");
+        let spread = background(&histogram_in(&img, rect))
+            .expect("background")
+            .noise_sigma;
+        assert!(
+            spread > 2.0 * noise,
+            "histogram spread {spread} against {noise}"
+        );
+        assert_eq!(
+            pixel_noise(
+                &img,
+                Rect {
+                    x0: 5,
+                    y0: 5,
+                    x1: 7,
+                    y1: 90
+                }
+            ),
+            None
+        );
     }
 
     #[test]

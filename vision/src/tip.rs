@@ -13,7 +13,8 @@
 //!   dropped by [`edge_crossing`].
 
 use crate::edges::{
-    EdgeSearch, Line2, Sampler, edge_crossing, edge_sigma, fit_line_robust, outward_normal,
+    EdgeSearch, Line2, Sampler, edge_crossing, edge_sigma, fit_line_consensus, fit_line_robust,
+    outward_normal,
 };
 use crate::polygon::distance_to_triangle;
 use nalgebra::{Point2, Vector2};
@@ -92,6 +93,35 @@ impl TipFit {
         let cov_xx = c0.x * c0.x * var[0] + c1.x * c1.x * var[1];
         let cov_yy = c0.y * c0.y * var[0] + c1.y * c1.y * var[1];
         [cov_xx.sqrt(), cov_yy.sqrt()]
+    }
+
+    /// The fit with side `k` refitted to the straight line through the most
+    /// of its points within `inlier_px` ([`fit_line_consensus`]), and the
+    /// tip moved to the new intersection: a side that something touched
+    /// along part of its length keeps the clean rest. `None` when fewer than
+    /// `min_points` points stay or the lines are nearly parallel.
+    pub fn with_side_refitted(
+        &self,
+        k: usize,
+        inlier_px: f64,
+        outlier_sigma: f64,
+        min_points: usize,
+    ) -> Option<TipFit> {
+        let side = &self.sides[k];
+        let fit = fit_line_consensus(&side.points, inlier_px, outlier_sigma)?;
+        if fit.inliers.len() < min_points.max(3) {
+            return None;
+        }
+        let mut sides = self.sides.clone();
+        sides[k] = SideFit {
+            line: fit.line,
+            points: fit.inliers,
+            rms: fit.rms,
+        };
+        let tip = sides[0]
+            .line
+            .intersect(&sides[1].line, MIN_SIN_INTERSECTION)?;
+        Some(TipFit { tip, sides })
     }
 
     /// RMS line distance over all edge points (px).
@@ -241,4 +271,59 @@ pub fn blur_sigma(s: &Sampler<'_>, corners: &[Point2<f64>; 3], min_contrast: f64
     }
     sigmas.sort_by(f64::total_cmp);
     Some(sigmas[sigmas.len() / 2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn side(points: Vec<Point2<f64>>) -> SideFit {
+        let fit = fit_line_robust(&points, 3.0).expect("a line");
+        SideFit {
+            line: fit.line,
+            points: fit.inliers,
+            rms: fit.rms,
+        }
+    }
+
+    #[test]
+    fn a_side_bent_along_part_of_its_length_is_refitted_to_its_straight_rest() {
+        // Tip at the origin, sides along y = 2x and y = -2x (down the
+        // image). The first side's 10 points nearest the tip are pushed
+        // out by 0.3-0.6 px, as a band lying against it pushes them: the
+        // robust fit keeps them, and its tip moves.
+        let along = |dx: f64, t: f64| Point2::new(dx * t, 2.0 * t);
+        let normal = Vector2::new(2.0, -1.0) / 5f64.sqrt();
+        let bent: Vec<Point2<f64>> = (0..30)
+            .map(|i| {
+                let t = 4.0 + f64::from(i);
+                let push = if i < 10 {
+                    0.3 + 0.03 * f64::from(i)
+                } else {
+                    0.0
+                };
+                along(1.0, t) + normal * push
+            })
+            .collect();
+        let straight: Vec<Point2<f64>> = (0..30).map(|i| along(-1.0, 4.0 + f64::from(i))).collect();
+        let (a, b) = (side(bent), side(straight));
+        let tip = a
+            .line
+            .intersect(&b.line, MIN_SIN_INTERSECTION)
+            .expect("tip");
+        let f = TipFit { tip, sides: [a, b] };
+        assert!(
+            f.tip.coords.norm() > 0.1,
+            "the bend moves the tip: {}",
+            f.tip
+        );
+        let g = f
+            .with_side_refitted(0, 0.05, 3.0, 3)
+            .expect("a straight stretch");
+        assert_eq!(g.sides[0].points.len(), 20, "the clean stretch only");
+        assert!(g.tip.coords.norm() < 1e-6, "{}", g.tip);
+        assert!(g.sides[0].rms < 1e-9);
+        // No stretch of 25 points is straight to 0.05 px: nothing to refit to.
+        assert!(f.with_side_refitted(0, 0.05, 3.0, 25).is_none());
+    }
 }

@@ -116,6 +116,22 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run uvs's vision on frames `uvs frames` exported (each image searched
+    /// whole, as a first frame), score it against their truth and time it;
+    /// writes DIR/uvs-vision.json.
+    Vision {
+        /// The folder with frames.json.
+        dir: PathBuf,
+        /// The config whose `vision` table to use. Default: the built-in one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override a config value.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Timed runs per image; the fastest counts.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
     /// Plots (SVG and PNG) and a Markdown report from a finished run folder.
     Report {
         /// The run folder (summary.json, trials.jsonl, config.toml).
@@ -307,6 +323,28 @@ fn run(cli: Cli) -> Result<()> {
                 "wrote {} stereo frames and frames.json to {}",
                 done.records.len(),
                 out.display()
+            );
+        }
+        Command::Vision {
+            dir,
+            config,
+            set,
+            repeats,
+        } => {
+            let cfg = load(&registry, config.as_ref(), &set)?;
+            let scored = uvs_experiments::score::score(&cfg, &dir, repeats)?;
+            let s = &scored.summary;
+            println!(
+                "{} images: both tips found in {} ({:.2} %); tip error RMS {:.3} px, largest {:.2} px where found; extraction {:.3} ms median, {:.3} ms mean (one thread, fastest of {}); wrote {}",
+                s.images,
+                s.both_found,
+                100.0 * s.both_found as f64 / s.images.max(1) as f64,
+                s.tip_rms_px,
+                s.tip_max_px,
+                s.median_time_ms,
+                s.mean_time_ms,
+                s.repeats,
+                dir.join("uvs-vision.json").display()
             );
         }
         Command::Report { dir, out } => {
