@@ -342,7 +342,11 @@ impl TriangleTipExtractor {
             selected[k]
                 .as_ref()
                 .ok()
-                .and_then(|c| pixel_noise(image, around(&c.corners(), NOISE_BOX_PX, image)))
+                .and_then(|c| {
+                    let (w, h) = image.dimensions();
+                    rect_around(&c.corners(), NOISE_BOX_PX, w, h)
+                })
+                .and_then(|r| pixel_noise(image, r))
                 .unwrap_or(noise)
         });
         let cfgs = [0, 1].map(|k| TipSearch {
@@ -661,21 +665,6 @@ const CONSENSUS_SCATTERS: f64 = 3.0;
 /// The sensor noise is measured this far around a triangle's corners (px).
 const NOISE_BOX_PX: f64 = 8.0;
 
-/// The rectangle around `corners` grown by `margin`, within `image`.
-fn around(corners: &[Point2<f64>; 3], margin: f64, image: &GrayImage) -> Rect {
-    let (w, h) = image.dimensions();
-    let lo = |v: f64| (v - margin).floor().max(0.0) as u32;
-    let hi = |v: f64, n: u32| ((v + margin).ceil().max(0.0) as u32).min(n);
-    let min = |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::INFINITY, f64::min);
-    let max = |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
-    Rect {
-        x0: lo(min(|c| c.x)),
-        y0: lo(min(|c| c.y)),
-        x1: hi(max(|c| c.x), w),
-        y1: hi(max(|c| c.y), h),
-    }
-}
-
 /// A fitted tip may lie this far (px, plus a quarter of the shortest side)
 /// from the boundary polygon's apex it started from.
 const CORNER_SLACK_PX: f64 = 3.0;
@@ -851,13 +840,19 @@ fn roi_around(report: &ExtractionReport, margin: f64, width: u32, height: u32) -
         .flatten()
         .flat_map(|t| t.corners.into_iter().chain(std::iter::once(t.tip)))
         .collect();
-    if corners.is_empty() {
+    rect_around(&corners, margin, width, height)
+}
+
+/// The rectangle around `points` grown by `margin`, within a `width` x
+/// `height` image (`None` for no points).
+fn rect_around(points: &[Point2<f64>], margin: f64, width: u32, height: u32) -> Option<Rect> {
+    if points.is_empty() {
         return None;
     }
     let lo =
-        |f: fn(&Point2<f64>) -> f64| corners.iter().map(f).fold(f64::INFINITY, f64::min) - margin;
+        |f: fn(&Point2<f64>) -> f64| points.iter().map(f).fold(f64::INFINITY, f64::min) - margin;
     let hi = |f: fn(&Point2<f64>) -> f64| {
-        corners.iter().map(f).fold(f64::NEG_INFINITY, f64::max) + margin
+        points.iter().map(f).fold(f64::NEG_INFINITY, f64::max) + margin
     };
     let clip = |x: f64, max: u32| x.clamp(0.0, f64::from(max)) as u32;
     Some(Rect {
