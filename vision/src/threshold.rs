@@ -301,19 +301,23 @@ mod tests {
         })
     }
 
+    /// Uniform numbers in (0, 1) from a fixed 64-bit LCG seeded with `seed`.
+    fn uniform_from(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn pixel_noise_ignores_shading_and_texture_but_not_noise() {
         // Gaussian noise of sigma 3 (Box-Muller from a fixed LCG) on a
         // background shaded across the frame and with slow texture of
         // +-20 levels, and a bright square: the histogram's spread sees
         // the texture, the pixel noise only the noise.
-        let mut state = 11u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
+        let mut uniform = uniform_from(11);
         let (w, h) = (200u32, 150u32);
         let img = GrayImage::from_fn(w, h, |x, y| {
             let (u, v) = (f64::from(x), f64::from(y));
@@ -375,13 +379,7 @@ mod tests {
     fn background_level_and_noise_of_a_noisy_frame() {
         // A background of 60 with Gaussian noise of sigma 4 (Box-Muller from a
         // fixed LCG), 3 % of the pixels a bright object at 200.
-        let mut state = 7u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
+        let mut uniform = uniform_from(7);
         for sigma in [1.0, 4.0, 6.0] {
             let img = GrayImage::from_fn(200, 150, |x, y| {
                 let n = (-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos();
