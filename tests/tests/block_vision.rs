@@ -7,19 +7,25 @@
 use nalgebra::{Point2, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use uvs_rigs::sim::blocks::{BlocksConfig, wrap_quarter};
+use uvs_rigs::sim::blocks::{BlocksConfig, LayoutScreen, wrap_quarter};
 use uvs_rigs::{GripperCommand, ParamGuard, Rig, SimConfig, SimRig};
 use uvs_vision::{
     BlockExtractor, FeatureExtractor, HAND, HELD_BOTTOM, HELD_CENTROID, HELD_TOP, Observation,
     block_count, block_point,
 };
 
+/// The strict layout screen: every block's silhouette apart from the others
+/// in both images, and the pads in view over each block. Blocks overlapping
+/// in an image are the subject of the block extractor's own tests.
 fn config() -> SimConfig {
     SimConfig {
         motors: ["shoulder", "elbow", "zed", "yaw"]
             .map(String::from)
             .to_vec(),
-        blocks: Some(BlocksConfig::default()),
+        blocks: Some(BlocksConfig {
+            layout_screen: LayoutScreen::Strict,
+            ..BlocksConfig::default()
+        }),
         ..SimConfig::default()
     }
 }

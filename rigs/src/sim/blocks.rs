@@ -99,14 +99,14 @@ pub struct BlocksConfig {
     pub max_drop_mm: f64,
     /// The hand point starts this high above the table, over the region, mm.
     pub start_height_mm: f64,
-    /// Setup only: with the hand over each block, its pads this high above the
-    /// block's top, every pad must be inside both images, mm.
+    /// Setup only, the strict screen: with the hand over each block, its pads
+    /// this high above the block's top, every pad must be inside both images, mm.
     pub pregrasp_height_mm: f64,
-    /// Setup only: every block must be reachable with the hand point this far
-    /// above the top of a tower of all the blocks, mm.
+    /// Setup only, the strict screen: every block must be reachable with the
+    /// hand point this far above the top of a tower of all the blocks, mm.
     pub lift_mm: f64,
-    /// Setup only: blocks' silhouettes must be at least this far apart in both
-    /// images at the start, pixels.
+    /// Setup only, the strict screen: blocks' silhouettes must be at least
+    /// this far apart in both images at the start, pixels.
     pub min_separation_px: f64,
     /// Which drawn layouts a trial keeps (the rest are drawn again, counted
     /// in `setup_redraws`).
@@ -121,13 +121,14 @@ pub enum LayoutScreen {
     /// As a person arranges the blocks: the start pose reachable, every
     /// block and both pads inside both images at the start, and every block
     /// within reach at grasp height, square to it (the gaps keep blocks
-    /// from touching).
+    /// from touching). The default: nothing else is screened with the
+    /// simulator's truth.
+    #[default]
     Person,
-    /// Also what the task has been measured with: the pads inside both
+    /// Also what the task was first measured with: the pads inside both
     /// images with the hand over each block (`pregrasp_height_mm`), the
     /// silhouettes `min_separation_px` apart in both images, and every
     /// block reachable `lift_mm` above a tower of all of them.
-    #[default]
     Strict,
 }
 
@@ -157,7 +158,7 @@ impl Default for BlocksConfig {
             pregrasp_height_mm: 60.0,
             lift_mm: 80.0,
             min_separation_px: 8.0,
-            layout_screen: LayoutScreen::Strict,
+            layout_screen: LayoutScreen::Person,
         }
     }
 }

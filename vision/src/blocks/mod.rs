@@ -9,7 +9,11 @@
 //! fingertip pads are small white cubes at the ends of dark fingers. With
 //! the hand empty the pads are two small blobs; holding a block they press
 //! on two of its sides and merge with its silhouette, and a finger in front
-//! of it cuts a dark notch into it.
+//! of it cuts a dark notch into it. Blocks set apart on the table can still
+//! overlap in an image (one partly behind another, or touching at a
+//! corner): one blob, cut apart at its outline's concave points and each
+//! part measured as a box ([`split`]); a held block overlapping a block
+//! behind it is the part nearest the pads.
 //!
 //! ## Features (names below; [`block_point`], [`block_line`], [`block_count`])
 //!
@@ -52,6 +56,7 @@ pub mod held;
 pub mod moments;
 pub mod params;
 pub mod silhouette;
+pub mod split;
 
 #[cfg(test)]
 mod tests;
@@ -381,19 +386,24 @@ impl BlockExtractor {
             }
         }
         let sampler = Sampler::new(image);
-        let search = |avoid: &dyn Fn(Point2<f64>) -> bool,
-                      occluded: bool,
-                      runs: &[Run]|
+        let search_cut = |avoid: &dyn Fn(Point2<f64>) -> bool,
+                          cut: &dyn Fn(Point2<f64>) -> bool,
+                          occluded: bool,
+                          runs: &[Run]|
          -> Result<BoxShape, String> {
             let s = ShapeSearch {
                 params: &p,
                 threshold: lv.threshold,
                 contrast: lv.contrast(),
                 avoid,
+                cut,
                 occluded,
                 background: lv.background,
             };
             silhouette::analyse(&sampler, runs, &s)
+        };
+        let search = |avoid: &dyn Fn(Point2<f64>) -> bool, occluded: bool, runs: &[Run]| {
+            search_cut(avoid, &|_| false, occluded, runs)
         };
 
         // Free pads, largest first.
@@ -411,14 +421,11 @@ impl BlockExtractor {
                 threshold: lv.threshold,
                 contrast: lv.contrast(),
                 avoid: &|_| false,
+                cut: &|_| false,
                 occluded: false,
                 background: lv.background,
             };
-            let r = silhouette::cube_centre(&sampler, runs, &s);
-            if std::env::var("BLOCKS_DEBUG").is_ok() {
-                eprintln!("pad centre: {r:?}");
-            }
-            r
+            silhouette::cube_centre(&sampler, runs, &s)
         };
         let mut free_pads: Vec<PadReport> = pad_blobs
             .iter()
@@ -432,6 +439,49 @@ impl BlockExtractor {
             })
             .collect();
         free_pads.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
+
+        // Blobs of several boxes overlapping in this image, each part measured.
+        let part = |runs: &[Run], cuts: &[Cut]| {
+            // No edge is searched along a cut: both sides of it are bright.
+            let margin = p.edge_search_half_width_px + p.edge_clearance_px;
+            let off_cuts = |q: Point2<f64>| {
+                cuts.iter()
+                    .any(|&(a, b)| crate::polygon::distance_to_segment(q, a, b) <= margin)
+            };
+            // A cube whose lower part the box in front hides shows its top
+            // face; one in front of a box has its top face's far edges inside
+            // the other's silhouette, but its lower half.
+            let top_face = |e: String| {
+                let s = ShapeSearch {
+                    params: &p,
+                    threshold: lv.threshold,
+                    contrast: lv.contrast(),
+                    avoid: &off_cuts,
+                    cut: &off_cuts,
+                    occluded: true,
+                    background: lv.background,
+                };
+                silhouette::top_face_cube(&sampler, runs, &s)
+                    .map_err(|e2| format!("{e}; from its top face: {e2}"))
+                    .or_else(|e| {
+                        silhouette::bottom_face_cube(&sampler, runs, &s)
+                            .map_err(|e2| format!("{e}; from its lower half: {e2}"))
+                    })
+            };
+            search_cut(&off_cuts, &off_cuts, false, runs)
+                .or_else(top_face)
+                .and_then(|shape| {
+                    let notch = held::notch_area(runs).0;
+                    box_report(image, runs, lv.threshold, lv.background, shape, notch, 0)
+                })
+        };
+        let min_area = p.block_min_area_px.ceil() as usize;
+        let several_boxes = |runs: &[Run]| {
+            let min_depth = CONCAVE_DEPTH_FRACTION * (split::area(runs) as f64).sqrt();
+            split_boxes(runs, &[], min_depth, min_area, 1, &part)
+        };
+        let mut several: Vec<Option<Vec<BoxReport>>> =
+            box_blobs.iter().map(|b| several_boxes(&b.runs)).collect();
 
         // Notches, and (with fewer than two free pads) the pads merged with a box.
         let notches: Vec<(usize, usize)> = box_blobs
@@ -454,7 +504,11 @@ impl BlockExtractor {
                     continue;
                 };
                 let notch = notches[k].0;
-                if split.pads.is_empty() && (notch as f64) < p.min_notch_area_px {
+                // Boxes overlapping in the image are not a held one (a
+                // sliver of the one behind can pass for a pad).
+                if several[k].is_some()
+                    || split.pads.is_empty() && (notch as f64) < p.min_notch_area_px
+                {
                     continue;
                 }
                 let score = (split.pads.len(), notch);
@@ -480,6 +534,10 @@ impl BlockExtractor {
         let mut blocks = Vec::new();
         for (k, b) in box_blobs.iter().enumerate() {
             if held_pick.as_ref().is_some_and(|(hk, _)| *hk == k) {
+                continue;
+            }
+            if let Some(parts) = several[k].take() {
+                blocks.extend(parts);
                 continue;
             }
             let (notch, missed) = notches[k];
@@ -522,12 +580,36 @@ impl BlockExtractor {
                     split.pads.len(),
                 )
             };
-            let result = search(&avoid, true, &split.block).and_then(held_report);
             merged_pads = split
                 .pads
                 .iter()
                 .filter_map(|runs| pad_report(image, runs, lv.threshold, lv.background, true))
                 .collect();
+            // The held block overlapping blocks behind or below it in this
+            // image: of the boxes the silhouette cuts into, the one nearest
+            // the pads is held, the others stand on the table.
+            let parts = several_boxes(&split.block);
+            let pads_at: Vec<Point2<f64>> = (free_pads.iter().take(2).chain(&merged_pads))
+                .map(PadReport::point)
+                .collect();
+            let result = match (parts, pads_at.is_empty()) {
+                (Some(mut parts), false) => {
+                    let to_pads = |r: &BoxReport| -> f64 {
+                        pads_at.iter().map(|q| (r.centroid - q).norm()).sum()
+                    };
+                    let k = (0..parts.len())
+                        .min_by(|&i, &j| to_pads(&parts[i]).total_cmp(&to_pads(&parts[j])))
+                        .unwrap_or(0);
+                    let held = parts.remove(k);
+                    blocks.extend(parts);
+                    blocks.sort_by(|a, b| a.centroid.x.total_cmp(&b.centroid.x));
+                    Ok(BoxReport {
+                        pads_removed: split.pads.len(),
+                        ..held
+                    })
+                }
+                _ => search(&avoid, true, &split.block).and_then(held_report),
+            };
             // Fingers along the vertical sides: the block is centred between
             // the pads across (not always along the vertical: a grasp may
             // hold it high); its vertical from the other blocks'.
@@ -557,6 +639,7 @@ impl BlockExtractor {
                         threshold: lv.threshold,
                         contrast: lv.contrast(),
                         avoid: &|_| false,
+                        cut: &|_| false,
                         occluded: true,
                         background: lv.background,
                     };
@@ -779,6 +862,60 @@ fn hull_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
         cy += (p.y + q.y) * c;
     }
     (a.abs() > 1e-9).then(|| Point2::new(cx / (3.0 * a), cy / (3.0 * a)))
+}
+
+/// A concave point of a silhouette at least this fraction of its size
+/// (the square root of its area) deep is where two boxes' silhouettes cross
+/// (see [`split`]). A lone box has none; a tower whose cubes do not line up
+/// has steps of a few percent of its size.
+const CONCAVE_DEPTH_FRACTION: f64 = 0.1;
+
+/// A cut through a silhouette of several boxes, between two concave points.
+type Cut = (Point2<f64>, Point2<f64>);
+
+/// Measures one part of a silhouette cut apart (its runs, the cuts) as a box.
+type MeasurePart<'a> = dyn Fn(&[Run], &[Cut]) -> Result<BoxReport, String> + 'a;
+
+/// Concave points tried as the ends of a cut, deepest first.
+const MAX_CONCAVE_POINTS: usize = 4;
+
+/// `runs` as several boxes: cut between two of its concave points (nearest
+/// pairs first), each part at least `min_area` pixels and measured as a
+/// box by `measure`, or cut again (`cuts_left` more times); `None` where no
+/// cut gives boxes only (see [`split`]).
+fn split_boxes(
+    runs: &[Run],
+    cuts: &[Cut],
+    min_depth: f64,
+    min_area: usize,
+    cuts_left: usize,
+    measure: &MeasurePart<'_>,
+) -> Option<Vec<BoxReport>> {
+    let points = split::concave_points(runs, min_depth);
+    let points = &points[..points.len().min(MAX_CONCAVE_POINTS)];
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for i in 0..points.len() {
+        for j in i + 1..points.len() {
+            pairs.push(((points[i].0 - points[j].0).norm(), i, j));
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    pairs.into_iter().find_map(|(_, i, j)| {
+        let (a, b) = (points[i].0, points[j].0);
+        let parts = split::cut(runs, a, b);
+        if parts.iter().any(|part| split::area(part) < min_area) {
+            return None;
+        }
+        let cuts: Vec<Cut> = cuts.iter().copied().chain([(a, b)]).collect();
+        let mut boxes = Vec::new();
+        for part in &parts {
+            let again = (cuts_left > 0)
+                .then(|| split_boxes(part, &cuts, min_depth, min_area, cuts_left - 1, measure))
+                .flatten();
+            boxes.extend(again.or_else(|| measure(part, &cuts).ok().map(|b| vec![b]))?);
+        }
+        Some(boxes)
+    })
 }
 
 fn box_report(

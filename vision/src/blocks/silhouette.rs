@@ -116,6 +116,15 @@ pub enum CentreSource {
     /// centred between the pads across, whose vertical sides the fingers
     /// hide), midway between the silhouette's ends on it.
     Pads,
+    /// From the top face of a cube whose lower part another box hides: its
+    /// lateral corners' midpoint, half the vertical edge below it (the
+    /// vertical's length from the top face's edges, as for a fingertip pad's
+    /// bottom face; see [`top_face_cube`]).
+    TopFace,
+    /// From the lower half of a cube in front of another box, which hides
+    /// its top face in the silhouette: as for a fingertip pad (see
+    /// [`bottom_face_cube`]).
+    BottomFace,
     /// The centroid of the silhouette's convex hull (a held block whose
     /// outline a finger breaks too much for side fits; the hull bridges the
     /// finger, and a cube's silhouette is centrally symmetric about its
@@ -200,6 +209,10 @@ pub struct ShapeSearch<'a> {
     pub contrast: f64,
     /// Image points to keep the edge and height profiles away from (fingertip pads).
     pub avoid: &'a dyn Fn(Point2<f64>) -> bool,
+    /// Outline points on a cut between boxes overlapping in the image (see
+    /// [`split`](super::split)): no edge of this box, so a side or a corner
+    /// there is hidden, never extrapolated over.
+    pub cut: &'a dyn Fn(Point2<f64>) -> bool,
     /// Whether something (a finger) hides part of the silhouette: its
     /// corners may then lie off the visible outline.
     pub occluded: bool,
@@ -930,13 +943,7 @@ fn fit_outline_split(
     let (segs, outline) = outline_segments(runs, p, three)?;
     let mut groups: Vec<Vec<Fit>> = Vec::with_capacity(segs.len());
     for k in 0..segs.len() {
-        let r = fit_segment(s, &segs, k, search);
-        if std::env::var("BLOCKS_DEBUG").is_ok()
-            && let Err(e) = &r
-        {
-            eprintln!("segment {k} failed: {e}");
-        }
-        match r {
+        match fit_segment(s, &segs, k, search) {
             Ok(f) => groups.push(f),
             Err(e)
                 if matches!(
@@ -946,22 +953,14 @@ fn fit_outline_split(
             {
                 return Err(format!("vertical side: {e}"));
             }
+            Err(e) if (search.cut)(Point2::from((segs[k].a.coords + segs[k].b.coords) / 2.0)) => {
+                return Err(format!("a side along a cut is hidden: {e}"));
+            }
             Err(_) => groups.push(Vec::new()),
         }
     }
     choose_verticals(&mut groups, &segs, p.max_vertical_tilt_deg);
     let fits: Vec<Fit> = groups.into_iter().flatten().collect();
-    if std::env::var("BLOCKS_DEBUG").is_ok() {
-        for sg in &segs {
-            eprintln!("seg {sg:?}");
-        }
-        for f in &fits {
-            eprintln!(
-                "fit {:?} pt {:?} dir {:?} n {} rms {:.3}",
-                f.kind, f.line.point, f.line.dir, f.points, f.rms
-            );
-        }
-    }
     let (fits, corners) = line_polygon(fits)?;
     let max_shift = if search.occluded {
         OCCLUDED_CORNER_SHIFT_PX
@@ -969,6 +968,9 @@ fn fit_outline_split(
         MAX_CORNER_SHIFT_PX
     };
     for c in &corners {
+        if (search.cut)(*c) {
+            return Err("a corner lies on a cut: hidden".into());
+        }
         let d = distance_to_outline(*c, &outline);
         if d > max_shift {
             return Err(format!(
@@ -995,43 +997,27 @@ pub fn cube_centre(
     search: &ShapeSearch<'_>,
 ) -> Result<(Point2<f64>, f64), String> {
     let p = search.params;
-    let (segs, _) = outline_segments(runs, p, false)?;
-    let mut fits: Vec<Fit> = Vec::new();
-    for k in 0..segs.len() {
-        if segs[k].kind == SideKind::Upper {
-            continue;
-        }
-        match fit_segment(s, &segs, k, search) {
-            Ok(f) => fits.extend(f.into_iter().filter(|f| f.kind != SideKind::Upper)),
-            // A short lower side that cannot be fitted: read the view as face-on.
-            Err(_) if segs[k].kind == SideKind::Lower => {}
-            Err(e) => return Err(format!("{:?} side: {e}", segs[k].kind)),
-        }
-    }
-    let find = |kind: SideKind| fits.iter().position(|f| f.kind == kind);
-    let (Some(il), Some(ir)) = (find(SideKind::LeftVertical), find(SideKind::RightVertical)) else {
-        return Err("a vertical side was lost".into());
-    };
+    let LowerHalf {
+        segs,
+        fits,
+        il,
+        ir,
+        up,
+    } = lower_half(s, runs, search)?;
+    let across = Vector2::new(-up.y, up.x);
     // In order: left vertical, right vertical, the lower sides from right to left.
     let lower: Vec<&Fit> = fits[ir + 1..].iter().collect();
     let meet = |a: &Line2, b: &Line2| a.intersect(b, MIN_SIN_DIAGONAL);
     let corner =
         |a: &Fit, b: &Fit| meet(&a.line, &b.line).ok_or_else(|| "shallow corner".to_string());
-    let up_of = |l: &Line2| if l.dir.y < 0.0 { l.dir } else { -l.dir };
-    let up = unit(up_of(&fits[il].line) + up_of(&fits[ir].line));
-    let across = Vector2::new(-up.y, up.x);
     let (centre, used) = match lower.as_slice() {
         [l_right, l_left] => {
-            let bl = corner(l_left, &fits[il])?;
-            let br = corner(&fits[ir], l_right)?;
-            let bottom = corner(l_right, l_left)?;
-            let (e1, e2) = (bottom - bl, br - bottom);
-            let sq = |e: Vector2<f64>| e.dot(&across).powi(2) - e.dot(&up).powi(2);
-            let c2 = sq(e1) + sq(e2);
-            if c2 <= 0.0 {
-                return Err("the bottom edges are too steep for a cube".into());
-            }
-            let centre = Point2::from((bl.coords + br.coords) / 2.0) + up * (c2.sqrt() / 2.0);
+            let (centre, _) = cube_from_bottom(
+                corner(l_left, &fits[il])?,
+                corner(l_right, l_left)?,
+                corner(&fits[ir], l_right)?,
+                up,
+            )?;
             (centre, vec![&fits[il], &fits[ir], *l_left, *l_right])
         }
         [l_only] => {
@@ -1057,15 +1043,6 @@ pub fn cube_centre(
                 edge_crossing(s, top + inward * 1.0, up, &edge)
             };
             let far_dir = unit(l_only.line.dir);
-            if std::env::var("BLOCKS_DEBUG").is_ok() {
-                eprintln!(
-                    "ears: left top {:?} right top {:?} up {up:?} -> {:?} {:?}",
-                    left.b,
-                    right.a,
-                    ear(left.b, across),
-                    ear(right.a, -across)
-                );
-            }
             let ears: Vec<Point2<f64>> = [ear(left.b, across), ear(right.a, -across)]
                 .into_iter()
                 .flatten()
@@ -1095,6 +1072,291 @@ pub fn cube_centre(
     let total: usize = used.iter().map(|f| f.points).sum();
     let ss: f64 = used.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
     Ok((centre, (ss / total.max(1) as f64).sqrt()))
+}
+
+/// The lower half of a cube's silhouette: the outline's segments, the
+/// fits of its vertical and lower sides (in order: left vertical, right
+/// vertical, the lower sides from right to left), where the verticals are
+/// among them, and the image of the vertical (up).
+struct LowerHalf {
+    segs: Vec<Segment>,
+    fits: Vec<Fit>,
+    il: usize,
+    ir: usize,
+    up: Vector2<f64>,
+}
+
+fn lower_half(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<LowerHalf, String> {
+    let p = search.params;
+    let (segs, _) = outline_segments(runs, p, false)?;
+    let mut fits: Vec<Fit> = Vec::new();
+    for k in 0..segs.len() {
+        if segs[k].kind == SideKind::Upper {
+            continue;
+        }
+        match fit_segment(s, &segs, k, search) {
+            Ok(f) => fits.extend(f.into_iter().filter(|f| f.kind != SideKind::Upper)),
+            // A short lower side that cannot be fitted: read the view as face-on.
+            Err(_) if segs[k].kind == SideKind::Lower => {}
+            Err(e) => return Err(format!("{:?} side: {e}", segs[k].kind)),
+        }
+    }
+    let find = |kind: SideKind| fits.iter().position(|f| f.kind == kind);
+    let (Some(il), Some(ir)) = (find(SideKind::LeftVertical), find(SideKind::RightVertical)) else {
+        return Err("a vertical side was lost".into());
+    };
+    let up_of = |l: &Line2| if l.dir.y < 0.0 { l.dir } else { -l.dir };
+    let up = unit(up_of(&fits[il].line) + up_of(&fits[ir].line));
+    Ok(LowerHalf {
+        segs,
+        fits,
+        il,
+        ir,
+        up,
+    })
+}
+
+/// A cube's centre and the image length of its vertical edge from its
+/// bottom face's visible corners: left `bl`, front `bottom`, right `br`
+/// (see [`cube_centre`]).
+fn cube_from_bottom(
+    bl: Point2<f64>,
+    bottom: Point2<f64>,
+    br: Point2<f64>,
+    up: Vector2<f64>,
+) -> Result<(Point2<f64>, f64), String> {
+    let across = Vector2::new(-up.y, up.x);
+    let (e1, e2) = (bottom - bl, br - bottom);
+    let sq = |e: Vector2<f64>| e.dot(&across).powi(2) - e.dot(&up).powi(2);
+    let c2 = sq(e1) + sq(e2);
+    if c2 <= 0.0 {
+        return Err("the bottom edges are too steep for a cube".into());
+    }
+    let h = c2.sqrt();
+    Ok((
+        Point2::from((bl.coords + br.coords) / 2.0) + up * (h / 2.0),
+        h,
+    ))
+}
+
+/// A cube in front of another box, whose top face's far edges lie inside
+/// the other's silhouette, measured from its lower half alone as
+/// [`cube_centre`] does (both vertical sides and both lower sides). The silhouette must cover
+/// the cube so found, up to `max_notch_fraction`.
+pub fn bottom_face_cube(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    let p = search.params;
+    let LowerHalf {
+        fits, il, ir, up, ..
+    } = lower_half(s, runs, search)?;
+    let [l_right, l_left] = &fits[ir + 1..] else {
+        return Err(format!("{} lower sides (need two)", fits.len() - ir - 1));
+    };
+    let corner = |a: &Fit, b: &Fit| {
+        a.line
+            .intersect(&b.line, MIN_SIN_DIAGONAL)
+            .ok_or_else(|| "shallow corner".to_string())
+    };
+    let bl = corner(l_left, &fits[il])?;
+    let bottom = corner(l_right, l_left)?;
+    let br = corner(&fits[ir], l_right)?;
+    if [bl, bottom, br].into_iter().any(|c| (search.cut)(c)) {
+        return Err("a bottom face corner lies on a cut: hidden".into());
+    }
+    let (centre, height_px) = cube_from_bottom(bl, bottom, br, up)?;
+    let lift = up * height_px;
+    let hexagon = [
+        bl,
+        bottom,
+        br,
+        br + lift,
+        bl + (br - bottom) + lift,
+        bl + lift,
+    ];
+    let inside = pixels_inside(runs, &hexagon);
+    let missing = 1.0 - inside / polygon_area(&hexagon).max(1.0);
+    if missing > p.max_notch_fraction {
+        return Err(format!(
+            "{:.0} % of the cube its lower half makes is not in the silhouette",
+            100.0 * missing
+        ));
+    }
+    let used = [&fits[il], &fits[ir], l_left, l_right];
+    Ok(cube_shape(
+        Vec::new(),
+        (centre, CentreSource::BottomFace),
+        up,
+        height_px,
+        &used,
+    ))
+}
+
+/// A cube measured from some of its corners: its centre (and how it was
+/// found), the image of its vertical and the vertical edge's image length,
+/// with the RMS residual of the side fits `used`.
+fn cube_shape(
+    sides: Vec<Side>,
+    (centre, centre_source): (Point2<f64>, CentreSource),
+    up: Vector2<f64>,
+    height_px: f64,
+    used: &[&Fit],
+) -> BoxShape {
+    let total: usize = used.iter().map(|f| f.points).sum();
+    let ss: f64 = used.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
+    BoxShape {
+        sides,
+        centre,
+        centre_source,
+        polygon_centroid: centre,
+        diagonal_centre: None,
+        polygon_area_px: 0.0,
+        up,
+        height_px,
+        half_up_px: height_px / 2.0,
+        half_down_px: height_px / 2.0,
+        height_spread_px: 0.0,
+        height_source: HeightSource::Corners,
+        scans: 0,
+        residual_px: (ss / total.max(1) as f64).sqrt(),
+    }
+}
+
+/// A cube whose lower part another box in front hides, measured from its
+/// top face: the two upper sides meet at the top face's far corner, each
+/// meets a visible vertical side at a lateral corner. Under near-affine
+/// projection the top face's two edges `e1`, `e2` (equal, perpendicular,
+/// horizontal) give the vertical edge's image length: with the components
+/// across and along the image of the vertical, `h² = Σ|e⊥|² − Σ|e∥|²`; with
+/// one lateral corner hidden, the other edge's direction alone does (the
+/// slopes `r = e∥ / e⊥` of two such edges multiply to `−sin²` of the angle
+/// the camera looks down). The centre is the lateral corners' midpoint less
+/// half the vertical. The silhouette must lie inside the cube so found, up
+/// to `max_notch_fraction`.
+pub fn top_face_cube(
+    s: &Sampler<'_>,
+    runs: &[Run],
+    search: &ShapeSearch<'_>,
+) -> Result<BoxShape, String> {
+    let p = search.params;
+    let (segs, _) = outline_segments(runs, p, false)?;
+    let fits = fits_that_fit(s, &segs, search);
+    let best = |kind: SideKind| {
+        fits.iter()
+            .filter(|f| f.kind == kind)
+            .max_by_key(|f| f.points)
+    };
+    let uppers = best_two(&fits, SideKind::Upper);
+    let [u0, u1] = uppers.as_slice() else {
+        return Err(format!("{} upper sides visible (need two)", uppers.len()));
+    };
+    let far = u0
+        .line
+        .intersect(&u1.line, MIN_SIN_DIAGONAL)
+        .ok_or("the top face's far corner is too shallow")?;
+    let left = best(SideKind::LeftVertical)
+        .and_then(|v| Some((v, v.line.intersect(&u0.line, MIN_SIN_HEIGHT)?)));
+    let right = best(SideKind::RightVertical)
+        .and_then(|v| Some((v, v.line.intersect(&u1.line, MIN_SIN_HEIGHT)?)));
+    let seen_corners = [Some(far), left.map(|l| l.1), right.map(|r| r.1)];
+    if seen_corners.into_iter().flatten().any(|c| (search.cut)(c)) {
+        return Err("a top face corner lies on a cut: hidden".into());
+    }
+    let up_of = |l: &Line2| if l.dir.y < 0.0 { l.dir } else { -l.dir };
+    let up = match (left, right) {
+        (Some((a, _)), Some((b, _))) => unit(up_of(&a.line) + up_of(&b.line)),
+        (Some((v, _)), None) | (None, Some((v, _))) => unit(up_of(&v.line)),
+        (None, None) => return Err("no vertical side meets the top face".into()),
+    };
+    let across = Vector2::new(-up.y, up.x);
+    let parts = |e: Vector2<f64>| (e.dot(&across), e.dot(&up));
+    // The top face's edges from the far corner: to the left corner along
+    // u0, to the right along u1.
+    let (d0, d1) = (unit(-u0.line.dir), unit(u1.line.dir));
+    let d0 = if d0.dot(&across) > 0.0 { -d0 } else { d0 };
+    let d1 = if d1.dot(&across) < 0.0 { -d1 } else { d1 };
+    let (tl, tr, height_px) = match (left, right) {
+        (Some((_, tl)), Some((_, tr))) => {
+            let sq = |e: Vector2<f64>| {
+                let (a, u) = parts(e);
+                a * a - u * u
+            };
+            let h2 = sq(tl - far) + sq(tr - far);
+            if h2 <= 0.0 {
+                return Err("the top edges are too flat for a cube".into());
+            }
+            (tl, tr, h2.sqrt())
+        }
+        (Some((_, seen)), None) | (None, Some((_, seen))) => {
+            let (e, other) = if left.is_some() {
+                (seen - far, d1)
+            } else {
+                (seen - far, d0)
+            };
+            let ((ea, eu), (oa, ou)) = (parts(e), parts(other));
+            if ea.abs() < 1e-9 || oa.abs() < 1e-9 {
+                return Err("a top edge runs along the vertical".into());
+            }
+            // Near a face-on view one edge lies flat and the product vanishes.
+            let sin2 = -(eu / ea) * (ou / oa);
+            if !(MIN_SIN_HEIGHT.powi(2)..1.0).contains(&sin2) {
+                return Err("the top edges are too flat to give the height".into());
+            }
+            // Edge e = s a (cos t, sin t sin f): its length in the plane
+            // gives s a, and the other edge has the same.
+            let sin_f = sin2.sqrt();
+            let tan_t = (eu / ea) / sin_f;
+            let sa = ea.abs() * (1.0 + tan_t * tan_t).sqrt();
+            // The other edge's image, s a (-sin t, cos t sin f), is this long.
+            let len = sa * ((tan_t * tan_t + sin2) / (1.0 + tan_t * tan_t)).sqrt();
+            let hidden = far + other * len;
+            let h = sa * (1.0 - sin2).sqrt();
+            if left.is_some() {
+                (seen, hidden, h)
+            } else {
+                (hidden, seen, h)
+            }
+        }
+        (None, None) => unreachable!("handled above"),
+    };
+    let top = Point2::from((tl.coords + tr.coords) / 2.0);
+    let centre = top - up * (height_px / 2.0);
+    let down = -up * height_px;
+    let hexagon = [far, tr, tr + down, top + (top - far) + down, tl + down, tl];
+    let inside = pixels_inside(runs, &hexagon);
+    let blob = runs.iter().map(Run::len).sum::<usize>() as f64;
+    let outside = 1.0 - inside / blob.max(1.0);
+    if outside > p.max_notch_fraction {
+        return Err(format!(
+            "{:.0} % of the silhouette lies outside the cube its top face makes",
+            100.0 * outside
+        ));
+    }
+    let side = |f: &Fit, start: Point2<f64>, end: Point2<f64>| Side {
+        kind: f.kind,
+        line: f.line.into(),
+        start,
+        end,
+        edge_points: f.points,
+        rms_px: f.rms,
+    };
+    let used: Vec<&Fit> = [Some(*u0), Some(*u1), left.map(|l| l.0), right.map(|r| r.0)]
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok(cube_shape(
+        vec![side(u0, tl, far), side(u1, far, tr)],
+        (centre, CentreSource::TopFace),
+        up,
+        height_px,
+        &used,
+    ))
 }
 
 /// Measures the box silhouette made of `runs` in the image behind `s`.
@@ -1208,26 +1470,9 @@ fn analyse_partial(
 ) -> Result<BoxShape, String> {
     let p = search.params;
     let (segs, outline) = outline_segments(runs, p, false)?;
-    let mut fits: Vec<Fit> = Vec::new();
-    for k in 0..segs.len() {
-        if let Ok(f) = fit_segment(s, &segs, k, search) {
-            fits.extend(f);
-        }
-    }
-    // The two best-supported sides of each chain, in order.
-    let two = |kind: SideKind| -> Vec<&Fit> {
-        let mut v: Vec<(usize, &Fit)> = fits
-            .iter()
-            .enumerate()
-            .filter(|(_, f)| f.kind == kind)
-            .collect();
-        v.sort_by_key(|(_, f)| std::cmp::Reverse(f.points));
-        v.truncate(2);
-        v.sort_by_key(|(k, _)| *k);
-        v.into_iter().map(|(_, f)| f).collect()
-    };
-    let uppers = two(SideKind::Upper);
-    let lowers = two(SideKind::Lower);
+    let fits = fits_that_fit(s, &segs, search);
+    let uppers = best_two(&fits, SideKind::Upper);
+    let lowers = best_two(&fits, SideKind::Lower);
     let ([u0, u1], [l0, l1]) = (uppers.as_slice(), lowers.as_slice()) else {
         return Err(format!(
             "{} upper and {} lower sides visible (need two each)",
@@ -1275,6 +1520,23 @@ fn analyse_partial(
     let Some((_, height_px, t, b)) = best else {
         return Err("no vertical side with clear corners".into());
     };
+    if [top, bottom, t, b].into_iter().any(|c| (search.cut)(c)) {
+        return Err("a corner lies on a cut: hidden".into());
+    }
+    // The box these corners make must be the silhouette, up to what a
+    // finger may hide: lines of a pad or of a finger's cut can meet in
+    // corners of a box that is not there.
+    let hexagon = [top, top + (bottom - b), top + (bottom - t), bottom, b, t];
+    let (inside, area) = (pixels_inside(runs, &hexagon), polygon_area(&hexagon));
+    let blob = runs.iter().map(Run::len).sum::<usize>() as f64;
+    let missing = 1.0 - (inside / area.max(1.0)).min(inside / blob.max(1.0));
+    if missing > p.max_notch_fraction {
+        return Err(format!(
+            "the box the side lines make and the silhouette differ by {:.0} % (more than max_notch_fraction {})",
+            100.0 * missing,
+            p.max_notch_fraction
+        ));
+    }
     let up = unit(t - b);
     let upper_segs: Vec<&Segment> = segs.iter().filter(|g| g.kind == SideKind::Upper).collect();
     let sides: Vec<Side> = [*u0, *u1]
@@ -1296,24 +1558,53 @@ fn analyse_partial(
             }
         })
         .collect();
-    let total: usize = fits.iter().map(|f| f.points).sum();
-    let ss: f64 = fits.iter().map(|f| f.rms * f.rms * f.points as f64).sum();
-    Ok(BoxShape {
+    let all: Vec<&Fit> = fits.iter().collect();
+    Ok(cube_shape(
         sides,
-        centre,
-        centre_source: CentreSource::TopBottom,
-        polygon_centroid: centre,
-        diagonal_centre: None,
-        polygon_area_px: 0.0,
+        (centre, CentreSource::TopBottom),
         up,
         height_px,
-        half_up_px: height_px / 2.0,
-        half_down_px: height_px / 2.0,
-        height_spread_px: 0.0,
-        height_source: HeightSource::Corners,
-        scans: 0,
-        residual_px: (ss / total.max(1) as f64).sqrt(),
-    })
+        &all,
+    ))
+}
+
+/// The fits of every segment that can be fitted (a side hidden or cut is left out).
+fn fits_that_fit(s: &Sampler<'_>, segs: &[Segment], search: &ShapeSearch<'_>) -> Vec<Fit> {
+    (0..segs.len())
+        .filter_map(|k| fit_segment(s, segs, k, search).ok())
+        .flatten()
+        .collect()
+}
+
+/// The two best-supported sides of a chain (`kind`), in outline order.
+fn best_two(fits: &[Fit], kind: SideKind) -> Vec<&Fit> {
+    let mut v: Vec<(usize, &Fit)> = (fits.iter().enumerate())
+        .filter(|(_, f)| f.kind == kind)
+        .collect();
+    v.sort_by_key(|(_, f)| std::cmp::Reverse(f.points));
+    v.truncate(2);
+    v.sort_by_key(|(k, _)| *k);
+    v.into_iter().map(|(_, f)| f).collect()
+}
+
+/// How many pixels of `runs` have their centre inside the convex polygon `poly`.
+fn pixels_inside(runs: &[Run], poly: &[Point2<f64>]) -> f64 {
+    let n = poly.len();
+    let sign = signed_area2(poly).signum();
+    let inside = |x: f64, y: f64| {
+        (0..n).all(|k| {
+            let (a, b) = (poly[k], poly[(k + 1) % n]);
+            sign * ((b.x - a.x) * (y - a.y) - (b.y - a.y) * (x - a.x)) >= 0.0
+        })
+    };
+    let mut count = 0usize;
+    for r in runs {
+        let y = f64::from(r.y) + 0.5;
+        count += (r.x0..r.x1)
+            .filter(|&x| inside(f64::from(x) + 0.5, y))
+            .count();
+    }
+    count as f64
 }
 
 fn analyse_full(
@@ -1427,15 +1718,6 @@ fn analyse_full(
             .or_else(|| corner_height(if f == 0 { il } else { ir }))
             .or_else(|| height_at(1 - f, kink_t))
     };
-    if std::env::var("BLOCKS_DEBUG").is_ok() {
-        eprintln!(
-            "ends: profiles {:?} {:?} corners {:?} {:?}",
-            height_at(0, 0.0),
-            height_at(1, 1.0),
-            corner_height(il),
-            corner_height(ir)
-        );
-    }
     let ends = [end_height(0), end_height(1)];
     let fitted = match (ends[0], ends[1]) {
         (Some(a), Some(b)) => {
@@ -1445,15 +1727,6 @@ fn analyse_full(
         }
         _ => None,
     };
-    if std::env::var("BLOCKS_DEBUG").is_ok() {
-        eprintln!(
-            "kink {kink:?} crossings {} {} fitted {fitted:?} ends {:?} {:?}",
-            crossings[0].len(),
-            crossings[1].len(),
-            end_height(0),
-            end_height(1)
-        );
-    }
     let (height_px, height_spread_px, height_source, scans) = match fitted {
         Some((h, sd, used)) if used >= p.min_scans => (h, sd, HeightSource::TopFace, used),
         _ => {

@@ -246,34 +246,6 @@ fn free_block_errors(
         truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
         for (i, t) in truths.iter().enumerate() {
             errs.add(&obs, i, t, None);
-            if std::env::var("BLOCKS_DEBUG_CENTROID").is_ok() {
-                let b = &report.blocks[i];
-                eprintln!(
-                    "centroid {:?} error {:.3} (area {:.3}, diagonals {:?}) kinds {:?}",
-                    b.shape.centre_source,
-                    errs.centroid.last().unwrap_or(&0.0),
-                    (b.area_centroid - t.centre).norm(),
-                    b.shape.diagonal_centre.map(|d| (d - t.centre).norm()),
-                    b.shape.sides.iter().map(|s| s.kind).collect::<Vec<_>>()
-                );
-            }
-            if std::env::var("BLOCKS_DEBUG_TEST").is_ok()
-                && errs.length.last().unwrap_or(&0.0).abs()
-                    > std::env::var("BLOCKS_DEBUG_TEST")
-                        .ok()
-                        .and_then(|v| v.parse().ok())
-                        .unwrap_or(1.0)
-            {
-                let b = &report.blocks[i];
-                eprintln!(
-                    "seed {seed} block {i} yaws {yaws:?}: length error {:.2}; {:?} scans {} spread {:.3} kinds {:?}",
-                    errs.length.last().unwrap_or(&0.0),
-                    b.shape.height_source,
-                    b.shape.scans,
-                    b.shape.height_spread_px,
-                    b.shape.sides.iter().map(|s| s.kind).collect::<Vec<_>>()
-                );
-            }
         }
         assert!(obs.point(HAND).is_none() && report.held.is_none());
     }
@@ -445,6 +417,7 @@ fn a_held_block_measured_along_its_axis_is_centred_wherever_the_pads_hold_it() {
             threshold: lv.threshold,
             contrast: lv.contrast(),
             avoid: &|_| false,
+            cut: &|_| false,
             occluded: true,
             background: lv.background,
         };
@@ -527,4 +500,74 @@ fn name_helpers() {
         });
     }
     assert_eq!(block_count(&obs), 2, "counts the blocks 0..n without a gap");
+}
+
+/// Two cubes a gap apart on the table, the second behind the first along
+/// the camera's line of sight and `across` cube widths to the side, so that
+/// in the image the first hides part of the second (or, farther to the
+/// side, they touch at a corner): their silhouettes are one blob.
+fn overlapping_pair(rng: &mut Rng, across: f64) -> (Cam, Vec<Cuboid>) {
+    let cam = camera(rng.uniform(-40.0, 40.0), rng.uniform(-3.0, 3.0));
+    let eye = cam.eye();
+    let away = Vector2::new(-eye.x, -eye.y).normalize();
+    let side = Vector2::new(-away.y, away.x);
+    let behind = away * CUBE * rng.uniform(1.4, 1.8) + side * CUBE * across;
+    let cubes = vec![
+        Cuboid::cube(0.0, 0.0, CUBE, rng.uniform(0.0, 90.0)),
+        Cuboid::cube(behind.x, behind.y, CUBE, rng.uniform(0.0, 90.0)),
+    ];
+    (cam, cubes)
+}
+
+#[test]
+fn cubes_overlapping_in_the_image_are_read_as_two_boxes_or_not_at_all() {
+    // The second cube partly behind the first (0.7-0.9 of a width to the
+    // side) or touching it at a corner (1.0-1.2): one blob, two boxes. Where
+    // a part cannot be measured (a face-on cube whose corner the cut takes),
+    // the blob is not read as boxes at all: never one box for two.
+    for (label, across) in [("partly behind", 0.8), ("touching at a corner", 1.1)] {
+        let (mut errs, mut read, mut merged) = (Errors::default(), 0, 0);
+        let trials = 40;
+        for seed in 0..trials {
+            let mut rng = Rng::new(7000 + seed);
+            let across = across + rng.uniform(-0.1, 0.1);
+            let (cam, cubes) = overlapping_pair(&mut rng, across);
+            let groups: Vec<Vec<Cuboid>> = cubes.iter().map(|b| vec![b.clone()]).collect();
+            let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, 2.0, &mut rng);
+            let (r, report) = extract(&img);
+            let count = r.as_ref().map_or(0, block_count);
+            assert_ne!(count, 1, "{label}, seed {seed}: two cubes read as one box");
+            if report.blobs != 1 {
+                continue; // the silhouettes do not touch in this view
+            }
+            merged += 1;
+            if let (Ok(obs), 2) = (&r, count) {
+                read += 1;
+                let mut truths: Vec<BoxTruth> = cubes.iter().map(|b| box_truth(&cam, b)).collect();
+                truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
+                for (i, t) in truths.iter().enumerate() {
+                    errs.add(obs, i, t, None);
+                }
+            }
+        }
+        errs.print(label);
+        assert!(
+            merged * 4 >= trials * 3,
+            "{label}: {merged} of {trials} merged"
+        );
+        assert!(
+            read * 2 >= merged,
+            "{label}: {read} of {merged} read as two boxes"
+        );
+        assert!(
+            max(&errs.centroid) < 3.0,
+            "{label}: centroid max {:.2}",
+            max(&errs.centroid)
+        );
+        assert!(
+            rms(&errs.centroid) < 1.2,
+            "{label}: centroid RMS {:.2}",
+            rms(&errs.centroid)
+        );
+    }
 }

@@ -92,7 +92,9 @@
 //!   `max_coast_moves` moves, learns nothing from them, and rejects a feature
 //!   far from that prediction. A block on the table merged in an image with
 //!   another tracked block, or hidden behind it, is where it was last seen
-//!   alone. Where an image shows one fingertip only, the hand is that
+//!   alone; a view within `track_radius` of a block's own image heights
+//!   of its track is that block (a height scales with the view, where a
+//!   pixel radius would not). Where an image shows one fingertip only, the hand is that
 //!   fingertip less its offset from the midpoint as last seen with both (the
 //!   offsets hold until the wrist turns or the gripper moves). The wrist yaw
 //!   is servoed on its own loop from one camera (the left, else the right

@@ -68,8 +68,11 @@ pub struct StackBlocksParams {
     /// row (it passes another block in an image); the servo goes on from
     /// where J says the moves took it.
     pub max_coast_moves: usize,
-    /// A block seen further than this from where it was last seen is a different block, pixels.
-    pub track_radius_px: f64,
+    /// A block seen further than this from where it was last seen is a
+    /// different block, in the block's own image heights (blocks set apart
+    /// on the table stand about a block apart; a height scales with the
+    /// view, where pixels do not).
+    pub track_radius: f64,
     /// The held block's image height may differ from what it was on the
     /// table by at most this factor (it is nearer the cameras when lifted);
     /// a block on the table's, from what it was, too (it is then not alone
@@ -127,7 +130,7 @@ impl Default for StackBlocksParams {
             settle_px: 3.0,
             settle_moves: 3,
             max_coast_moves: 2,
-            track_radius_px: 60.0,
+            track_radius: 1.0,
             max_held_scale: 1.4,
             outlier_px: 10.0,
             clean_pad_px: 1.0,
@@ -174,7 +177,7 @@ impl ParamGuard for StackBlocksParams {
             ("carry_height", self.carry_height),
             ("release_gap", self.release_gap),
             ("lift_height", self.lift_height),
-            ("track_radius_px", self.track_radius_px),
+            ("track_radius", self.track_radius),
             ("settle_px", self.settle_px),
             ("outlier_px", self.outlier_px),
             ("clean_pad_px", self.clean_pad_px),

@@ -4,7 +4,7 @@
 //! the blocks stand still), and each test checks the task's decisions in
 //! one situation.
 
-use super::view::{HandFeature, angle_diff, line_angle};
+use super::view::{BlockView, HandFeature, angle_diff, line_angle};
 use super::zed_check::{ZedCheck, along_vertical, clean_pads, pad_motion};
 use super::*;
 use crate::StereoObservation;
@@ -85,6 +85,9 @@ struct World {
     /// is below `.1` counts: the extractor then sees no fingertips and
     /// reports that block as held.
     merged: Option<(usize, i32)>,
+    /// The extractor lists the held block among the table blocks (no pad
+    /// seen on it: its silhouette was cut from a block behind it).
+    held_among_table_blocks: bool,
     /// Added to the left image's hand features (a mismeasurement).
     left_bias: Vector2<f64>,
     /// The wrist does not turn for yaw moves (its motor slips): the encoder
@@ -127,6 +130,7 @@ impl World {
             edges: vec![40.0, 25.0, 60.0],
             held: None,
             merged: None,
+            held_among_table_blocks: false,
             left_bias: Vector2::zeros(),
             yaw_slips: false,
             slipped: 0,
@@ -194,7 +198,7 @@ impl World {
             let at = pixels(self.centre(b))[c];
             let vertical = Vector2::new(0.0, -BLOCK_PX);
             let top = at + vertical / 2.0;
-            if held == Some(b) {
+            if held == Some(b) && !self.held_among_table_blocks {
                 o.points.push(point("held_centroid", at));
                 o.lines
                     .push(line("held_vertical", at - vertical / 2.0, top));
@@ -747,6 +751,40 @@ fn the_held_block_is_carried_over_the_tower_turned_to_its_edge_lowered_blind_and
     // Then the hand is lifted blind and the wrist turned back.
     assert_eq!(world.positions[YAW], 0);
     assert!(!t.holding);
+}
+
+#[test]
+fn a_held_block_listed_among_the_table_blocks_is_carried_up_to_the_tower() {
+    // No pad seen on it: the block that moves is the held one, also within
+    // a block and a half of the tower, where it ends up to be turned.
+    let mut world = World::new();
+    world.held_among_table_blocks = true;
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 30, |p| matches!(p, Phase::Carry));
+    run_until(&mut t, &mut world, 60, |p| !matches!(p, Phase::Carry));
+    assert!(matches!(t.phase, Phase::Turn(_)), "{:?}", t.phase);
+    let over = world.centre(0) - world.centre(1);
+    assert!(over.x.abs() < 2.0 && over.y.abs() < 2.0, "{over}");
+}
+
+#[test]
+fn a_block_is_tracked_within_its_own_image_height_small_or_large() {
+    // Two blocks 30 px apart in the left image: as far as a block 20 px tall
+    // is from its neighbour, but well inside one 80 px tall.
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    step(&mut t, &mut world);
+    for (tall, apart) in [(20.0, true), (80.0, false)] {
+        let view = BlockView {
+            centroid: Point2::new(300.0, 300.0),
+            vertical: Vector2::new(0.0, -tall),
+            edges: [None, None],
+        };
+        t.scene.last_seen[0] = Some((view, view));
+        let radius = t.track_radius(0, false);
+        assert!((radius - tall).abs() < 1e-9, "{radius}");
+        assert_eq!(30.0 > radius, apart, "{tall} px tall: radius {radius}");
+    }
 }
 
 #[test]

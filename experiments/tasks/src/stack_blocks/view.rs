@@ -364,17 +364,18 @@ impl StackBlocks {
                     });
                 }
             }
-            let radius = self.params.track_radius_px;
-            let standing: Vec<Point2<f64>> = self
-                .scene
-                .tracks
-                .iter()
-                .flatten()
-                .map(|t| if right { t.right } else { t.left })
+            let standing: Vec<(Point2<f64>, f64)> = (0..self.scene.tracks.len())
+                .filter_map(|i| {
+                    let t = self.scene.tracks[i]?;
+                    Some((
+                        in_image((t.left, t.right), right),
+                        self.track_radius(i, right),
+                    ))
+                })
                 .collect();
             let moving: Vec<BlockView> = blocks_in(o)
                 .into_iter()
-                .filter(|b| standing.iter().all(|s| (b.centroid - s).norm() > radius))
+                .filter(|b| standing.iter().all(|(s, r)| (b.centroid - s).norm() > *r))
                 .collect();
             match moving.as_slice() {
                 [b] => Ok(*b),
@@ -418,7 +419,6 @@ impl StackBlocks {
     ) -> Result<Views, String> {
         let track =
             self.scene.tracks[index].ok_or_else(|| format!("block {index} is not on the table"))?;
-        let radius = self.params.track_radius_px;
         let scale = self.params.max_held_scale;
         let others: Vec<Track> = (self.scene.tracks.iter().enumerate())
             .filter(|&(i, _)| i != index)
@@ -438,6 +438,7 @@ impl StackBlocks {
                 table_blocks_in(o)
             };
             let here = at(&track, right);
+            let radius = self.track_radius(index, right);
             Ok(views
                 .into_iter()
                 .map(|v| ((v.centroid - here).norm(), v))
@@ -507,6 +508,19 @@ impl StackBlocks {
                 .map(|v| (v.top() - bottom).dot(&up) / h)
                 .reduce(f64::max)
         })
+    }
+
+    /// How far from its track block `index` may be seen in one image and
+    /// still be that block: `track_radius` of its image heights as last
+    /// seen alone (else the tower base's, else the held block's).
+    pub(super) fn track_radius(&self, index: usize, right: bool) -> f64 {
+        let seen = self.scene.last_seen.get(index).copied().flatten();
+        let height = seen
+            .or(self.scene.tower_base)
+            .map_or(self.held_vertical(right).norm(), |v| {
+                in_image(v, right).vertical.norm()
+            });
+        self.params.track_radius * height
     }
 
     /// The first capture: the blocks, the tower's base (the middle one) and the order.
