@@ -93,6 +93,24 @@ enum Command {
             default_value = "0,0,0,0,0"
         )]
         start: Vec<i32>,
+        /// Chance that a reply's last byte is garbled, per frame.
+        #[arg(long, default_value_t = 0.0)]
+        garble_rate: f64,
+        /// Chance that a reply is not sent (the command still runs), per frame.
+        #[arg(long, default_value_t = 0.0)]
+        drop_rate: f64,
+        /// Chance that a numeric go is answered "axis busy".
+        #[arg(long, default_value_t = 0.0)]
+        busy_rate: f64,
+        /// From this many frames on, IP1 restarts halfway through its next move.
+        #[arg(long)]
+        restart_after: Option<u64>,
+        /// The line goes away (the pty closes) at this frame.
+        #[arg(long)]
+        unplug_after: Option<u64>,
+        /// Seed of the random faults' draws.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Export the first rendered stereo frame of each of N trials' set-ups as
     /// PNGs, with the true tip positions in frames.json, for other vision tools.
@@ -274,7 +292,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::RtxEmulator {
             counts_per_sec_per_speed,
             start,
+            garble_rate,
+            drop_rate,
+            busy_rate,
+            restart_after,
+            unplug_after,
+            seed,
         } => {
+            let rates = uvs_rigs::rtx::FaultRates {
+                garble: garble_rate,
+                drop: drop_rate,
+                busy: busy_rate,
+                seed,
+            };
+            rates
+                .check()
+                .map_err(|e| anyhow::anyhow!("rtx-emulator: {e}"))?;
             anyhow::ensure!(
                 counts_per_sec_per_speed.is_finite() && counts_per_sec_per_speed > 0.0,
                 "--counts-per-sec-per-speed must be a positive number"
@@ -292,6 +325,12 @@ fn run(cli: Cli) -> Result<()> {
             uvs_rigs::rtx::serve_forever(uvs_rigs::rtx::EmulatorConfig {
                 counts_per_sec_per_speed,
                 start_counts,
+                faults: uvs_rigs::rtx::Faults {
+                    rates,
+                    restart_after,
+                    line_gone_at: unplug_after,
+                    ..uvs_rigs::rtx::Faults::default()
+                },
                 ..uvs_rigs::rtx::EmulatorConfig::default()
             })
             .context("serving the RTX emulator")?;

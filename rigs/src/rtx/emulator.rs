@@ -29,6 +29,8 @@ use super::codec::{
     Stop, checksum_of, command_len, decode_command,
 };
 use crate::sim::arm::ArmConfig;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::time::Duration;
 
 /// Faults to inject, counted in frames: frame n is the n-th complete (or timed
@@ -43,8 +45,44 @@ pub struct Faults {
     pub restart_mid_move: Option<Ip>,
     /// The line goes away on this frame: no reply, and the serving pty closes.
     pub line_gone_at: Option<u64>,
+    /// From this frame on, IP1 restarts halfway through its next numeric-go
+    /// move (as `restart_mid_move`).
+    pub restart_after: Option<u64>,
     /// Answer this many numeric gos with 0x03 "axis busy" before accepting one.
     pub busy_numeric_gos: u32,
+    /// Faults drawn at random, frame by frame.
+    pub rates: FaultRates,
+}
+
+/// Faults drawn at random: each frame (or numeric go) on its own, with
+/// these chances, from a generator seeded with `seed` at power-on
+/// ([`Emulator::new`]), so that the same host commands meet the same faults.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FaultRates {
+    /// Chance that a reply's last byte is garbled (XOR 0x5A).
+    pub garble: f64,
+    /// Chance that a reply is not sent (the command is still executed).
+    pub drop: f64,
+    /// Chance that a numeric go is answered 0x03 "axis busy".
+    pub busy: f64,
+    /// Seed of the draws.
+    pub seed: u64,
+}
+
+impl FaultRates {
+    /// An error naming the first chance outside [0, 1].
+    pub fn check(&self) -> Result<(), String> {
+        for (name, p) in [
+            ("garble", self.garble),
+            ("drop", self.drop),
+            ("busy", self.busy),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("the {name} rate must be in [0, 1], got {p}"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// How the emulated arm behaves.
@@ -88,6 +126,12 @@ impl Default for EmulatorConfig {
             faults: Faults::default(),
         }
     }
+}
+
+/// A draw that comes true with chance `p` (none for `p` not above 0, so a
+/// chance left at 0 draws nothing).
+fn chance(rng: &mut ChaCha8Rng, p: f64) -> bool {
+    p > 0.0 && rng.random_bool(p.min(1.0))
 }
 
 /// How many received frames the log keeps, at least.
@@ -294,6 +338,8 @@ pub struct Emulator {
     frames: u64,
     received: Vec<Vec<u8>>,
     line_gone: bool,
+    /// The draws of the random faults.
+    rng: ChaCha8Rng,
 }
 
 impl Emulator {
@@ -329,6 +375,7 @@ impl Emulator {
             write_param: None,
             user_io_input: false,
         };
+        let rng = ChaCha8Rng::seed_from_u64(config.faults.rates.seed);
         Self {
             listening: config.listening_at_power_on,
             ips: [peripheral(ip0), peripheral(ip1)],
@@ -339,6 +386,7 @@ impl Emulator {
             frames: 0,
             received: Vec::new(),
             line_gone: false,
+            rng,
         }
     }
 
@@ -446,13 +494,20 @@ impl Emulator {
             self.line_gone = true;
             return Vec::new();
         }
+        if faults.restart_after == Some(n) {
+            self.config.faults.restart_mid_move = Some(Ip::Ip1);
+        }
         let ip = self.listening;
         let mut reply = self.execute(ip, frame);
         let faults = &self.config.faults;
-        if faults.drop_reply_at == Some(n) {
+        let (drop, garble) = (faults.rates.drop, faults.rates.garble);
+        // Both chances drawn every frame, so the draws do not depend on the
+        // replies.
+        let (drop_now, garble_now) = (chance(&mut self.rng, drop), chance(&mut self.rng, garble));
+        if faults.drop_reply_at == Some(n) || drop_now {
             reply.clear();
         }
-        if faults.garble_reply_at == Some(n)
+        if (faults.garble_reply_at == Some(n) || garble_now)
             && let Some(last) = reply.last_mut()
         {
             *last ^= 0x5A;
@@ -485,6 +540,8 @@ impl Emulator {
         let ack = Ok(Reply::Code(ReplyCode::Ack));
         let version = self.config.version;
         let busy_fault = &mut self.config.faults.busy_numeric_gos;
+        let busy_rate = self.config.faults.rates.busy;
+        let rng = &mut self.rng;
         let p = &mut self.ips[ip.index()];
         match cmd {
             Command::Go => ack,
@@ -627,6 +684,9 @@ impl Emulator {
                 }
                 if *busy_fault > 0 {
                     *busy_fault -= 1;
+                    return Err(ReplyCode::AxisBusy);
+                }
+                if chance(rng, busy_rate) {
                     return Err(ReplyCode::AxisBusy);
                 }
                 if selected
@@ -924,6 +984,64 @@ mod tests {
         assert_eq!(e.receive(&[0xC0, 0x30, 0], ms(17)), [0x00]);
         e.tick(ms(500));
         assert_eq!(e.arm_counts()[1], 6);
+    }
+
+    #[test]
+    fn random_faults_come_at_their_rates_and_a_seed_repeats_them() {
+        // 2,000 status reads (0x17: three bytes back) with 10 % garbled and
+        // 5 % dropped: the counts within four binomial sigmas of their mean.
+        let replies = |rates: FaultRates| {
+            let (mut e, _) = ready();
+            e.faults_mut().rates = rates;
+            e.rng = ChaCha8Rng::seed_from_u64(e.config.faults.rates.seed);
+            (0..2000)
+                .map(|k| e.receive(&[0x17], ms(10 + k)))
+                .collect::<Vec<_>>()
+        };
+        let rates = FaultRates {
+            garble: 0.1,
+            drop: 0.05,
+            busy: 0.0,
+            seed: 3,
+        };
+        let got = replies(rates.clone());
+        let dropped = got.iter().filter(|r| r.is_empty()).count();
+        let garbled = got.iter().filter(|r| r.last() == Some(&0x5A)).count();
+        let within = |n: usize, p: f64| {
+            (n as f64 - 2000.0 * p).abs() < 4.0 * (2000.0 * p * (1.0 - p)).sqrt()
+        };
+        assert!(within(dropped, 0.05), "{dropped} dropped");
+        // A garbled reply is one not dropped.
+        assert!(within(garbled, 0.1 * 0.95), "{garbled} garbled");
+        assert_eq!(
+            replies(rates.clone()),
+            got,
+            "the same seed, the same faults"
+        );
+        assert_ne!(replies(FaultRates { seed: 4, ..rates }), got);
+        assert!(
+            FaultRates {
+                drop: 1.5,
+                ..FaultRates::default()
+            }
+            .check()
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn busy_rate_and_restart_after() {
+        let (mut e, _) = ready();
+        e.faults_mut().rates.busy = 1.0;
+        write_new_position(&mut e, 0, 400, ms(10));
+        assert_eq!(e.receive(&[0xA1], ms(10)), [0x03], "axis busy");
+        e.faults_mut().rates.busy = 0.0;
+        e.faults_mut().restart_after = Some(e.frames() + 1);
+        e.receive(&[0x17], ms(11));
+        e.receive(&[0xA1], ms(12));
+        e.tick(ms(1000));
+        assert_eq!(e.joint_counts()[1][0], 200, "restarted half way");
+        assert_eq!(e.receive(&[0x17], ms(1000)), [0x0E]);
     }
 
     #[test]

@@ -20,7 +20,7 @@ pub mod transport;
 pub use camera::{CameraSource, ImageSequence, MAX_FRAME_PIXELS, RawPipe, frame_too_large};
 pub use driver::{DriverConfig, DriverError, JointTarget, RtxDriver};
 pub use emulated::EmulatedRtx;
-pub use emulator::{Emulator, EmulatorConfig, Faults};
+pub use emulator::{Emulator, EmulatorConfig, FaultRates, Faults};
 pub use pty::{EmulatorHandle, PtyError, serve_forever};
 pub use rig::{RtxRig, RtxRigConfig};
 pub use transport::{LinkError, LinkTiming, Transport};
