@@ -1417,21 +1417,11 @@ pub fn column_box(
     })?;
     let height_px = crossing + down;
     let centre = on_axis + up * ((top - down) / 2.0);
+    // One height profile, no side fits.
     Ok(BoxShape {
-        sides: Vec::new(),
-        centre,
-        centre_source: CentreSource::Pads,
-        polygon_centroid: centre,
-        diagonal_centre: None,
-        polygon_area_px: 0.0,
-        up,
-        height_px,
-        half_up_px: height_px / 2.0,
-        half_down_px: height_px / 2.0,
-        height_spread_px: 0.0,
         height_source: HeightSource::TopFace,
         scans: 1,
-        residual_px: 0.0,
+        ..cube_shape(Vec::new(), (centre, CentreSource::Pads), up, height_px, &[])
     })
 }
 
