@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use uvs_rigs::sim::blocks::{BlocksConfig, LayoutScreen, wrap_quarter};
 use uvs_rigs::{GripperCommand, ParamGuard, Rig, SimConfig, SimRig};
 use uvs_vision::{
-    BlockExtractor, FeatureExtractor, HAND, HELD_BOTTOM, HELD_CENTROID, HELD_TOP, Observation,
-    block_count, block_point,
+    BlockExtractor, FeatureExtractor, HAND, HELD_BOTTOM, HELD_CENTROID, HELD_SILHOUETTE, HELD_TOP,
+    Observation, block_count, block_point,
 };
 
 /// The strict layout screen: every block's silhouette apart from the others
@@ -224,6 +224,55 @@ fn a_held_block_matches_the_simulator() {
     assert!(
         t < 1.5 && b < 1.5 && bm < 4.0,
         "held top RMS {t:.3}, bottom RMS {b:.3} max {bm:.3}"
+    );
+}
+
+/// The centroid of the held block's whole silhouette (pads included) keeps
+/// its offset from the block's centre as the hand carries the block, the
+/// wrist unturned: the task carries the block on it where the fingers hide
+/// too much of the outline for a reading.
+#[test]
+fn the_held_blocks_silhouette_keeps_its_offset_from_the_block_as_it_is_carried() {
+    let mut drift = Vec::new();
+    for seed in 0..8 {
+        let mut rig = rig(seed);
+        let block = (seed % 3) as usize;
+        pick(&mut rig, block, 120.0);
+        let offsets = |rig: &mut SimRig, what: &str| -> Vec<Option<nalgebra::Vector2<f64>>> {
+            let obs = observe(rig, what);
+            let truth = rig.true_block_points_px().expect("blocks scene");
+            let b = &truth.blocks[block];
+            (0..2)
+                .map(|cam| {
+                    let s = obs[cam].point(HELD_SILHOUETTE)?.position;
+                    Some(b.centre[cam]? - s)
+                })
+                .collect()
+        };
+        let before = offsets(&mut rig, &format!("held {seed}"));
+        let state = rig.blocks_state().expect("blocks scene");
+        let (p, dir) = (state.hand.point, state.hand.finger_dir);
+        go(
+            &mut rig,
+            Point3::new(p.x + 60.0, p.y - 40.0, p.z + 30.0),
+            dir,
+        );
+        let after = offsets(&mut rig, &format!("carried {seed}"));
+        for (a, b) in before.iter().zip(&after) {
+            if let (Some(a), Some(b)) = (a, b) {
+                drift.push((a - b).norm());
+            }
+        }
+    }
+    let (rms_px, max_px) = report("held silhouette offset drift", &drift);
+    assert!(
+        drift.len() >= 12,
+        "silhouette in {} of 16 view pairs",
+        drift.len()
+    );
+    assert!(
+        rms_px < 1.0 && max_px < 2.0,
+        "drift RMS {rms_px:.3} max {max_px:.3}"
     );
 }
 

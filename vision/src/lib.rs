@@ -84,8 +84,8 @@ use serde::{Deserialize, Serialize};
 
 pub use blocks::{
     BLOCKS, BlockExtractor, BlockParams, BlockReport, FINGERS, FINGERTIP_0, FINGERTIP_1, HAND,
-    HELD_BOTTOM, HELD_CENTROID, HELD_EDGE_0, HELD_EDGE_1, HELD_TOP, HELD_VERTICAL, LONE_FINGERTIP,
-    block_count, block_line, block_point,
+    HELD_BOTTOM, HELD_CENTROID, HELD_EDGE_0, HELD_EDGE_1, HELD_SILHOUETTE, HELD_TOP, HELD_VERTICAL,
+    LONE_FINGERTIP, block_count, block_line, block_point,
 };
 pub use extractor::{ExtractionReport, SideReport, TriangleReport, TriangleTipExtractor};
 pub use params::TriangleTipParams;

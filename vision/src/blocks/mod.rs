@@ -32,7 +32,8 @@
 //!   directions are those of the top face's two horizontal edge directions).
 //! * The held block (pads or a finger merged with its silhouette):
 //!   [`HELD_CENTROID`], [`HELD_TOP`], [`HELD_BOTTOM`], [`HELD_VERTICAL`],
-//!   [`HELD_EDGE_0`], [`HELD_EDGE_1`], measured with the pads taken off. It
+//!   [`HELD_EDGE_0`], [`HELD_EDGE_1`], measured with the pads taken off, and
+//!   [`HELD_SILHOUETTE`], the centroid of its silhouette with the pads. It
 //!   is not among the `block_{i}`. The open hand lowered around a block
 //!   looks the same: whether the hand has closed is the task's knowledge.
 //!
@@ -101,6 +102,14 @@ pub const HELD_VERTICAL: &str = "held_vertical";
 pub const HELD_EDGE_0: &str = "held_edge_0";
 /// The held block's other top-face edge, when visible.
 pub const HELD_EDGE_1: &str = "held_edge_1";
+/// Point: the grey-weighted centroid of the held block's whole silhouette,
+/// its pads included (merged with it or just beside it). The block, its pads
+/// and the notch of the finger in front move rigidly with the hand, so
+/// between wrist turns this point keeps a fixed offset from the block's
+/// centre however much of the block's outline the pads and fingers hide.
+/// Reported whenever a blob is taken for the held block, even where its
+/// shape cannot be measured.
+pub const HELD_SILHOUETTE: &str = "held_silhouette";
 /// Feature name used in errors about the blocks as a whole.
 pub const BLOCKS: &str = "blocks";
 
@@ -244,6 +253,9 @@ pub struct BlockReport {
     pub blocks: Vec<BoxReport>,
     /// The held block, if any.
     pub held: Option<BoxReport>,
+    /// Grey-weighted centroid of the silhouette taken for the held block,
+    /// pads included ([`HELD_SILHOUETTE`]), even where `held` is `None`.
+    pub held_silhouette: Option<Point2<f64>>,
     /// The fingertip pads found (free blobs and pads taken off a block).
     pub pads: Vec<PadReport>,
     /// The two pads reported as the fingertips, left to right.
@@ -331,6 +343,7 @@ impl BlockExtractor {
             rejected: Vec::new(),
             blocks: Vec::new(),
             held: None,
+            held_silhouette: None,
             pads: Vec::new(),
             fingertips: Vec::new(),
             fingertips_missing: None,
@@ -491,7 +504,9 @@ impl BlockExtractor {
         let keep_off = (p.edge_search_half_width_px.ceil() as u8)
             .saturating_sub(1)
             .max(1);
-        let mut held_pick: Option<(usize, held::PadSplit)> = None;
+        // The held block's blob, how its pads come off, and its whole
+        // silhouette with them.
+        let mut held_pick: Option<(usize, held::PadSplit, Vec<Run>)> = None;
         if free_pads.len() < 2 {
             let mut best: Option<((usize, usize), usize, held::PadSplit)> = None;
             for (k, b) in box_blobs.iter().enumerate() {
@@ -516,7 +531,7 @@ impl BlockExtractor {
                     best = Some((score, k, split));
                 }
             }
-            held_pick = best.map(|(_, k, split)| (k, split));
+            held_pick = best.map(|(_, k, split)| (k, split, box_blobs[k].runs.clone()));
         } else if let [a, b] = two_pads(&pad_blobs, &free_pads).as_slice() {
             // Pads pressed on a block's sides seen edge on stay blobs of their
             // own, a blurred gap from it: a block touching both is held.
@@ -524,7 +539,9 @@ impl BlockExtractor {
                 if held::gap(&bx.runs, a) <= p.max_pad_gap_px
                     && held::gap(&bx.runs, b) <= p.max_pad_gap_px
                 {
-                    held_pick = held::PadSplit::beside(&bx.runs, &[a, b], keep_off).map(|s| (k, s));
+                    let whole = [bx.runs.as_slice(), a, b].concat();
+                    held_pick =
+                        held::PadSplit::beside(&bx.runs, &[a, b], keep_off).map(|s| (k, s, whole));
                     break;
                 }
             }
@@ -533,7 +550,7 @@ impl BlockExtractor {
         // The boxes on the table.
         let mut blocks = Vec::new();
         for (k, b) in box_blobs.iter().enumerate() {
-            if held_pick.as_ref().is_some_and(|(hk, _)| *hk == k) {
+            if held_pick.as_ref().is_some_and(|(hk, ..)| *hk == k) {
                 continue;
             }
             if let Some(parts) = several[k].take() {
@@ -566,8 +583,11 @@ impl BlockExtractor {
 
         // The held block, measured without its pads.
         let mut merged_pads = Vec::new();
-        if let Some((k, split)) = &held_pick {
+        if let Some((k, split, whole)) = &held_pick {
             let b = box_blobs[*k];
+            report.held_silhouette =
+                moments::weighted_area(image, whole, lv.threshold, lv.background)
+                    .map(|w| w.centroid);
             let avoid = |q: Point2<f64>| split.near_pad(q);
             let held_report = |shape| {
                 box_report(
@@ -735,6 +755,14 @@ impl BlockExtractor {
                 block_line(i, "edge_1"),
             ];
             push_box(&mut obs, r, &names);
+        }
+        if let Some(position) = report.held_silhouette {
+            obs.points.push(PointFeature {
+                name: HELD_SILHOUETTE.into(),
+                position,
+                residual_px: 0.0,
+                sigma_px: None,
+            });
         }
         if let Some(r) = &report.held {
             let names = [

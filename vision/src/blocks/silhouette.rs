@@ -227,6 +227,11 @@ const MIN_SIN_CORNER: f64 = 0.035;
 const MERGE_TURN_DEG: f64 = 8.0;
 /// Corners from lines meeting at less than this (sine, 20 degrees) do not give a height.
 const MIN_SIN_HEIGHT: f64 = 0.34;
+/// Smallest sine between a height profile and the top face's edge it
+/// crosses for that edge's line to give the height: at a shallower angle
+/// the profile runs along the edge's blur, and the steps it finds there
+/// (over a narrow face seen nearly edge on) lie off the edge.
+const MIN_SIN_FACE_EDGE: f64 = 0.6;
 /// Largest distance of a line-polygon corner from the pixel outline (px).
 const MAX_CORNER_SHIFT_PX: f64 = 4.0;
 /// The same when a finger hides part of the silhouette (it may hide a corner).
@@ -235,12 +240,15 @@ const OCCLUDED_CORNER_SHIFT_PX: f64 = 15.0;
 const SCAN_STEP: f64 = 0.5;
 /// Samples averaged on either side of a face step.
 const STEP_WINDOW: usize = 4;
+/// Samples skipped on either side of a face step (its blur) before the windows.
+const STEP_GAP: usize = 2;
+/// A face step is taken where it stands this many of the profile's own
+/// robust standard deviations of the step statistic above zero.
+const STEP_SIGMAS: f64 = 6.0;
 /// Bisection steps refining a face step: 0.5 px / 2^12.
 const BISECTIONS: usize = 12;
 /// A step up into the top face lies at least this fraction of the way up the profile.
 const MIN_HEIGHT_FRACTION: f64 = 0.4;
-/// Profiles this close to the edge between the two side faces are not used (px).
-const KINK_CLEARANCE_PX: f64 = 2.0;
 /// Profiles keep this much more than `edge_clearance_px` from the vertical sides (px).
 const SIDE_CLEARANCE_PX: f64 = 1.5;
 /// Smallest sine between a vertical side and its neighbours for its
@@ -810,6 +818,22 @@ fn clip(
     (lo < hi).then_some((lo, lo_k, hi, hi_k))
 }
 
+/// Robust standard deviation of `x`: 1.4826 times the median absolute
+/// deviation from the median (Gaussian-consistent).
+fn robust_sigma(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return 0.0;
+    }
+    let mut v = x.to_vec();
+    let mid = v.len() / 2;
+    let (_, &mut median, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    for e in &mut v {
+        *e = (*e - median).abs();
+    }
+    let (_, &mut mad, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    1.4826 * mad
+}
+
 /// Where the profile `b + s u` steps up into the top face: `s`.
 fn scan_height(
     s: &Sampler<'_>,
@@ -823,7 +847,7 @@ fn scan_height(
     let thr = f64::from(search.threshold);
     let start = s_bot + 2.0;
     let end = s_top - 2.0;
-    if end - start < 4.0 * STEP_WINDOW as f64 * SCAN_STEP {
+    if end - start < 4.0 * (STEP_WINDOW + STEP_GAP) as f64 * SCAN_STEP {
         return None;
     }
     let m = ((end - start) / SCAN_STEP) as usize + 1;
@@ -839,23 +863,32 @@ fn scan_height(
         }
         v.push(g);
     }
-    let w = STEP_WINDOW;
+    let (w, g) = (STEP_WINDOW, STEP_GAP);
     let mean = |r: std::ops::Range<usize>| {
         let n = r.len() as f64;
         v[r].iter().sum::<f64>() / n
     };
+    // The step at sample k: the window above it less the window below, each
+    // a gap clear of k (the blur spreads a face edge over a few samples).
+    let reach = w + g;
+    let step = |k: usize| mean(k + g..k + reach) - mean(k - reach..k - g);
+    let steps: Vec<f64> = (reach..=m - reach).map(step).collect();
+    // The smallest step taken: well clear of the statistic's own noise,
+    // measured on this profile (it is flat along most of its length), and
+    // never below the grey-level floor.
+    let min_step = p.min_face_contrast.max(STEP_SIGMAS * robust_sigma(&steps));
     // The topmost local maximum of the rising step between windows.
     let mut found = None;
-    let mut k = m - w;
-    while k >= w {
-        let d = mean(k..k + w) - mean(k - w..k);
-        if d >= p.min_face_contrast {
+    let mut k = m - reach;
+    while k >= reach {
+        let d = steps[k - reach];
+        if d >= min_step {
             // Climb to the local maximum of the step (going down the profile).
             let mut best = (k, d);
             let mut j = k;
-            while j > w {
+            while j > reach {
                 j -= 1;
-                let dj = mean(j..j + w) - mean(j - w..j);
+                let dj = steps[j - reach];
                 if dj > best.1 {
                     best = (j, dj);
                 } else {
@@ -875,13 +908,13 @@ fn scan_height(
     let lo = mean(k.saturating_sub(far).min(lo_end - 1)..lo_end);
     let hi_start = (k + near).min(m - 1).max(k + 2).min(m - 1);
     let hi = mean(hi_start..(k + far).min(m).max(hi_start + 1));
-    if hi - lo < p.min_face_contrast {
+    if hi - lo < min_step {
         return None;
     }
     let mid = 0.5 * (lo + hi);
     // The mid-level crossing nearest the step.
     let mut bracket = None;
-    for off in 0..w {
+    for off in 0..reach {
         for j in [k + off, k.wrapping_sub(off + 1)] {
             if j >= 1 && j < m && v[j - 1] <= mid && v[j] > mid {
                 bracket = Some(j);
@@ -1624,7 +1657,8 @@ fn analyse_full(
     let pr = fits[ir].line.project(provisional);
     let across = pr - pl;
     let width = across.norm();
-    // Profiles keep clear of the vertical sides' blur.
+    // Profiles keep clear of the blur of the vertical sides and of the edge
+    // between the two side faces.
     let margin = p.edge_clearance_px + SIDE_CLEARANCE_PX;
     // Where the two side faces meet: above the corner between the lower sides.
     let kink = (0..n)
@@ -1640,7 +1674,7 @@ fn analyse_full(
             let u = unit(ul * (1.0 - t) + ur * t);
             let here = t;
             t += p.scan_spacing_px / width;
-            if ((here - tk) * width).abs() < KINK_CLEARANCE_PX {
+            if ((here - tk) * width).abs() < margin {
                 continue;
             }
             let Some((s_bot, k_bot, s_top, k_top)) = clip(b, u, &corners) else {
@@ -1679,7 +1713,7 @@ fn analyse_full(
             point: pl + across * t,
             dir: unit(ul * (1.0 - t) + ur * t),
         };
-        let top = scan.intersect(&line.line, MIN_SIN_HEIGHT)?;
+        let top = scan.intersect(&line.line, MIN_SIN_FACE_EDGE)?;
         let bottom = scan.intersect(&lower.line, MIN_SIN_HEIGHT)?;
         Some((top - bottom).dot(&scan.dir))
     };
@@ -1702,8 +1736,9 @@ fn analyse_full(
         let t = if f == 0 { 0.0 } else { 1.0 };
         // A side face too narrow for profiles is seen nearly edge on: its
         // lateral edge is the vertical side between its corners (the top one
-        // is clear, the bottom one shallow but usable); failing that, the
-        // other face's height at the edge between the faces.
+        // is clear, the bottom one shallow but usable); so is one whose top
+        // edge is too steep for them (it crosses them at a shallow angle).
+        // Failing that, the other face's height at the edge between the faces.
         height_at(f, t)
             .or_else(|| corner_height(if f == 0 { il } else { ir }))
             .or_else(|| height_at(1 - f, kink_t))

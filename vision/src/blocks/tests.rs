@@ -323,6 +323,54 @@ fn face_on_views_low_in_the_image() {
     errs.check(0.3, 0.8, 0.5, 1.3, 0.9, 1.4, 0.3, 2.0);
 }
 
+/// A cube seen face-on from above: its outline is a rectangle, and only the
+/// shading step from the front face up into the top face tells the front
+/// face's height from the top face's depth. With the light on the front
+/// face that step is faint (16-22 grey levels of a 200-level block), blurred
+/// over a pixel or two and under noise up to 4: it is still found, and the
+/// height is the front face's, never the whole outline's (which is half as
+/// long again).
+#[test]
+fn a_face_on_cube_with_a_faint_step_into_its_top_face() {
+    let mut errs = Errors::default();
+    for seed in 400..420 {
+        let mut rng = Rng::new(seed);
+        let az = rng.uniform(-45.0, 45.0);
+        let cam = Cam::looking_at(
+            Point3::new(0.0, 0.0, 20.0),
+            rng.uniform(1000.0, 1400.0),
+            rng.uniform(25.0, 40.0),
+            az,
+            rng.uniform(-3.0, 3.0),
+            1930.0,
+            (384.0, 288.0),
+        );
+        let mut cube = Cuboid::cube(
+            rng.uniform(-40.0, 40.0),
+            rng.uniform(-20.0, 20.0),
+            50.0,
+            -az + rng.uniform(-0.3, 0.3),
+        );
+        cube.side_grey = (cube.top_grey - rng.uniform(16.0, 22.0), 0.0);
+        let (blur, noise) = (rng.uniform(0.7, 1.3), rng.uniform(1.0, 4.0));
+        let groups = vec![vec![cube.clone()]];
+        let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, blur, noise, &mut rng);
+        let (r, report) = extract(&img);
+        let obs = r.unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(block_count(&obs), 1, "seed {seed}: {:?}", report.rejected);
+        assert_eq!(
+            report.blocks[0].shape.height_source,
+            HeightSource::TopFace,
+            "seed {seed}: the height from the outline"
+        );
+        errs.add(&obs, 0, &box_truth(&cam, &cube), None);
+    }
+    errs.print("face-on, a faint step into the top face");
+    // In perspective the front face's vertical edges, nearer the camera,
+    // are a little longer than the vertical through the centre.
+    errs.check(0.3, 0.8, 0.6, 1.5, 1.0, 2.0, 0.6, 2.0);
+}
+
 #[test]
 fn towers_of_two_and_three() {
     let errs = free_block_errors(1.0, 200..220, 2.0, [1.0, 2.0, 3.0], |_, r| {

@@ -180,6 +180,11 @@ impl StackBlocks {
         }
         self.holding = true;
         self.grasp.turned_in_place = false;
+        // The block's centre as seen on the table before the descent.
+        self.grasp.silhouette_offset = [None, None];
+        if let Some(t) = self.grasp.track {
+            self.anchor_silhouette(observation, (Some(t.left), Some(t.right)));
+        }
         self.yaw.moves = 0;
         // Clear the tower (step + 1 blocks) by lift_height: the
         // carry moves sideways, and a held block lower than its

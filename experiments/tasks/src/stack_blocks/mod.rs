@@ -47,7 +47,16 @@
 //!   silhouettes with centroids, vertical vectors and top edges, a held block
 //!   (its side fits; else centred between the pads across and between its
 //!   silhouette's ends along the vertical through them; else only its convex hull's
-//!   centroid, when a finger breaks its outline). A side's outline may bend
+//!   centroid, when a finger breaks its outline), and the centroid of the
+//!   held block's whole silhouette, pads included. The block, its pads and
+//!   the finger in front move as one, so that centroid keeps its offset from
+//!   the block's centre between wrist turns: the task records the offset at
+//!   the grasp (from the block as seen on the table before the descent),
+//!   whenever the extractor reads the held block, and at each turn over the
+//!   tower (which leaves the centre in place), and carries the block on it
+//!   in an image where the pads and fingers hide too much for a reading. A
+//!   silhouette that would put the block on a standing block's track is
+//!   that block's. A side's outline may bend
 //!   into a second straight part (a shallow neighbour near a face-on view)
 //!   only past an end of the first: a part among the first's points is the
 //!   small step where a tower's cubes do not line up. A silhouette is a

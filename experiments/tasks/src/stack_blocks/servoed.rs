@@ -177,6 +177,13 @@ impl StackBlocks {
                 );
                 self.grasp.last = Some(views);
                 self.grasp.turned_in_place = false;
+                // Where the extractor read the block itself, its silhouette's
+                // offset from it, for the captures where it cannot.
+                let read = |right: bool| {
+                    let o = Self::side(observation, right).ok()?;
+                    self.held_reading(o, right).map(|v| v.centroid)
+                };
+                self.anchor_silhouette(observation, (read(false), read(true)));
                 (hand, views)
             }
             // Passing another block the held one may merge with it

@@ -13,7 +13,8 @@ use uvs_controllers::{DampedLeastSquares, ParamGuard};
 use uvs_estimators::ThreeProbe;
 use uvs_rig_api::MotorSpec;
 use uvs_vision::{
-    FINGERS, FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, LineFeature, Observation, PointFeature,
+    FINGERS, FINGERTIP_0, FINGERTIP_1, HAND, HELD_SILHOUETTE, LONE_FINGERTIP, LineFeature,
+    Observation, PointFeature,
 };
 
 const WIDTH: u32 = 768;
@@ -88,6 +89,12 @@ struct World {
     /// The extractor lists the held block among the table blocks (no pad
     /// seen on it: its silhouette was cut from a block behind it).
     held_among_table_blocks: bool,
+    /// The held block's whole silhouette's centroid less its centre, both
+    /// images: reported as `held_silhouette` where set.
+    held_silhouette: Option<Vector2<f64>>,
+    /// Once grasped, the left image has no reading of the held block's
+    /// shape (the pads and a finger in front hide its sides).
+    held_shape_hidden_left: bool,
     /// Added to the left image's hand features (a mismeasurement).
     left_bias: Vector2<f64>,
     /// The wrist does not turn for yaw moves (its motor slips): the encoder
@@ -131,6 +138,8 @@ impl World {
             held: None,
             merged: None,
             held_among_table_blocks: false,
+            held_silhouette: None,
+            held_shape_hidden_left: false,
             left_bias: Vector2::zeros(),
             yaw_slips: false,
             slipped: 0,
@@ -199,6 +208,12 @@ impl World {
             let vertical = Vector2::new(0.0, -BLOCK_PX);
             let top = at + vertical / 2.0;
             if held == Some(b) && !self.held_among_table_blocks {
+                if let Some(off) = self.held_silhouette {
+                    o.points.push(point(HELD_SILHOUETTE, at + off));
+                }
+                if self.held_shape_hidden_left && !right && self.held.is_some() {
+                    continue;
+                }
                 o.points.push(point("held_centroid", at));
                 o.lines
                     .push(line("held_vertical", at - vertical / 2.0, top));
@@ -765,6 +780,57 @@ fn a_held_block_listed_among_the_table_blocks_is_carried_up_to_the_tower() {
     assert!(matches!(t.phase, Phase::Turn(_)), "{:?}", t.phase);
     let over = world.centre(0) - world.centre(1);
     assert!(over.x.abs() < 2.0 && over.y.abs() < 2.0, "{over}");
+}
+
+#[test]
+fn a_held_block_whose_outline_the_fingers_hide_in_one_image_is_carried_on_its_silhouette() {
+    // Once grasped, the left image shows no reading of the held block's
+    // shape, only the centroid of its whole silhouette (pads included),
+    // off its centre: the offset taken at the grasp, from the block as seen
+    // on the table, carries it up to the tower.
+    let carried = |silhouette: Option<Vector2<f64>>| {
+        let mut world = World::new();
+        world.held_silhouette = silhouette;
+        world.held_shape_hidden_left = true;
+        let mut t = task(StackBlocksParams::default());
+        for _ in 0..100 {
+            if matches!(t.phase, Phase::Turn(_)) {
+                break;
+            }
+            if let Decision::Finish { outcome, .. } = step(&mut t, &mut world) {
+                return Err(outcome);
+            }
+        }
+        let over = world.centre(0) - world.centre(1);
+        Ok((t.phase.clone(), over))
+    };
+    let (phase, over) = carried(Some(Vector2::new(4.0, -6.0))).expect("carried");
+    assert!(matches!(phase, Phase::Turn(_)), "{phase:?}");
+    assert!(over.x.abs() < 2.0 && over.y.abs() < 2.0, "{over}");
+    // Without the silhouette, the left image has no held block.
+    assert_eq!(carried(None).map(|_| ()), Err(Outcome::LostFeatures));
+}
+
+#[test]
+fn a_silhouette_that_puts_the_held_block_on_a_standing_block_is_not_the_held_one() {
+    // The extractor takes a block on the table for the held one in the
+    // left image: its silhouette, plus the offset, lands on that block's
+    // track, and is not the held block.
+    let mut world = World::new();
+    world.held_silhouette = Some(Vector2::zeros());
+    world.held_shape_hidden_left = true;
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 30, |p| matches!(p, Phase::Carry));
+    // After a move J makes no prediction of (the zed check).
+    t.servo.forget_move();
+    let on_block_2 = pixels(world.blocks[2])[0];
+    let mut observation = world.observe();
+    let left = observation.left.as_mut().expect("left");
+    for p in left.points.iter_mut().filter(|p| p.name == HELD_SILHOUETTE) {
+        p.position = on_block_2;
+    }
+    assert!(t.held_views(&observation).is_err());
+    assert!(t.held_views(&world.observe()).is_ok());
 }
 
 #[test]

@@ -8,7 +8,10 @@ use crate::StereoObservation;
 use crate::servo;
 use crate::stereo_point;
 use nalgebra::{DVector, Point2, Vector2, Vector3};
-use uvs_vision::{FINGERTIP_0, FINGERTIP_1, HAND, LONE_FINGERTIP, Observation};
+use uvs_vision::{
+    FINGERTIP_0, FINGERTIP_1, HAND, HELD_CENTROID, HELD_SILHOUETTE, HELD_VERTICAL, LONE_FINGERTIP,
+    Observation,
+};
 
 /// One block (or the tower) as one camera sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -160,6 +163,14 @@ pub(super) struct Grasp {
     /// Only the wrist has turned since the held block was last seen (the
     /// turn over the tower): it is still about where `last` has it.
     pub(super) turned_in_place: bool,
+    /// The held block's centre less the centroid of its whole silhouette
+    /// ([`HELD_SILHOUETTE`]) in each image (left, right): fixed while it is
+    /// held and the wrist does not turn, since the block, the pads and the
+    /// fingers move as one. Taken at the grasp from the block as seen on the
+    /// table before the descent (the grasp centres it between the pads: a
+    /// shift no larger than the approach left), and again at each turn over
+    /// the tower (which turns the pads about the block's centre).
+    pub(super) silhouette_offset: [Option<Vector2<f64>>; 2],
 }
 
 impl Default for Grasp {
@@ -171,6 +182,7 @@ impl Default for Grasp {
             track: None,
             last: None,
             turned_in_place: false,
+            silhouette_offset: [None, None],
         }
     }
 }
@@ -341,28 +353,75 @@ impl StackBlocks {
             .unwrap_or(in_image(self.grasp.grasped_vertical, right))
     }
 
-    /// The held block in both images: the extractor's `held_*` features when
-    /// it saw the fingertips on a block, else the one block that is not
-    /// standing where a block on the table was seen (the fingertips pressed
-    /// flat against the faces can hide in the block's outline).
+    /// The held block's centre less its silhouette's centroid in image
+    /// `right`, with the centre at `centre`.
+    fn silhouette_offset(
+        observation: &StereoObservation,
+        right: bool,
+        centre: Point2<f64>,
+    ) -> Option<Vector2<f64>> {
+        let o = Self::side(observation, right).ok()?;
+        Some(centre - o.point(HELD_SILHOUETTE)?.position)
+    }
+
+    /// Record, in each image where it is seen, the held block's centre less
+    /// its silhouette's centroid, with the centre at `centres` (left,
+    /// right). An offset longer than half the block's image height is a
+    /// silhouette merged with something else, and is not recorded.
+    pub(super) fn anchor_silhouette(
+        &mut self,
+        observation: &StereoObservation,
+        centres: (Option<Point2<f64>>, Option<Point2<f64>>),
+    ) {
+        for right in [false, true] {
+            let centre = in_image(centres, right);
+            let max_px = self.held_vertical(right).norm() / 2.0;
+            if let Some(offset) = centre
+                .and_then(|c| Self::silhouette_offset(observation, right, c))
+                .filter(|o| o.norm() <= max_px)
+            {
+                self.grasp.silhouette_offset[usize::from(right)] = Some(offset);
+            }
+        }
+    }
+
+    /// The extractor's reading of the held block in image `right`, when its
+    /// height is like the block's (far taller or shorter than the block was
+    /// on the table, it is not the held block alone: it touches the tower in
+    /// this image).
+    pub(super) fn held_reading(&self, o: &Observation, right: bool) -> Option<BlockView> {
+        let c = o.point(HELD_CENTROID)?;
+        let grasped = self.held_vertical(right);
+        // Without a vertical of its own (a finger hides too much of it), that.
+        let vertical = o.line(HELD_VERTICAL).map_or(grasped, |v| v.end - v.start);
+        similar_height(vertical.norm(), grasped.norm(), self.params.max_held_scale).then_some(
+            BlockView {
+                centroid: c.position,
+                vertical,
+                edges: [None, None],
+            },
+        )
+    }
+
+    /// The held block in both images. In each image, by the first of these
+    /// that is there: the extractor's `held_*` reading, when its height is
+    /// like the block's; its silhouette's centroid plus the offset last
+    /// recorded (the block, the pads and the fingers move as one, so this
+    /// carries on where the pads and fingers hide too much of its outline
+    /// for a reading); the one block that is not standing where a block on
+    /// the table was seen (the fingertips pressed flat against the faces can
+    /// hide in the block's outline). A silhouette is not the held block's
+    /// where it puts the block within a standing block's track radius (the
+    /// extractor took that block for the held one in this image), nor where
+    /// it puts the block farther from where J says the last move took it
+    /// than that move is long, plus the servo's gate (merged with another).
     pub(super) fn held_views(&self, observation: &StereoObservation) -> Result<Views, String> {
-        let one = |right: bool| -> Result<BlockView, String> {
+        let mut rigid = false;
+        let mut one = |right: bool| -> Result<BlockView, String> {
             let o = Self::side(observation, right)?;
             let camera = if right { "right" } else { "left" };
-            let grasped = self.held_vertical(right);
-            if let Some(c) = o.point("held_centroid") {
-                // Without a vertical of its own (a finger hides too much of it), that.
-                let vertical = o.line("held_vertical").map_or(grasped, |v| v.end - v.start);
-                // Far taller or shorter than the block was on the table, it
-                // is not the held block alone (it touches the tower in this
-                // image): not seen.
-                if similar_height(vertical.norm(), grasped.norm(), self.params.max_held_scale) {
-                    return Ok(BlockView {
-                        centroid: c.position,
-                        vertical,
-                        edges: [None, None],
-                    });
-                }
+            if let Some(m) = self.held_reading(o, right) {
+                return Ok(m);
             }
             let standing: Vec<(Point2<f64>, f64)> = (0..self.scene.tracks.len())
                 .filter_map(|i| {
@@ -373,9 +432,24 @@ impl StackBlocks {
                     ))
                 })
                 .collect();
+            let apart = |c: Point2<f64>| standing.iter().all(|(s, r)| (c - s).norm() > *r);
+            let offset = self.grasp.silhouette_offset[usize::from(right)];
+            if let (Some(s), Some(offset)) = (o.point(HELD_SILHOUETTE), offset) {
+                // Within a standing block's track radius, the silhouette is
+                // that block's (taken for the held one in this image).
+                let centroid = s.position + offset;
+                if apart(centroid) {
+                    rigid = true;
+                    return Ok(BlockView {
+                        centroid,
+                        vertical: self.held_vertical(right),
+                        edges: [None, None],
+                    });
+                }
+            }
             let moving: Vec<BlockView> = blocks_in(o)
                 .into_iter()
-                .filter(|b| standing.iter().all(|(s, r)| (b.centroid - s).norm() > *r))
+                .filter(|b| apart(b.centroid))
                 .collect();
             match moving.as_slice() {
                 [b] => Ok(*b),
@@ -403,7 +477,18 @@ impl StackBlocks {
                 }
             }
         };
-        Ok((one(false)?, one(true)?))
+        let views = (one(false)?, one(true)?);
+        let bottom = stereo_point(
+            &views.0.bottom(),
+            &views.1.bottom(),
+            observation.image_height,
+        );
+        if rigid && self.servo.unlike_prediction(&column(&bottom)) {
+            return Err(
+                "the held block's silhouette is far from where the last move took it".into(),
+            );
+        }
+        Ok(views)
     }
 
     /// Find tracked block `index` in both images (nearest to where it was last

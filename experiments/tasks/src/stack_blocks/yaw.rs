@@ -244,6 +244,11 @@ impl StackBlocks {
         turn: Turn,
     ) -> Result<Decision, (Outcome, String)> {
         let lost = |why: String| (Outcome::LostFeatures, why);
+        // A turn leaves the held block's centre where it was last seen and
+        // turns the pads about it.
+        if let Some((l, r)) = self.grasp.last {
+            self.anchor_silhouette(observation, (Some(l.centroid), Some(r.centroid)));
+        }
         // The held block's edge: its own top edges when they are
         // seen, else the fingertip line (the grasp squared the block
         // to the fingers), else where the turns since either was
