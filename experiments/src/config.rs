@@ -258,6 +258,9 @@ pub struct RtxConfig {
     /// Real arm only: define home (counters := 0) at start-up, for an arm that
     /// already stands at its home pose.
     pub define_home: bool,
+    /// Real arm only: how the rig knows its counters are true before it moves
+    /// (the emulator is switched on homed).
+    pub homing: RtxHoming,
     /// Timing of the serial line and of moves.
     pub link: RtxLinkConfig,
     /// The emulated arm (device = "emulator").
@@ -279,6 +282,7 @@ impl Default for RtxConfig {
             sim,
             speed: 100,
             define_home: false,
+            homing: RtxHoming::Check,
             link: RtxLinkConfig::default(),
             emulator: RtxEmulatorConfig::default(),
             interrupt: Interrupt::default(),
@@ -291,6 +295,21 @@ impl RtxConfig {
     pub fn is_emulator(&self) -> bool {
         self.device == EMULATOR_DEVICE
     }
+}
+
+/// How a real arm's rig makes sure its counters are true.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum RtxHoming {
+    /// Look for the marker `uvs rtx home` leaves in the arm's user RAM and
+    /// refuse every move without it.
+    #[default]
+    Check,
+    /// Home against the end stops at start-up (about a minute on the arm).
+    EndStops,
+    /// Trust the counters as they read: an arm homed by other means
+    /// (`uvs run --assume-homed`).
+    Assume,
 }
 
 /// Where the serial rig's images come from.
@@ -330,6 +349,9 @@ pub struct RtxLinkConfig {
     /// Give up on a move that has not finished after this long, s (at most
     /// [`MAX_MOVE_TIMEOUT_S`]).
     pub move_timeout_s: f64,
+    /// Append every frame sent and its reply to this file (`uvs run --log FILE`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log: Option<std::path::PathBuf>,
 }
 
 impl Default for RtxLinkConfig {
@@ -338,6 +360,7 @@ impl Default for RtxLinkConfig {
             pacing_ms: 10,
             reply_timeout_ms: 100,
             move_timeout_s: 30.0,
+            log: None,
         }
     }
 }
@@ -349,12 +372,22 @@ pub struct RtxEmulatorConfig {
     /// Motion speed, counts per second per unit of the speed parameter
     /// (10 with speed 100: 1000 counts/s, a plausible arm; larger for fast tests).
     pub counts_per_sec_per_speed: f64,
+    /// Chance that a reply's last byte is garbled, per frame (as `uvs
+    /// rtx-emulator --garble-rate`); drawn from the trial's seed.
+    pub garble_rate: f64,
+    /// Chance that a reply is not sent (the command still runs), per frame.
+    pub drop_rate: f64,
+    /// Chance that a numeric go is answered "axis busy".
+    pub busy_rate: f64,
 }
 
 impl Default for RtxEmulatorConfig {
     fn default() -> Self {
         Self {
             counts_per_sec_per_speed: 10.0,
+            garble_rate: 0.0,
+            drop_rate: 0.0,
+            busy_rate: 0.0,
         }
     }
 }
@@ -799,19 +832,23 @@ impl ExperimentConfig {
 
     /// Stacking needs blocks, a wrist yaw and the block vision.
     fn validate_stacking(&self) -> Result<(), ParamError> {
-        let RigConfig::Sim(sim) = &self.rig else {
-            return Err(ParamError::new(
-                "rig.kind",
-                "stack-blocks runs on the simulated rig (rig.kind = \"sim\") only",
-            ));
+        let (blocks_key, motors) = match &self.rig {
+            RigConfig::Sim(sim) => (sim.blocks.is_none().then_some("rig.blocks"), &sim.motors),
+            // The emulator renders the blocks scene of rig.sim; a real arm
+            // has real blocks in front of its cameras.
+            RigConfig::Rtx(rtx) if rtx.is_emulator() => (
+                rtx.sim.blocks.is_none().then_some("rig.sim.blocks"),
+                &rtx.motors,
+            ),
+            RigConfig::Rtx(rtx) => (None, &rtx.motors),
         };
-        if sim.blocks.is_none() {
+        if let Some(key) = blocks_key {
             return Err(ParamError::new(
-                "rig.blocks",
-                "stack-blocks needs a [rig.blocks] table (the blocks scene)",
+                key,
+                format!("stack-blocks needs a [{key}] table (the blocks scene)"),
             ));
         }
-        if !sim.motors.iter().any(|m| m == "yaw") {
+        if !motors.iter().any(|m| m == "yaw") {
             return Err(ParamError::new(
                 "rig.motors",
                 "stack-blocks turns the hand: list \"yaw\" among the motors",
@@ -1138,6 +1175,17 @@ impl RtxConfig {
                 );
             }
             RtxCameras::SimRender => {}
+            RtxCameras::ImageSequence { .. } if !self.is_emulator() => {
+                return bad(
+                    "rig.cameras",
+                    format!(
+                        "image-sequence replays recorded pictures: a real arm (rig.device = {:?}) \
+                         would be servoed on pictures of something else; give it live pipe \
+                         cameras",
+                        self.device
+                    ),
+                );
+            }
             RtxCameras::ImageSequence { left, right } => {
                 for (key, dir) in [("rig.cameras.left", left), ("rig.cameras.right", right)] {
                     if !dir.is_dir() {
@@ -1208,12 +1256,22 @@ impl RtxConfig {
                 ),
             );
         }
-        let v = self.emulator.counts_per_sec_per_speed;
+        let e = &self.emulator;
+        let v = e.counts_per_sec_per_speed;
         if !(v.is_finite() && v > 0.0) {
             return bad(
                 "rig.emulator.counts_per_sec_per_speed",
                 format!("must be a positive number, got {v}"),
             );
+        }
+        for (key, p) in [
+            ("rig.emulator.garble_rate", e.garble_rate),
+            ("rig.emulator.drop_rate", e.drop_rate),
+            ("rig.emulator.busy_rate", e.busy_rate),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return bad(key, format!("a chance must be in [0, 1], got {p}"));
+            }
         }
         Ok(())
     }
@@ -1348,8 +1406,8 @@ mod tests {
             ("rig.sim.motors=[\"zed\"]", "rig.sim.motors"),
             ("rig.sim.cameras.pixel_um=-1", "rig.sim.cameras.pixel_um"),
             (
-                "rig.cameras={ kind = \"image-sequence\", left = \"/nonexistent/l\", right = \"/tmp\" }",
-                "rig.cameras.left",
+                "rig.cameras={ kind = \"image-sequence\", left = \"/tmp\", right = \"/tmp\" }",
+                "rig.cameras",
             ),
             ("rig.device=\"emulator\"", "rig.emulator"),
         ] {
@@ -1364,6 +1422,29 @@ mod tests {
                 }
                 other => panic!("{set}: {other:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn a_real_arm_is_never_servoed_on_recorded_pictures() {
+        let sequence =
+            "rig.cameras={ kind = \"image-sequence\", left = \"/tmp\", right = \"/tmp\" }";
+        match load(RTX, "r.toml", &[sequence.into()]) {
+            Err(ConfigError::Invalid { key, message, .. }) => {
+                assert_eq!(key, "rig.cameras");
+                assert!(message.contains("recorded pictures"), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // The emulator may replay them (its folders are still checked).
+        let over = [
+            "rig.device=\"emulator\"".to_string(),
+            "rig.cameras={ kind = \"image-sequence\", left = \"/nonexistent/l\", right = \"/tmp\" }"
+                .into(),
+        ];
+        match load(RTX, "r.toml", &over) {
+            Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "rig.cameras.left"),
+            other => panic!("{other:?}"),
         }
     }
 

@@ -10,7 +10,7 @@
 //! verdict: the trial converged, i.e. the image error fell below the task's
 //! tolerance (`task.tolerance_px`), with no 3-D check.
 
-use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig};
+use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig, RtxHoming};
 use crate::registry::{self, ParamGuard, Registry};
 use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
 use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::Duration;
 use uvs_rigs::rtx::{
-    CameraSource, DriverConfig, EmulatorConfig, ImageSequence, LinkTiming, RawPipe,
+    CameraSource, DriverConfig, EmulatorConfig, FaultRates, Faults, GripperConfig, Homing,
+    HomingPlan, ImageSequence, LinkTiming, RawPipe,
 };
 use uvs_rigs::sim::SimConfig;
 use uvs_rigs::sim::camera::Camera;
@@ -377,8 +378,19 @@ fn run_rtx(
             }
         };
         record.setup_redraws = sim.setup_redraws;
+        let e = &rtx.emulator;
         let emulator = EmulatorConfig {
-            counts_per_sec_per_speed: rtx.emulator.counts_per_sec_per_speed,
+            counts_per_sec_per_speed: e.counts_per_sec_per_speed,
+            faults: Faults {
+                rates: FaultRates {
+                    garble: e.garble_rate,
+                    drop: e.drop_rate,
+                    busy: e.busy_rate,
+                    // The trial's own draws, whatever thread runs it.
+                    seed: config.seed ^ (trial as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                },
+                ..Faults::default()
+            },
             ..EmulatorConfig::default()
         };
         match EmulatedRtx::new(sim, &rig_config, &emulator, camera) {
@@ -415,10 +427,25 @@ pub fn rtx_rig_config(rtx: &RtxConfig) -> RtxRigConfig {
                 reply_timeout: Duration::from_millis(rtx.link.reply_timeout_ms),
             },
             move_timeout: Duration::from_secs_f64(rtx.link.move_timeout_s),
+            log: rtx.link.log.clone(),
             ..DriverConfig::default()
         },
         speed: rtx.speed,
         define_home: rtx.define_home,
+        homing: match rtx.homing {
+            RtxHoming::Check => Homing::Check,
+            RtxHoming::EndStops => Homing::EndStops(HomingPlan::new(
+                &EmulatorConfig {
+                    arm: rtx.sim.arm.clone(),
+                    ..EmulatorConfig::default()
+                }
+                .stop_counts(),
+            )),
+            RtxHoming::Assume => Homing::Assume,
+        },
+        // A real arm's gripper (the emulated rig's follows its scene).
+        gripper: Some(GripperConfig::default()),
+        ..RtxRigConfig::default()
     }
 }
 

@@ -552,3 +552,40 @@ fn a_person_screen_keeps_more_layouts_and_each_shows_every_block_at_the_start() 
         "person {person} vs strict {strict} redraws"
     );
 }
+
+#[test]
+fn an_emulated_rtx_grips_over_the_line_where_the_scene_stops_the_fingers() {
+    use uvs_rigs::rtx::{EmulatedRtx, EmulatorConfig, RtxRigConfig};
+    let sim = rig(3);
+    let open = sim.gripper_counts().expect("a gripper");
+    let fast = EmulatorConfig {
+        counts_per_sec_per_speed: 500.0,
+        ..EmulatorConfig::default()
+    };
+    let mut emulated =
+        EmulatedRtx::new(sim, &RtxRigConfig::default(), &fast, None).expect("emulated rig");
+    let wire = |r: &EmulatedRtx| i32::from(r.emulator().lock().encoder_counts()[1][4]);
+    assert_eq!(emulated.gripper_counts(), Some(open));
+    assert_eq!(wire(&emulated), open);
+    // Closed on nothing (the hand starts above the table): the fingers meet,
+    // in the scene and then over the line.
+    emulated.grip(GripperCommand::Close).expect("closes");
+    let closed = emulated.sim().gripper_counts().expect("a gripper");
+    assert!(closed < open / 4, "closed at {closed} of {open}");
+    assert_eq!(emulated.gripper_counts(), Some(closed));
+    assert_eq!(wire(&emulated), closed);
+    emulated.grip(GripperCommand::Open).expect("opens");
+    assert_eq!(
+        (emulated.gripper_counts(), wire(&emulated)),
+        (Some(open), open)
+    );
+    // One numeric go of controller 4 (0xA0 | 1 << 4) a grip.
+    let goes = emulated
+        .emulator()
+        .lock()
+        .received()
+        .iter()
+        .filter(|f| f.as_slice() == [0xB0])
+        .count();
+    assert_eq!(goes, 2);
+}

@@ -59,16 +59,46 @@ fn has_stop_on_both(frames: &[Vec<u8>]) -> bool {
         || tail.windows(4).any(|w| w == [0x00, 0x24, 0x29, 0x24])
 }
 
+/// The frames whose first byte is `first`, after frame `from`.
+fn count_after(emu: &EmulatorHandle, from: u64, first: u8) -> usize {
+    frames_after(emu, from)
+        .iter()
+        .filter(|f| f[0] == first)
+        .count()
+}
+
 #[test]
-fn a_garbled_reply_byte_stops_the_arm_and_names_the_byte() {
+fn a_garbled_reply_is_met_by_sending_the_frame_again() {
     let (emu, mut rig) = started(500.0);
     let n = emu.lock().frames();
-    // The first frame of the move selects new_position for writing: 0xE0 comes back as 0xBA.
+    // The first frame of the move selects new_position for writing: its
+    // reply 0xE0 comes back as 0xBA; the select is sent again.
     emu.lock().faults_mut().garble_reply_at = Some(n + 1);
+    rig.move_to(&[100, 0, 0]).expect("the move goes on");
+    assert_eq!(rig.positions(), [100, 0, 0]);
+    assert_eq!(rig.driver().resent(), 1);
+    assert_eq!(
+        count_after(&emu, n, 0x70),
+        4,
+        "three selects and the resent one"
+    );
+}
+
+#[test]
+fn a_reply_garbled_every_time_stops_the_arm_and_names_the_byte() {
+    let (emu, mut rig) = started(500.0);
+    let n = emu.lock().frames();
+    emu.lock().faults_mut().rates.garble = 1.0;
     let msg = message(rig.move_to(&[100, 0, 0]));
     assert!(msg.contains("select parameter write"), "{msg}");
     assert!(msg.contains("0xba"), "{msg}");
-    assert!(msg.contains("arm stopped"), "{msg}");
+    // The stop goes out; its acknowledgement is garbled too.
+    assert!(msg.contains("stopping the arm failed too"), "{msg}");
+    assert_eq!(
+        rig.driver().resent(),
+        u64::from(DriverConfig::default().retries),
+        "sent again as often as allowed"
+    );
     let after = frames_after(&emu, n);
     assert!(has_stop_on_both(&after), "{after:?}");
     assert!(
@@ -79,33 +109,43 @@ fn a_garbled_reply_byte_stops_the_arm_and_names_the_byte() {
 }
 
 #[test]
-fn a_garbled_position_reply_fails_its_checksum() {
+fn a_garbled_position_reply_fails_its_checksum_and_is_read_again() {
     let (emu, mut rig) = started(500.0);
+    rig.move_to(&[120, -40, -60]).expect("move");
     let n = emu.lock().frames();
     emu.lock().faults_mut().garble_reply_at = Some(n + 1);
-    let msg = match rig.refresh_positions() {
-        Err(RigError::Device(m)) => m,
-        other => panic!("{other:?}"),
-    };
-    assert!(
-        msg.contains("read position") && msg.contains("checksum"),
-        "{msg}"
+    assert_eq!(
+        rig.refresh_positions().expect("read again"),
+        [120, -40, -60]
     );
+    assert_eq!(count_after(&emu, n, 0x49), 2, "the shoulder read twice");
 }
 
 #[test]
-fn a_dropped_reply_times_out_and_stops_the_arm() {
-    let (emu, mut rig) = started(500.0);
+fn a_lost_reply_to_numeric_go_is_not_answered_by_a_second_go_while_it_moves() {
+    // Slow enough (200 counts a second) that the arm is still moving when
+    // the status is asked, after the reply's 100 ms timeout.
+    let (emu, mut rig) = started(2.0);
     let n = emu.lock().frames();
     // Frame n+1..n+6: three parameter writes; n+7: numeric go; drop the reply to it.
     emu.lock().faults_mut().drop_reply_at = Some(n + 7);
+    rig.move_to(&[100, 100, -100]).expect("the move goes on");
+    assert_eq!(rig.positions(), [100, 100, -100]);
+    assert_eq!(count_after(&emu, n, 0xA7), 1, "one numeric go");
+}
+
+#[test]
+fn replies_that_never_come_time_out_and_stop_the_arm() {
+    let (emu, mut rig) = started(500.0);
+    let n = emu.lock().frames();
+    emu.lock().faults_mut().rates.drop = 1.0;
     let msg = message(rig.move_to(&[100, 100, -100]));
+    assert!(msg.contains("no complete reply"), "{msg}");
     assert!(
-        msg.contains("numeric go") && msg.contains("no complete reply"),
+        msg.contains("arm stopped") || msg.contains("stopping the arm failed"),
         "{msg}"
     );
-    assert!(msg.contains("arm stopped"), "{msg}");
-    assert!(has_stop_on_both(&frames_after(&emu, n)));
+    assert!(!frames_after(&emu, n).iter().any(|f| f[0] == 0xA7), "no go");
 }
 
 #[test]

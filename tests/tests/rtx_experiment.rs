@@ -73,6 +73,71 @@ fn ten_trials_over_the_emulated_serial_line_meet_the_sims_criteria() {
 }
 
 #[test]
+fn trials_on_a_line_that_garbles_and_drops_replies_go_as_on_a_clean_line() {
+    // 2 % of replies garbled and 2 % lost: about 20 faults a trial of ~500
+    // frames. The driver sends again what it can repeat; every trial ends as
+    // on the clean line, move by move.
+    let run = |faults: &[&str]| {
+        let mut set = vec!["trials=4".to_string()];
+        set.extend(faults.iter().map(|f| f.to_string()));
+        let config = config::load_file(&rtx_config(), &set).expect("config loads");
+        sweep::run(&Registry::builtin(), &config, false)
+    };
+    let faulty = run(&[
+        "rig.emulator.garble_rate=0.02",
+        "rig.emulator.drop_rate=0.02",
+    ]);
+    let clean = run(&[]);
+    for (a, b) in faulty.iter().zip(&clean) {
+        assert_eq!(
+            (a.trial, &a.outcome, a.moves, a.probe_moves),
+            (b.trial, &b.outcome, b.moves, b.probe_moves),
+            "{}",
+            a.detail
+        );
+        assert_eq!(a.final_error_mm, b.final_error_mm, "trial {}", a.trial);
+        assert_eq!(a.unsafe_moves, b.unsafe_moves, "trial {}", a.trial);
+    }
+}
+
+#[test]
+fn stacking_over_the_emulated_line_builds_the_sims_towers_layout_by_layout() {
+    // The gripper goes over the line too: the scene decides where the
+    // fingers stop, the emulated gripper goes there, the task reads it back.
+    let config = config::load_file(&configs().join("rtx-stacking.toml"), &["trials=10".into()])
+        .expect("config loads");
+    let records = sweep::run(&Registry::builtin(), &config, false);
+    let sim = config::load_file(
+        &configs().join("paper-stacking.toml"),
+        &[
+            "trials=10".into(),
+            "groups=[{estimator={kind=\"rls\"},law={kind=\"decoupled\"}}]".into(),
+        ],
+    )
+    .expect("sim config loads");
+    let sim_records = sweep::run(&Registry::builtin(), &sim, false);
+    assert_eq!(records.len(), 10);
+    let towers = records.iter().filter(|r| r.success).count();
+    assert!(towers >= 8, "{towers} towers of 10");
+    for (a, b) in records.iter().zip(&sim_records) {
+        assert_eq!(
+            (a.trial, &a.outcome, a.success, a.moves, a.probe_moves),
+            (b.trial, &b.outcome, b.success, b.moves, b.probe_moves),
+            "{} / {}",
+            a.detail,
+            b.detail
+        );
+        assert_eq!(
+            a.final_error_mm.to_bits(),
+            b.final_error_mm.to_bits(),
+            "trial {}",
+            a.trial
+        );
+        assert_eq!(a.moves_per_block, b.moves_per_block, "trial {}", a.trial);
+    }
+}
+
+#[test]
 fn sim_render_with_a_real_device_is_refused_at_load_naming_the_key() {
     let e = config::load_file(&rtx_config(), &["rig.device=/dev/ttyUSB0".into()])
         .expect_err("sim-render needs the emulator");

@@ -11,6 +11,7 @@ use uvs_experiments::registry::Registry;
 use uvs_experiments::{output, replay, summary, sweep};
 
 mod plugins;
+mod rtx;
 
 /// uvs: uncalibrated stereo visual servoing experiments.
 #[derive(Parser)]
@@ -54,6 +55,14 @@ enum Command {
         /// How many trials `--rerun` records.
         #[arg(long, value_name = "K", default_value_t = 3, requires = "rerun")]
         rerun_trials: usize,
+        /// A real arm: trust its counters as they read, for an arm homed by
+        /// other means (`rig.homing = "assume"`; said on stderr).
+        #[arg(long, conflicts_with = "resume")]
+        assume_homed: bool,
+        /// A real arm: append every frame sent and its reply to FILE
+        /// (`rig.link.log`).
+        #[arg(long, value_name = "FILE", conflicts_with = "resume")]
+        log: Option<PathBuf>,
     },
     /// Re-run one trial of a finished run from its seed and compare the new
     /// record with the stored one, field by field; fails if they differ.
@@ -111,6 +120,21 @@ enum Command {
         /// Seed of the random faults' draws.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Switch on with counters that read the true counts, as if homed
+        /// (default: zero wherever each joint stands, as the arm's
+        /// incremental encoders do; home it with `uvs rtx home`).
+        #[arg(long)]
+        homed: bool,
+        /// Take 9600 baud's time per byte each way (about 1 ms) instead of
+        /// answering at once.
+        #[arg(long)]
+        byte_timing: bool,
+    },
+    /// The bench commands for a real arm (or an emulator's pty): `status`,
+    /// `home`, `jog MOTOR COUNTS`, `stop`.
+    Rtx {
+        #[command(subcommand)]
+        command: rtx::RtxCommand,
     },
     /// Export the first rendered stereo frame of each of N trials' set-ups as
     /// PNGs, with the true tip positions in frames.json, for other vision tools.
@@ -211,8 +235,18 @@ fn run(cli: Cli) -> Result<()> {
             shard,
             rerun,
             rerun_trials,
+            assume_homed,
+            log,
         } => {
             check_rerun(rerun.as_ref())?;
+            let mut set = set;
+            if assume_homed {
+                set.push("rig.homing=\"assume\"".into());
+            }
+            if let Some(log) = &log {
+                let path = toml::Value::String(log.display().to_string());
+                set.push(format!("rig.link.log={path}"));
+            }
             let (config, dir, shard, done) = match resume {
                 Some(dir) => {
                     let run = RunDir::open(&dir);
@@ -238,6 +272,12 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 install_stop_on_ctrl_c(&rtx.interrupt)?;
                 interrupt = Some(rtx.interrupt.clone());
+                if !rtx.is_emulator() && rtx.homing == config::RtxHoming::Assume {
+                    eprintln!(
+                        "the arm on {} is assumed homed: its counters are trusted as they read",
+                        rtx.device
+                    );
+                }
             }
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -298,6 +338,8 @@ fn run(cli: Cli) -> Result<()> {
             restart_after,
             unplug_after,
             seed,
+            homed,
+            byte_timing,
         } => {
             let rates = uvs_rigs::rtx::FaultRates {
                 garble: garble_rate,
@@ -325,6 +367,16 @@ fn run(cli: Cli) -> Result<()> {
             uvs_rigs::rtx::serve_forever(uvs_rigs::rtx::EmulatorConfig {
                 counts_per_sec_per_speed,
                 start_counts,
+                power_on: if homed {
+                    uvs_rigs::rtx::PowerOn::Homed
+                } else {
+                    uvs_rigs::rtx::PowerOn::Unhomed
+                },
+                byte_time: if byte_timing {
+                    uvs_rigs::rtx::BYTE_TIME_9600
+                } else {
+                    std::time::Duration::ZERO
+                },
                 faults: uvs_rigs::rtx::Faults {
                     rates,
                     restart_after,
@@ -335,6 +387,7 @@ fn run(cli: Cli) -> Result<()> {
             })
             .context("serving the RTX emulator")?;
         }
+        Command::Rtx { command } => rtx::run(command)?,
         Command::Frames {
             config,
             set,

@@ -16,8 +16,8 @@
 //! at once, stay powered and hold position), sent to both IPs.
 
 use super::codec::{
-    Command, Ctl, DecodeError, GeneralFlags, Ip, MotorFlags, Param, Reply, ReplyCode, SelectForm,
-    Stop, checksum_of, decode_reply, hex,
+    Command, Ctl, DecodeError, GeneralFlags, Ip, Mode, MotorFlags, Param, Reply, ReplyCode,
+    SelectForm, Stop, checksum_of, decode_reply, hex,
 };
 use super::emulator::EmulatorConfig;
 use super::transport::{LinkError, LinkTiming, Transport};
@@ -30,6 +30,9 @@ use std::time::{Duration, Instant};
 pub struct DriverConfig {
     /// Pacing and reply timeout.
     pub timing: LinkTiming,
+    /// Times a frame is sent again when its reply was lost or garbled (only
+    /// frames that do the same when sent twice; see [`RtxDriver::send_expect`]).
+    pub retries: u32,
     /// Numeric go attempts while the reply is "axis busy".
     pub busy_attempts: u32,
     /// Wait between "axis busy" attempts.
@@ -42,18 +45,22 @@ pub struct DriverConfig {
     pub arrival_tolerance: i32,
     /// Give up waiting for homing after this long (the firmware's INIT takes ~80 s).
     pub home_timeout: Duration,
+    /// Log every frame sent and its reply to this file (`--log FILE`).
+    pub log: Option<std::path::PathBuf>,
 }
 
 impl Default for DriverConfig {
     fn default() -> Self {
         Self {
             timing: LinkTiming::default(),
+            retries: 3,
             busy_attempts: 50,
             busy_wait: Duration::from_millis(20),
             move_timeout: Duration::from_secs(30),
             poll_interval: Duration::from_millis(10),
             arrival_tolerance: 2,
             home_timeout: Duration::from_secs(150),
+            log: None,
         }
     }
 }
@@ -176,6 +183,24 @@ pub enum DriverError {
         /// Before or during which step.
         when: &'static str,
     },
+    /// The exchange log could not be created.
+    #[error("cannot write the serial log {path}: {reason}")]
+    Log {
+        /// The log's path.
+        path: String,
+        /// The system's reason.
+        reason: String,
+    },
+    /// A joint seeking its end stop while homing did not stall in time.
+    #[error("homing: {ip} {ctl} still moving after {waited_ms} ms (no end stop found)")]
+    HomingTimeout {
+        /// The IP.
+        ip: String,
+        /// The controller.
+        ctl: String,
+        /// How long the driver waited.
+        waited_ms: u64,
+    },
     /// A move finished away from its target.
     #[error("{ip} {ctl}: move ended at {position} counts, target {target}")]
     NotArrived {
@@ -188,6 +213,19 @@ pub enum DriverError {
         /// Where it ended, counts.
         position: i16,
     },
+}
+
+/// A failure that a garbled or lost reply explains: worth sending again.
+/// The arm's own error codes are not (see [`RtxDriver::send_expect`]).
+fn transient(e: &DriverError) -> bool {
+    matches!(
+        e,
+        DriverError::Link {
+            source: LinkError::Timeout { .. },
+            ..
+        } | DriverError::Decode { .. }
+            | DriverError::Unexpected { .. }
+    )
 }
 
 /// One joint's target in a move.
@@ -208,16 +246,28 @@ pub struct RtxDriver {
     listening: Option<Ip>,
     /// Set from outside (a Ctrl-C handler) to end the current move early.
     interrupt: Option<Arc<AtomicBool>>,
+    /// Controllers in relative mode, a bit each, per IP: a numeric go to them
+    /// is never sent twice.
+    relative: [u8; 2],
+    /// Frames sent again after a lost or garbled reply, since start.
+    resent: u64,
 }
 
 impl RtxDriver {
     /// Open a serial device (not yet started up: see [`RtxDriver::start_up`]).
     pub fn open(path: &str, config: DriverConfig) -> Result<Self, DriverError> {
-        let link = Transport::open(path, config.timing).map_err(|source| DriverError::Link {
-            command: "open",
-            ip: "line".into(),
-            source,
-        })?;
+        let mut link =
+            Transport::open(path, config.timing).map_err(|source| DriverError::Link {
+                command: "open",
+                ip: "line".into(),
+                source,
+            })?;
+        if let Some(log) = &config.log {
+            link.log_to(log).map_err(|e| DriverError::Log {
+                path: log.display().to_string(),
+                reason: e.to_string(),
+            })?;
+        }
         Ok(Self::new(link, config))
     }
 
@@ -234,6 +284,8 @@ impl RtxDriver {
             config,
             listening: None,
             interrupt: None,
+            relative: [0; 2],
+            resent: 0,
         }
     }
 
@@ -245,11 +297,16 @@ impl RtxDriver {
         self.interrupt = Some(flag);
     }
 
-    fn check_interrupt(&self, when: &'static str) -> Result<(), DriverError> {
+    pub(crate) fn check_interrupt(&self, when: &'static str) -> Result<(), DriverError> {
         match &self.interrupt {
             Some(f) if f.load(Ordering::SeqCst) => Err(DriverError::Interrupted { when }),
             _ => Ok(()),
         }
+    }
+
+    /// The driver's settings.
+    pub fn config(&self) -> &DriverConfig {
+        &self.config
     }
 
     /// The transport (e.g. for its dry-run log).
@@ -325,20 +382,34 @@ impl RtxDriver {
             self.listening = Some(self.who_is_listening()?);
         }
         if self.listening != Some(ip) {
-            self.raw_ack(Command::SwitchIp)?;
+            if let Err(e) = self.raw_ack(Command::SwitchIp) {
+                // Whether the switch happened is unknown: ask next time.
+                self.listening = None;
+                return Err(e);
+            }
             self.listening = Some(ip);
         }
         Ok(())
     }
 
     fn who_is_listening(&mut self) -> Result<Ip, DriverError> {
-        match self.raw(Command::WhoIsListening)? {
-            Reply::Listening(ip) => Ok(ip),
-            other => Err(self.unexpected(Command::WhoIsListening, other)),
-        }
+        self.exchange_expect(None, Command::WhoIsListening, |r| match r {
+            Reply::Listening(ip) => Some(ip),
+            _ => None,
+        })
     }
 
-    /// Send `cmd` to `ip` and return its reply; restart codes are errors.
+    /// Who listens: `None` for an IP that restarted and awaits GO (it
+    /// answers its restart code).
+    fn who_is_listening_or_restarted(&mut self) -> Result<Option<Ip>, DriverError> {
+        self.exchange_expect(None, Command::WhoIsListening, |r| match r {
+            Reply::Listening(ip) => Some(Some(ip)),
+            Reply::Code(c) if c.is_restart() => Some(None),
+            _ => None,
+        })
+    }
+
+    /// Send `cmd` to `ip` once and return its reply; restart codes are errors.
     pub fn send(&mut self, ip: Ip, cmd: Command) -> Result<Reply, DriverError> {
         self.select(ip)?;
         match self.raw(cmd)? {
@@ -347,12 +418,78 @@ impl RtxDriver {
         }
     }
 
+    /// Send `cmd` to `ip` until `expect` takes its reply. A reply lost (no
+    /// answer in time) or garbled (undecodable, or a reply of another command)
+    /// is met by sending the frame again, up to [`DriverConfig::retries`]
+    /// times, when sending it twice does what sending it once does: every
+    /// command but the IP switch (whose outcome is asked with 0x01 instead),
+    /// numeric go ([`RtxDriver::numeric_go`] looks at the status first) and
+    /// interpolation. An error code is the arm's answer, never retried (a
+    /// garbled byte never turns into one: the garble faults flip high bits).
+    pub fn send_expect<T>(
+        &mut self,
+        ip: Ip,
+        cmd: Command,
+        expect: impl Fn(Reply) -> Option<T>,
+    ) -> Result<T, DriverError> {
+        self.exchange_expect(Some(ip), cmd, expect)
+    }
+
+    /// [`RtxDriver::send_expect`] to `ip`, or (`None`) to whichever IP
+    /// listens, restart codes included in what `expect` sees.
+    fn exchange_expect<T>(
+        &mut self,
+        ip: Option<Ip>,
+        cmd: Command,
+        expect: impl Fn(Reply) -> Option<T>,
+    ) -> Result<T, DriverError> {
+        let repeatable = !matches!(
+            cmd,
+            Command::SwitchIp | Command::NumericGo(_) | Command::Interpolate(..)
+        );
+        let mut tries = 0;
+        loop {
+            let reply = match ip {
+                Some(ip) => self.send(ip, cmd),
+                None => self.raw(cmd),
+            };
+            let outcome = reply.and_then(|r| expect(r).ok_or_else(|| self.unexpected(cmd, r)));
+            match outcome {
+                Ok(v) => {
+                    if let Some(ip) = ip {
+                        self.note_mode(ip, cmd);
+                    }
+                    return Ok(v);
+                }
+                Err(e) if repeatable && tries < self.config.retries && transient(&e) => {
+                    tries += 1;
+                    self.resent += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Frames sent again after a lost or garbled reply, since the driver opened.
+    pub fn resent(&self) -> u64 {
+        self.resent
+    }
+
+    fn note_mode(&mut self, ip: Ip, cmd: Command) {
+        let bits = &mut self.relative[ip.index()];
+        match cmd {
+            Command::SetMode(Mode::Relative, c) => *bits |= 1 << c.get(),
+            Command::SetMode(Mode::Absolute, c) => *bits &= !(1 << c.get()),
+            Command::Reset => *bits = 0,
+            _ => {}
+        }
+    }
+
     /// Send `cmd` to `ip`, expecting ACK.
     pub fn send_ack(&mut self, ip: Ip, cmd: Command) -> Result<(), DriverError> {
-        match self.send(ip, cmd)? {
-            Reply::Code(ReplyCode::Ack) => Ok(()),
-            other => Err(self.unexpected(cmd, other)),
-        }
+        self.send_expect(ip, cmd, |r| {
+            (r == Reply::Code(ReplyCode::Ack)).then_some(())
+        })
     }
 
     /// RTX.md's start-up on both IPs, then 0x27 "free off" on both (nothing moves
@@ -361,7 +498,15 @@ impl RtxDriver {
         self.listening = None;
         let first = self.hello()?;
         self.listening = Some(first);
-        self.raw_ack(Command::SwitchIp)?;
+        if let Err(e) = self.raw_ack(Command::SwitchIp) {
+            // A lost reply: whether the line switched is asked, not guessed.
+            if !transient(&e) {
+                return Err(e);
+            }
+            if self.who_is_listening_or_restarted()? == Some(first) {
+                self.raw_ack(Command::SwitchIp)?;
+            }
+        }
         self.listening = None;
         let second = self.hello()?;
         if first == second {
@@ -378,29 +523,28 @@ impl RtxDriver {
 
     /// Steps 1-2 of start-up on whichever IP listens.
     fn hello(&mut self) -> Result<Ip, DriverError> {
-        let restarted = match self.raw(Command::ToggleOff)? {
-            Reply::Code(ReplyCode::Ack) => false,
-            Reply::Code(c) if c.is_restart() => true,
-            other => return Err(self.unexpected(Command::ToggleOff, other)),
-        };
-        match self.raw(Command::WhoIsListening)? {
-            Reply::Listening(ip) if !restarted => return Ok(ip),
-            Reply::Listening(_) => {}
-            Reply::Code(c) if c.is_restart() => {}
-            other => return Err(self.unexpected(Command::WhoIsListening, other)),
+        let ack = |r| (r == Reply::Code(ReplyCode::Ack)).then_some(());
+        let restarted = self.exchange_expect(None, Command::ToggleOff, |r| match r {
+            Reply::Code(ReplyCode::Ack) => Some(false),
+            Reply::Code(c) if c.is_restart() => Some(true),
+            _ => None,
+        })?;
+        match self.who_is_listening_or_restarted()? {
+            Some(ip) if !restarted => return Ok(ip),
+            _ => {}
         }
         // Acknowledge the restart, and make sure toggle mode is off.
-        self.raw_ack(Command::Go)?;
-        self.raw_ack(Command::ToggleOff)?;
+        self.exchange_expect(None, Command::Go, ack)?;
+        self.exchange_expect(None, Command::ToggleOff, ack)?;
         self.who_is_listening()
     }
 
     /// Firmware version bytes of `ip`.
     pub fn version(&mut self, ip: Ip) -> Result<(u8, u8), DriverError> {
-        match self.send(ip, Command::Version)? {
-            Reply::Version(a, b) => Ok((a, b)),
-            other => Err(self.unexpected(Command::Version, other)),
-        }
+        self.send_expect(ip, Command::Version, |r| match r {
+            Reply::Version(a, b) => Some((a, b)),
+            _ => None,
+        })
     }
 
     /// Current position of one joint (0x48 + ctl), counts.
@@ -414,19 +558,20 @@ impl RtxDriver {
     }
 
     fn read_immediate(&mut self, ip: Ip, cmd: Command) -> Result<i16, DriverError> {
-        match self.send(ip, cmd)? {
-            Reply::Immediate(v) => Ok(v),
-            other => Err(self.unexpected(cmd, other)),
-        }
+        self.send_expect(ip, cmd, |r| match r {
+            Reply::Immediate(v) => Some(v),
+            _ => None,
+        })
     }
 
     /// Set a joint's current position (0x58 + ctl): the joint does not move.
     pub fn write_position(&mut self, ip: Ip, ctl: Ctl, counts: i16) -> Result<(), DriverError> {
         let cmd = Command::WritePosition(ctl, counts);
-        match self.send(ip, cmd)? {
-            Reply::WritePositionDone(ck) => self.check_echo(ip, cmd, counts, ck),
-            other => Err(self.unexpected(cmd, other)),
-        }
+        let ck = self.send_expect(ip, cmd, |r| match r {
+            Reply::WritePositionDone(ck) => Some(ck),
+            _ => None,
+        })?;
+        self.check_echo(ip, cmd, counts, ck)
     }
 
     fn check_echo(&self, ip: Ip, cmd: Command, value: i16, echoed: u8) -> Result<(), DriverError> {
@@ -447,15 +592,11 @@ impl RtxDriver {
     /// Read a parameter in two steps.
     pub fn read_param(&mut self, ip: Ip, ctl: Ctl, param: Param) -> Result<i16, DriverError> {
         let select = Command::SelectRead(param, SelectForm::Plain);
-        match self.send(ip, select)? {
-            Reply::ReadSelected => {}
-            other => return Err(self.unexpected(select, other)),
-        }
-        let read = Command::ReadParam(ctl);
-        match self.send(ip, read)? {
-            Reply::ParamValue(v) => Ok(v),
-            other => Err(self.unexpected(read, other)),
-        }
+        self.send_expect(ip, select, |r| (r == Reply::ReadSelected).then_some(()))?;
+        self.send_expect(ip, Command::ReadParam(ctl), |r| match r {
+            Reply::ParamValue(v) => Some(v),
+            _ => None,
+        })
     }
 
     /// Write a parameter in two steps; the acknowledgement's checksum is checked.
@@ -467,15 +608,13 @@ impl RtxDriver {
         value: i16,
     ) -> Result<(), DriverError> {
         let select = Command::SelectWrite(param, SelectForm::Plain);
-        match self.send(ip, select)? {
-            Reply::WriteSelected => {}
-            other => return Err(self.unexpected(select, other)),
-        }
+        self.send_expect(ip, select, |r| (r == Reply::WriteSelected).then_some(()))?;
         let write = Command::WriteParam(ctl, value);
-        match self.send(ip, write)? {
-            Reply::ParamWritten(ck) => self.check_echo(ip, write, value, ck),
-            other => Err(self.unexpected(write, other)),
-        }
+        let ck = self.send_expect(ip, write, |r| match r {
+            Reply::ParamWritten(ck) => Some(ck),
+            _ => None,
+        })?;
+        self.check_echo(ip, write, value, ck)
     }
 
     /// Home the arm with the firmware's own sequence: 0x08 INIT on both IPs
@@ -498,15 +637,37 @@ impl RtxDriver {
         self.send_ack(ip, Command::DefineHome)
     }
 
-    /// Numeric go on `ip` for the controllers in `bits`, retrying while "axis busy".
+    /// Numeric go on `ip` for the controllers in `bits`, retrying while "axis
+    /// busy". A lost or garbled reply leaves unknown whether the arm went: a
+    /// task in progress (general status) says it did; otherwise the go is sent
+    /// again, which in absolute mode moves nothing that has arrived (never to
+    /// a controller in relative mode, where it would move again).
     pub fn numeric_go(&mut self, ip: Ip, bits: u8) -> Result<(), DriverError> {
         let cmd = Command::NumericGo(bits);
+        let mut resends = 0;
         for _ in 0..self.config.busy_attempts.max(1) {
-            match self.send(ip, cmd)? {
-                Reply::Code(ReplyCode::Ack) => return Ok(()),
-                Reply::Code(ReplyCode::AxisBusy) => std::thread::sleep(self.config.busy_wait),
-                other => return Err(self.unexpected(cmd, other)),
+            let lost = match self.send(ip, cmd) {
+                Ok(Reply::Code(ReplyCode::Ack)) => return Ok(()),
+                Ok(Reply::Code(ReplyCode::AxisBusy)) => {
+                    std::thread::sleep(self.config.busy_wait);
+                    continue;
+                }
+                Ok(other @ Reply::Code(_)) => return Err(self.unexpected(cmd, other)),
+                Ok(other) => self.unexpected(cmd, other),
+                Err(e) if transient(&e) => e,
+                Err(e) => return Err(e),
+            };
+            if resends >= self.config.retries || self.relative[ip.index()] & bits != 0 {
+                return Err(lost);
             }
+            if self
+                .general_status(ip)?
+                .has(GeneralFlags::TASKS_IN_PROGRESS)
+            {
+                return Ok(());
+            }
+            resends += 1;
+            self.resent += 1;
         }
         Err(DriverError::StillBusy {
             frame: hex(&cmd.encode()),
@@ -517,19 +678,18 @@ impl RtxDriver {
 
     /// General status of `ip` (0x17).
     pub fn general_status(&mut self, ip: Ip) -> Result<GeneralFlags, DriverError> {
-        match self.send(ip, Command::GeneralStatus)? {
-            Reply::GeneralStatus(s, _) => Ok(s),
-            other => Err(self.unexpected(Command::GeneralStatus, other)),
-        }
+        self.send_expect(ip, Command::GeneralStatus, |r| match r {
+            Reply::GeneralStatus(s, _) => Some(s),
+            _ => None,
+        })
     }
 
     /// Motor status of one joint (0x10 + ctl).
     pub fn motor_status(&mut self, ip: Ip, ctl: Ctl) -> Result<MotorFlags, DriverError> {
-        let cmd = Command::MotorStatus(ctl);
-        match self.send(ip, cmd)? {
-            Reply::MotorStatus(c, s, _) if c == ctl => Ok(s),
-            other => Err(self.unexpected(cmd, other)),
-        }
+        self.send_expect(ip, Command::MotorStatus(ctl), |r| match r {
+            Reply::MotorStatus(c, s, _) if c == ctl => Some(s),
+            _ => None,
+        })
     }
 
     /// Poll general status of each IP until its tasks-in-progress bit clears.

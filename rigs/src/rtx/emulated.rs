@@ -7,12 +7,15 @@
 //! start pose and the sensor noise are the simulator's own.
 
 use super::camera::CameraSource;
-use super::emulator::EmulatorConfig;
+use super::emulator::{EmulatorConfig, PowerOn};
 use super::pty::EmulatorHandle;
-use super::rig::{RtxRig, RtxRigConfig};
+use super::rig::{GripperConfig, Homing, RtxRig, RtxRigConfig};
 use crate::sim::SimRig;
 use crate::sim::arm::{ELBOW, SHOULDER, YAW, ZED};
-use crate::{CheckedMove, Collision, GroundTruth, MotorSpec, Rig, RigError, StereoFrame};
+use crate::{
+    BlocksTruth, CheckedMove, Collision, GripperCommand, GroundTruth, MotorSpec, Outline, Rig,
+    RigError, StereoFrame,
+};
 use nalgebra::{DMatrix, Point3};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -55,14 +58,28 @@ impl EmulatedRtx {
     ) -> Result<Self, RigError> {
         let q = sim.joint_counts();
         let mut start = emulator.start_counts;
-        // IP1: elbow, shoulder, zed, yaw, gripper (the gripper stays where it is).
+        // IP1: elbow, shoulder, zed, yaw, gripper (the sim's, if it has one).
         start[1][0] = q[ELBOW];
         start[1][1] = q[SHOULDER];
         start[1][2] = q[ZED];
         start[1][3] = q[YAW];
+        let gripper = sim.gripper_counts();
+        if let Some(g) = gripper {
+            start[1][4] = g;
+        }
+        // An emulator switched on homed reads true counts; one switched on
+        // unhomed is homed as the rig's config says.
+        let homing = match emulator.power_on {
+            PowerOn::Homed => Homing::Assume,
+            PowerOn::Unhomed => rig.homing.clone(),
+        };
+        // The emulated arm is the simulator's, whose yaw range stands still.
+        let yaw_stops_per_elbow_count = 0.0;
+        let gripper_range = emulator.gripper_range;
         let emulator = EmulatorHandle::spawn(EmulatorConfig {
             arm: sim.config().arm.clone(),
             start_counts: start,
+            yaw_stops_per_elbow_count,
             ..emulator.clone()
         })
         .map_err(|e| RigError::Device(format!("RTX emulator: {e}")))?;
@@ -70,6 +87,13 @@ impl EmulatedRtx {
             motors: sim.config().motors.clone(),
             arm: sim.config().arm.clone(),
             define_home: false,
+            homing,
+            yaw_stops_per_elbow_count,
+            // Opened, the fingers go back to where the sim opens them.
+            gripper: gripper.map(|open_counts| GripperConfig {
+                range: gripper_range,
+                open_counts,
+            }),
             ..rig.clone()
         };
         let source: Box<dyn CameraSource> = Box::new(Rendered);
@@ -145,6 +169,22 @@ impl Rig for EmulatedRtx {
         self.rtx.execute(checked)?;
         self.sim.set_joint_counts(self.emulator.arm_counts())
     }
+
+    /// The scene decides where the fingers stop (on a block, or on each
+    /// other); the emulated gripper then goes there over the line, and the
+    /// task reads its counter back from the line.
+    fn grip(&mut self, command: GripperCommand) -> Result<(), RigError> {
+        self.sim.grip(command)?;
+        let counts = self
+            .sim
+            .gripper_counts()
+            .ok_or(RigError::Unsupported("gripper"))?;
+        self.rtx.move_gripper(counts)
+    }
+
+    fn gripper_counts(&self) -> Option<i32> {
+        self.rtx.gripper_counts()
+    }
 }
 
 impl GroundTruth for EmulatedRtx {
@@ -162,6 +202,14 @@ impl GroundTruth for EmulatedRtx {
 
     fn true_image_jacobian(&self) -> DMatrix<f64> {
         self.sim.true_image_jacobian()
+    }
+
+    fn blocks(&self) -> Option<BlocksTruth> {
+        self.sim.blocks()
+    }
+
+    fn outlines(&self) -> Vec<Outline> {
+        self.sim.outlines()
     }
 }
 

@@ -98,6 +98,11 @@ pub struct EmulatorConfig {
     pub wrist_diff_range: [i32; 2],
     /// Where each joint stands at power-on, per IP and controller, counts.
     pub start_counts: [[i32; 5]; 2],
+    /// What the counters read at power-on.
+    pub power_on: PowerOn,
+    /// How far the yaw's end stops move per count of the elbow (RTX.md: the
+    /// yaw range is shifted by elbow/3).
+    pub yaw_stops_per_elbow_count: f64,
     /// Motion speed: counts per second per unit of the speed parameter.
     pub counts_per_sec_per_speed: f64,
     /// An incomplete 3-byte frame older than this is dropped with 0x0B.
@@ -108,7 +113,13 @@ pub struct EmulatorConfig {
     pub version: (u8, u8),
     /// Faults to inject.
     pub faults: Faults,
+    /// Time on the line per byte, each way, when served on a pty (zero:
+    /// instant; [`BYTE_TIME_9600`] for the arm's line rate).
+    pub byte_time: Duration,
 }
+
+/// One byte at 9600 baud, 8N1: ten bits.
+pub const BYTE_TIME_9600: Duration = Duration::from_micros(1042);
 
 impl Default for EmulatorConfig {
     fn default() -> Self {
@@ -118,12 +129,41 @@ impl Default for EmulatorConfig {
             wrist_sum_range: [-2642, 108],
             wrist_diff_range: [-3560, 4882],
             start_counts: [[0; 5]; 2],
+            power_on: PowerOn::Homed,
+            yaw_stops_per_elbow_count: 1.0 / 3.0,
             // Speed 100 -> 1000 counts/s: the shoulder at ~34 deg/s.
             counts_per_sec_per_speed: 10.0,
             frame_timeout: Duration::from_millis(50),
             listening_at_power_on: Ip::Ip0,
             version: (3, 0),
             faults: Faults::default(),
+            byte_time: Duration::ZERO,
+        }
+    }
+}
+
+/// What the counters read when the arm is switched on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PowerOn {
+    /// The true counts, as if the arm had been homed: what the emulated rig
+    /// uses, so that its encoders read the simulator's counts.
+    #[default]
+    Homed,
+    /// Zero wherever each joint stands, as incremental encoders do: a host
+    /// must home the arm against its end stops before the counts mean anything.
+    Unhomed,
+}
+
+impl EmulatorConfig {
+    /// Where this arm's stops stand, for homing it
+    /// ([`super::homing::HomingPlan::new`]).
+    pub fn stop_counts(&self) -> super::homing::StopCounts {
+        super::homing::StopCounts {
+            arm: self.arm.clone(),
+            gripper: self.gripper_range,
+            wrist_sum: self.wrist_sum_range,
+            wrist_diff: self.wrist_diff_range,
+            yaw_stops_per_elbow_count: self.yaw_stops_per_elbow_count,
         }
     }
 }
@@ -366,6 +406,12 @@ impl Emulator {
             Motor::new(true, a.yaw_range, s[1][3]),
             Motor::new(true, config.gripper_range, s[1][4]),
         ];
+        let (mut ip0, mut ip1) = (ip0, ip1);
+        if config.power_on == PowerOn::Unhomed {
+            for m in ip0.iter_mut().chain(ip1.iter_mut()) {
+                m.offset = m.actual.round() as i32;
+            }
+        }
         let peripheral = |motors| Peripheral {
             motors,
             powered: false,
@@ -732,18 +778,44 @@ impl Emulator {
         }
     }
 
-    /// Move every powered joint for `dt` seconds.
+    /// Move every powered joint for `dt` seconds, in steps of at most one
+    /// count, so that a joint blocked by an end stop (or a coupled stop) ends
+    /// within a count of it rather than a whole step short.
     fn advance(&mut self, dt: f64) {
         if dt <= 0.0 {
             return;
         }
+        let fastest = self
+            .ips
+            .iter()
+            .flat_map(|p| p.motors.iter())
+            .filter(|m| m.goal.is_some())
+            .map(|m| f64::from(m.params[usize::from(Param::Speed.number())]))
+            .fold(0.0, f64::max)
+            * self.config.counts_per_sec_per_speed;
+        if fastest <= 0.0 {
+            return;
+        }
+        let steps = (fastest * dt).ceil().clamp(1.0, 1e6);
+        for _ in 0..steps as u32 {
+            self.advance_step(dt / steps);
+        }
+    }
+
+    fn advance_step(&mut self, dt: f64) {
         let scale = self.config.counts_per_sec_per_speed;
         let (sum_r, diff_r) = (self.config.wrist_sum_range, self.config.wrist_diff_range);
+        let yaw_shift = self.config.yaw_stops_per_elbow_count;
+        let yaw_range = self.config.arm.yaw_range.map(f64::from);
         for i in 0..2 {
             let restart_here = self.config.faults.restart_mid_move.map(Ip::index) == Some(i);
             let p = &mut self.ips[i];
             if !p.powered {
                 continue;
+            }
+            if i == 1 {
+                let shift = p.motors[0].actual * yaw_shift;
+                p.motors[3].range = yaw_range.map(|r| r + shift);
             }
             let before: Vec<f64> = p.motors.iter().map(|m| m.actual).collect();
             let mut restart = false;
@@ -777,7 +849,21 @@ impl Emulator {
                 }
             }
             if i == 0 {
-                wrist_limits(&mut p.motors, &before, sum_r, diff_r);
+                // Half a count of slack, so that moving along a stop (one
+                // wrist up, the other down) is not blocked by rounding.
+                coupled_limits(&mut p.motors, &before, (2, 3), |w1, w2| {
+                    let (s, d) = (w1 + w2, w1 - w2);
+                    s >= f64::from(sum_r[0]) - 0.5
+                        && s <= f64::from(sum_r[1]) + 0.5
+                        && d >= f64::from(diff_r[0]) - 0.5
+                        && d <= f64::from(diff_r[1]) + 0.5
+                });
+            } else {
+                // The yaw's stops ride on the elbow (controllers 3 and 0).
+                coupled_limits(&mut p.motors, &before, (3, 0), |yaw, elbow| {
+                    let shift = elbow * yaw_shift;
+                    yaw >= yaw_range[0] + shift - 0.5 && yaw <= yaw_range[1] + shift + 0.5
+                });
             }
             for m in p.motors.iter_mut().filter(|m| m.present) {
                 finish_if_done(m);
@@ -824,28 +910,29 @@ fn finish_if_done(m: &mut Motor) {
     }
 }
 
-/// The wrists' coupled range: a joint that would leave it stays where it was.
-fn wrist_limits(motors: &mut [Motor; 5], before: &[f64], sum_r: [i32; 2], diff_r: [i32; 2]) {
-    let ok = |a: f64, b: f64| {
-        let (s, d) = (a + b, a - b);
-        s >= f64::from(sum_r[0])
-            && s <= f64::from(sum_r[1])
-            && d >= f64::from(diff_r[0])
-            && d <= f64::from(diff_r[1])
-    };
-    if ok(motors[2].actual, motors[3].actual) {
+/// Two joints whose stops depend on each other (the wrists' sum and
+/// difference, the yaw and the elbow): a joint whose step would leave the
+/// range they share stays where it was, blocked as by an end stop.
+fn coupled_limits(
+    motors: &mut [Motor; 5],
+    before: &[f64],
+    (a, b): (usize, usize),
+    ok: impl Fn(f64, f64) -> bool,
+) {
+    if ok(motors[a].actual, motors[b].actual) {
         return;
     }
-    for (j, other) in [(2, 3), (3, 2)] {
-        let (a, b) = (before[j], motors[other].actual);
-        let fits = if j == 2 { ok(a, b) } else { ok(b, a) };
+    for (j, fits) in [
+        (a, ok(before[a], motors[b].actual)),
+        (b, ok(motors[a].actual, before[b])),
+    ] {
         if fits {
             motors[j].actual = before[j];
             motors[j].at_end = true;
             return;
         }
     }
-    for j in [2, 3] {
+    for j in [a, b] {
         motors[j].actual = before[j];
         motors[j].at_end = true;
     }
@@ -1067,5 +1154,93 @@ mod tests {
         e.faults_mut().line_gone_at = Some(e.frames() + 1);
         assert_eq!(e.receive(&[0x01], ms(1001)), Vec::<u8>::new());
         assert!(e.line_gone());
+    }
+
+    /// Manual go on the listening IP with these (ctl, drive bits) and run
+    /// the clock until `t`.
+    fn drive(e: &mut Emulator, drives: &[(usize, u8)], from: Duration, to: Duration) {
+        let mut b = [0u8; 5];
+        for &(c, d) in drives {
+            b[c] = d;
+        }
+        let frame = [0x80, b[0] | b[1] << 2 | b[2] << 4 | b[3] << 6, b[4]];
+        assert_eq!(e.receive(&frame, from), [0x00]);
+        e.tick(to);
+    }
+
+    #[test]
+    fn the_yaw_stop_rides_on_the_elbow() {
+        let (mut e, _) = ready();
+        // Elbow (ctl 0) backward to its stop, then the yaw (ctl 3) backward:
+        // it stops at -1071 + (-2630) / 3, not at -1071.
+        drive(&mut e, &[(0, 2)], ms(10), ms(2000));
+        assert_eq!(e.joint_counts()[1][0], -2630);
+        drive(&mut e, &[(3, 2)], ms(2000), ms(4000));
+        let yaw = e.joint_counts()[1][3];
+        assert!((yaw - (-1948)).abs() <= 1, "yaw stopped at {yaw}");
+        // The yaw at its lower stop holds the elbow there: forward, the
+        // elbow would lift the yaw's stop into it.
+        drive(&mut e, &[(0, 1)], ms(4000), ms(4600));
+        let elbow = e.joint_counts()[1][0];
+        assert!(elbow <= -2628, "elbow went on to {elbow}");
+        // The yaw off its stop first, then the elbow goes; the yaw forward
+        // stops at its upper stop for the elbow's new place.
+        drive(&mut e, &[(3, 1)], ms(4600), ms(4800));
+        drive(&mut e, &[(0, 1)], ms(4800), ms(5400));
+        let elbow = e.joint_counts()[1][0];
+        assert!(elbow > -2630 + 3000, "elbow at {elbow}");
+        drive(&mut e, &[(3, 1)], ms(5400), ms(8000));
+        let yaw = e.joint_counts()[1][3];
+        let stop = 1071.0 + f64::from(e.joint_counts()[1][0]) / 3.0;
+        assert!(
+            (f64::from(yaw) - stop).abs() <= 1.0,
+            "yaw {yaw}, stop {stop}"
+        );
+    }
+
+    #[test]
+    fn a_yaw_at_its_upper_stop_blocks_the_elbow_going_back() {
+        let mut e = Emulator::new(EmulatorConfig {
+            counts_per_sec_per_speed: 100.0,
+            start_counts: [[0; 5], [0, 0, 0, 1000, 0]],
+            ..EmulatorConfig::default()
+        });
+        for (b, t) in [(0x28, 0), (0x00, 1), (0x29, 2), (0x00, 3), (0x27, 4)] {
+            e.receive(&[b], ms(t));
+        }
+        assert_eq!(e.receive(&[0x01], ms(5)), [0x21]);
+        drive(&mut e, &[(0, 2)], ms(10), ms(2000));
+        // The yaw's upper stop, 1071 + elbow / 3, reaches 1000 at elbow -213.
+        let elbow = e.joint_counts()[1][0];
+        assert!((elbow - (-213)).abs() <= 2, "elbow blocked at {elbow}");
+        assert_eq!(e.joint_counts()[1][3], 1000, "the yaw was not pushed");
+    }
+
+    #[test]
+    fn the_wrists_reach_their_coupled_corner_within_a_count() {
+        // A slow clock (one tick of a second) would have left a wrist a whole
+        // step short of its stop.
+        let (mut e, _) = ready();
+        assert_eq!(e.receive(&[0x29], ms(10)), [0x00]);
+        assert_eq!(e.receive(&[0x01], ms(10)), [0x20]);
+        assert_eq!(e.receive(&[0x27], ms(10)), [0x00], "IP0 free off");
+        drive(&mut e, &[(2, 2), (3, 2)], ms(11), ms(1011));
+        drive(&mut e, &[(2, 2), (3, 1)], ms(1011), ms(2011));
+        let [w1, w2] = [e.joint_counts()[0][2], e.joint_counts()[0][3]];
+        assert!(
+            (w1 - (-3101)).abs() <= 1 && (w2 - 459).abs() <= 1,
+            "{w1}, {w2}"
+        );
+    }
+
+    #[test]
+    fn an_unhomed_arm_counts_from_zero_where_it_stands() {
+        let e = Emulator::new(EmulatorConfig {
+            start_counts: [[0, 0, -500, 300, 0], [1000, -700, -2000, 50, 400]],
+            power_on: PowerOn::Unhomed,
+            ..EmulatorConfig::default()
+        });
+        assert_eq!(e.encoder_counts(), [[0; 5]; 2]);
+        assert_eq!(e.joint_counts()[1], [1000, -700, -2000, 50, 400]);
     }
 }

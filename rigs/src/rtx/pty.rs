@@ -51,12 +51,13 @@ impl EmulatorHandle {
             .map_err(|e| PtyError::Open {
                 reason: e.to_string(),
             })?;
+        let byte_time = config.byte_time;
         let emulator = Arc::new(Mutex::new(Emulator::new(config)));
         let stop = Arc::new(AtomicBool::new(false));
         let (emu, stop_flag) = (Arc::clone(&emulator), Arc::clone(&stop));
         let thread = std::thread::Builder::new()
             .name("rtx-emulator".into())
-            .spawn(move || serve(master, slave, &emu, &stop_flag))
+            .spawn(move || serve(master, slave, &emu, &stop_flag, byte_time))
             .map_err(|e| PtyError::Thread {
                 reason: e.to_string(),
             })?;
@@ -124,7 +125,13 @@ pub fn serve_forever(config: EmulatorConfig) -> Result<(), PtyError> {
     Ok(())
 }
 
-fn serve(mut master: TTYPort, slave: TTYPort, emu: &Mutex<Emulator>, stop: &AtomicBool) {
+fn serve(
+    mut master: TTYPort,
+    slave: TTYPort,
+    emu: &Mutex<Emulator>,
+    stop: &AtomicBool,
+    byte_time: Duration,
+) {
     // Holding the slave open keeps the pty alive while the driver reopens it.
     let _slave = slave;
     let start = Instant::now();
@@ -138,6 +145,11 @@ fn serve(mut master: TTYPort, slave: TTYPort, emu: &Mutex<Emulator>, stop: &Atom
                 0
             }
         };
+        if got > 0 && !byte_time.is_zero() {
+            // The bytes the pty handed over at once take their time on a
+            // real line: the frame is complete only after the last one.
+            std::thread::sleep(byte_time * got as u32);
+        }
         let (out, gone) = {
             let mut e = emu.lock().unwrap_or_else(|p| p.into_inner());
             let now = start.elapsed();
@@ -148,7 +160,7 @@ fn serve(mut master: TTYPort, slave: TTYPort, emu: &Mutex<Emulator>, stop: &Atom
             };
             (out, e.line_gone())
         };
-        if !out.is_empty() && master.write_all(&out).is_err() {
+        if !out.is_empty() && send(&mut master, &out, byte_time).is_err() {
             break;
         }
         if gone {
@@ -156,4 +168,17 @@ fn serve(mut master: TTYPort, slave: TTYPort, emu: &Mutex<Emulator>, stop: &Atom
             break;
         }
     }
+}
+
+/// Write the reply, one byte per `byte_time` (at once when it is zero).
+fn send(master: &mut TTYPort, out: &[u8], byte_time: Duration) -> std::io::Result<()> {
+    if byte_time.is_zero() {
+        return master.write_all(out);
+    }
+    for b in out {
+        std::thread::sleep(byte_time);
+        master.write_all(std::slice::from_ref(b))?;
+        master.flush()?;
+    }
+    Ok(())
 }

@@ -84,6 +84,15 @@ pub struct Transport {
     line: Line,
     timing: LinkTiming,
     last_exchange: Option<Instant>,
+    /// Every exchange, one line each (`--log FILE`).
+    log: Option<ExchangeLog>,
+}
+
+/// A file that gets one line per exchange: the time since it was opened, the
+/// frame sent and the reply (or what went wrong), in hex.
+struct ExchangeLog {
+    out: std::io::BufWriter<std::fs::File>,
+    start: Instant,
 }
 
 impl Transport {
@@ -98,7 +107,7 @@ impl Transport {
             .open()
             .map_err(|e| LinkError::Open {
                 path: path.to_string(),
-                reason: e.to_string(),
+                reason: format!("{e}{}", open_hint(&e)),
             })?;
         Ok(Self::from_port(port, timing))
     }
@@ -109,7 +118,30 @@ impl Transport {
             line: Line::Serial(port),
             timing,
             last_exchange: None,
+            log: None,
         }
+    }
+
+    /// Log every exchange from now on to `path` (appended to): a `# opened`
+    /// line, then one line each, `<ms> sent <frame> reply <bytes>` or
+    /// `<ms> sent <frame> error <why>`.
+    pub fn log_to(&mut self, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)?;
+        let mut out = std::io::BufWriter::new(file);
+        let since_epoch = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        writeln!(out, "# opened at unix time {} s", since_epoch.as_secs())?;
+        out.flush()?;
+        self.log = Some(ExchangeLog {
+            out,
+            start: Instant::now(),
+        });
+        Ok(())
     }
 
     /// A dry run: nothing is sent anywhere; every frame is logged (see
@@ -124,6 +156,7 @@ impl Transport {
             },
             timing,
             last_exchange: None,
+            log: None,
         }
     }
 
@@ -170,7 +203,38 @@ impl Transport {
             }
         };
         self.last_exchange = Some(Instant::now());
+        if let Some(log) = &mut self.log {
+            use std::io::Write;
+            let ms = log.start.elapsed().as_secs_f64() * 1e3;
+            let what = match &result {
+                Ok(reply) => format!("reply {}", hex(reply)),
+                Err(e) => format!("error {e}"),
+            };
+            // A log that cannot be written must not stop the arm mid-task;
+            // flushed every line so that a crash keeps what went before.
+            let _ = writeln!(log.out, "{ms:.1} sent {} {what}", hex(frame));
+            let _ = log.out.flush();
+        }
         result
+    }
+}
+
+/// What a person can do about a port that does not open.
+fn open_hint(e: &serialport::Error) -> &'static str {
+    use serialport::ErrorKind as K;
+    let text = e.to_string().to_lowercase();
+    match e.kind() {
+        _ if text.contains("busy") => {
+            " (the device is busy: another program holds it open, e.g. another uvs, a \
+             terminal program or ModemManager)"
+        }
+        K::NoDevice | K::Io(ErrorKind::NotFound) => {
+            " (no such device: is the USB-serial adapter plugged in? see `ls /dev/ttyUSB*`)"
+        }
+        K::Io(ErrorKind::PermissionDenied) => {
+            " (permission denied: add yourself to the dialout group and log in again)"
+        }
+        _ => "",
     }
 }
 
