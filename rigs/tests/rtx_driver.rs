@@ -1,23 +1,13 @@
 //! The RTX driver and rig against the emulator on a real pseudo-terminal.
 
+mod common;
+
+use common::Flat;
 use uvs_rigs::rtx::codec::{Ctl, Ip, Param};
 use uvs_rigs::rtx::{
-    CameraSource, DriverConfig, EmulatorConfig, EmulatorHandle, RtxDriver, RtxRig, RtxRigConfig,
+    DriverConfig, EmulatorConfig, EmulatorHandle, RtxDriver, RtxRig, RtxRigConfig,
 };
-use uvs_rigs::{Rig, RigError, StereoFrame};
-
-/// A camera that returns flat grey images.
-struct Flat;
-
-impl CameraSource for Flat {
-    fn capture(&mut self) -> Result<StereoFrame, RigError> {
-        let img = image::GrayImage::from_pixel(8, 6, image::Luma([90]));
-        Ok(StereoFrame {
-            left: img.clone(),
-            right: img,
-        })
-    }
-}
+use uvs_rigs::{Rig, RigError};
 
 /// Fast motion so moves take milliseconds.
 fn emulator(config: EmulatorConfig) -> EmulatorHandle {

@@ -1,22 +1,11 @@
 //! Faults on the line: the driver stops the arm and says what happened.
 
+mod common;
+
+use common::Flat;
 use uvs_rigs::rtx::codec::Ip;
-use uvs_rigs::rtx::{
-    CameraSource, DriverConfig, EmulatorConfig, EmulatorHandle, RtxRig, RtxRigConfig,
-};
-use uvs_rigs::{Rig, RigError, StereoFrame};
-
-struct Flat;
-
-impl CameraSource for Flat {
-    fn capture(&mut self) -> Result<StereoFrame, RigError> {
-        let img = image::GrayImage::new(4, 4);
-        Ok(StereoFrame {
-            left: img.clone(),
-            right: img,
-        })
-    }
-}
+use uvs_rigs::rtx::{DriverConfig, EmulatorConfig, EmulatorHandle, RtxRig, RtxRigConfig};
+use uvs_rigs::{Rig, RigError};
 
 /// A started rig on a fast emulator.
 fn started(speed_scale: f64) -> (EmulatorHandle, RtxRig) {

@@ -3,24 +3,15 @@
 //! counter then reads its true count; the rig refuses to move an arm that was
 //! not homed.
 
+mod common;
+
+use common::Flat;
 use uvs_rigs::rtx::codec::{Command, Ip};
 use uvs_rigs::rtx::{
-    BYTE_TIME_9600, CameraSource, DriverConfig, EmulatorConfig, EmulatorHandle, Homing, HomingPlan,
-    PowerOn, RtxDriver, RtxRig, RtxRigConfig,
+    BYTE_TIME_9600, DriverConfig, EmulatorConfig, EmulatorHandle, Homing, HomingPlan, PowerOn,
+    RtxDriver, RtxRig, RtxRigConfig,
 };
-use uvs_rigs::{Rig, RigError, StereoFrame};
-
-struct Flat;
-
-impl CameraSource for Flat {
-    fn capture(&mut self) -> Result<StereoFrame, RigError> {
-        let img = image::GrayImage::from_pixel(8, 6, image::Luma([90]));
-        Ok(StereoFrame {
-            left: img.clone(),
-            right: img,
-        })
-    }
-}
+use uvs_rigs::{Rig, RigError};
 
 /// An unhomed arm at `start` (`[ip][ctl]`; IP0's wrists at ctl 2 and 3),
 /// moving at 2,000 counts a second at the default speed.
