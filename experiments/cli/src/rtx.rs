@@ -65,7 +65,7 @@ struct Motor {
 fn motors() -> Vec<Motor> {
     let e = EmulatorConfig::default();
     let a = &e.arm;
-    let (s, d) = (e.wrist_sum_range, e.wrist_diff_range);
+    let (wrist1, wrist2) = e.stop_counts().wrist_ranges();
     let m = |name, ip, ctl, range| Motor {
         name,
         ip,
@@ -78,8 +78,8 @@ fn motors() -> Vec<Motor> {
         m("zed", Ip::Ip1, 2, a.zed_range),
         m("yaw", Ip::Ip1, 3, a.yaw_range),
         m("gripper", Ip::Ip1, 4, e.gripper_range),
-        m("wrist1", Ip::Ip0, 2, [(s[0] + d[0]) / 2, (s[1] + d[1]) / 2]),
-        m("wrist2", Ip::Ip0, 3, [(s[0] - d[1]) / 2, (s[1] - d[0]) / 2]),
+        m("wrist1", Ip::Ip0, 2, wrist1),
+        m("wrist2", Ip::Ip0, 3, wrist2),
     ]
 }
 

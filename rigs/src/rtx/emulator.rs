@@ -388,9 +388,7 @@ impl Emulator {
         let a = &config.arm;
         let s = config.start_counts;
         // Wrist ranges one by one, from the sum and difference ranges.
-        let (sr, dr) = (config.wrist_sum_range, config.wrist_diff_range);
-        let w1 = [(sr[0] + dr[0]) / 2, (sr[1] + dr[1]) / 2];
-        let w2 = [(sr[0] - dr[1]) / 2, (sr[1] - dr[0]) / 2];
+        let (w1, w2) = config.stop_counts().wrist_ranges();
         let absent = [0, 0];
         let ip0 = [
             Motor::new(false, absent, 0),

@@ -81,6 +81,18 @@ impl Default for StopCounts {
     }
 }
 
+impl StopCounts {
+    /// Each wrist's own range (wrist1, wrist2), counts: the extremes of the
+    /// sum and difference ranges' corners.
+    pub fn wrist_ranges(&self) -> ([i32; 2], [i32; 2]) {
+        let (s, d) = (self.wrist_sum, self.wrist_diff);
+        (
+            [(s[0] + d[0]) / 2, (s[1] + d[1]) / 2],
+            [(s[0] - d[1]) / 2, (s[1] - d[0]) / 2],
+        )
+    }
+}
+
 fn ctl(n: u8) -> Ctl {
     Ctl::new(n).expect("controllers 0-4")
 }
