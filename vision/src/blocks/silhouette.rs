@@ -773,6 +773,14 @@ pub(crate) fn polygon_centroid(poly: &[Point2<f64>]) -> Option<Point2<f64>> {
     (a.abs() > 1e-9).then(|| Point2::new(cx / (3.0 * a), cy / (3.0 * a)))
 }
 
+/// Whether a corner `d` px from the outline lies on a cut and further off
+/// the outline than a partly hidden corner may be: two boxes' silhouettes
+/// meet there, and the corner of the one in front (or of two touching at a
+/// corner) lies a few pixels inside the other's, where no edge is seen.
+fn hidden_on_cut(c: Point2<f64>, d: f64, search: &ShapeSearch<'_>) -> bool {
+    (search.cut)(c) && d > OCCLUDED_CORNER_SHIFT_PX
+}
+
 /// Distance from `q` to the closed polygon outline `poly`.
 fn distance_to_outline(q: Point2<f64>, poly: &[Point2<f64>]) -> f64 {
     let n = poly.len();
@@ -1001,11 +1009,14 @@ fn fit_outline_split(
         MAX_CORNER_SHIFT_PX
     };
     for c in &corners {
-        if (search.cut)(*c) {
-            return Err("a corner lies on a cut: hidden".into());
-        }
+        // Where two boxes' silhouettes meet, the corner of the one in front
+        // lies a few pixels inside the other's, as a finger may hide one.
+        let bound = match (search.cut)(*c) {
+            true => OCCLUDED_CORNER_SHIFT_PX,
+            false => max_shift,
+        };
         let d = distance_to_outline(*c, &outline);
-        if d > max_shift {
+        if d > bound {
             return Err(format!(
                 "a corner of the side lines is {d:.1} px off the outline: not a box"
             ));
@@ -1543,7 +1554,10 @@ fn analyse_partial(
     let Some((_, height_px, t, b)) = best else {
         return Err("no vertical side with clear corners".into());
     };
-    if [top, bottom, t, b].into_iter().any(|c| (search.cut)(c)) {
+    if [top, bottom, t, b]
+        .into_iter()
+        .any(|c| hidden_on_cut(c, distance_to_outline(c, &outline), search))
+    {
         return Err("a corner lies on a cut: hidden".into());
     }
     // The box these corners make must be the silhouette, up to what a

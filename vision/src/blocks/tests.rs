@@ -556,15 +556,100 @@ fn name_helpers() {
 /// side, they touch at a corner): their silhouettes are one blob.
 fn overlapping_pair(rng: &mut Rng, across: f64) -> (Cam, Vec<Cuboid>) {
     let cam = camera(rng.uniform(-40.0, 40.0), rng.uniform(-3.0, 3.0));
+    let cubes = pair_behind(rng, &cam, CUBE, across);
+    (cam, cubes)
+}
+
+/// Two cubes of edge `size` (mm), the second behind the first from `cam`
+/// and `across` widths to the side.
+fn pair_behind(rng: &mut Rng, cam: &Cam, size: f64, across: f64) -> Vec<Cuboid> {
     let eye = cam.eye();
     let away = Vector2::new(-eye.x, -eye.y).normalize();
     let side = Vector2::new(-away.y, away.x);
-    let behind = away * CUBE * rng.uniform(1.4, 1.8) + side * CUBE * across;
-    let cubes = vec![
-        Cuboid::cube(0.0, 0.0, CUBE, rng.uniform(0.0, 90.0)),
-        Cuboid::cube(behind.x, behind.y, CUBE, rng.uniform(0.0, 90.0)),
-    ];
-    (cam, cubes)
+    let behind = away * size * rng.uniform(1.4, 1.8) + side * size * across;
+    vec![
+        Cuboid::cube(0.0, 0.0, size, rng.uniform(0.0, 90.0)),
+        Cuboid::cube(behind.x, behind.y, size, rng.uniform(0.0, 90.0)),
+    ]
+}
+
+/// Readings of two cubes rendered as one blob: how many pairs merged into
+/// one blob, how many of those were read as two boxes, and their errors.
+#[derive(Default)]
+struct PairReadings {
+    errs: Errors,
+    read: usize,
+    merged: usize,
+}
+
+impl PairReadings {
+    /// Renders and reads `cubes` from `cam`; never one box for two.
+    fn read(&mut self, cam: &Cam, cubes: &[Cuboid], rng: &mut Rng, what: &str) {
+        let groups: Vec<Vec<Cuboid>> = cubes.iter().map(|b| vec![b.clone()]).collect();
+        let img = render_faces(SIZE, &scene_faces(cam, &groups), BG, BLUR, 2.0, rng);
+        let (r, report) = extract(&img);
+        let count = r.as_ref().map_or(0, block_count);
+        assert_ne!(count, 1, "{what}: two cubes read as one box");
+        if report.blobs != 1 {
+            return; // the silhouettes do not touch in this view
+        }
+        self.merged += 1;
+        if let (Ok(obs), 2) = (&r, count) {
+            self.read += 1;
+            let mut truths: Vec<BoxTruth> = cubes.iter().map(|b| box_truth(cam, b)).collect();
+            truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
+            for (i, t) in truths.iter().enumerate() {
+                self.errs.add(obs, i, t, None);
+            }
+        }
+    }
+}
+
+#[test]
+fn large_cubes_seen_steeply_one_partly_behind_the_other_are_read_as_two() {
+    // Cubes about 100 px across from a camera looking down 40 degrees, lit
+    // from anywhere: the front cube's corner on the cut can lie some pixels
+    // inside the silhouette of the one behind, where no edge is seen; its
+    // sides still give it. Never one box for two; the centres within 6 px
+    // (6 % of the cube's width).
+    let mut pairs = PairReadings::default();
+    for seed in 0..120 {
+        let mut rng = Rng::new(7100 + seed);
+        let cam = Cam::looking_at(
+            Point3::new(0.0, 0.0, 25.0),
+            1000.0,
+            40.0,
+            rng.uniform(-40.0, 40.0),
+            rng.uniform(-3.0, 3.0),
+            1930.0,
+            (384.0, 288.0),
+        );
+        let across = rng.uniform(0.6, 1.1);
+        let light = rng.uniform(0.0, 360.0);
+        let mut cubes = pair_behind(&mut rng, &cam, 50.0, across);
+        for c in &mut cubes {
+            c.light_deg = light;
+        }
+        pairs.read(&cam, &cubes, &mut rng, &format!("seed {seed}"));
+    }
+    let PairReadings { errs, read, merged } = pairs;
+    eprintln!("{read} of {merged} merged pairs read as two");
+    errs.print("large, steep, partly behind");
+    assert!(merged >= 90, "{merged} of 120 merged");
+    assert!(
+        read * 3 >= merged * 2,
+        "{read} of {merged} read as two boxes"
+    );
+    assert!(
+        max(&errs.centroid) < 6.0,
+        "centroid max {:.2}",
+        max(&errs.centroid)
+    );
+    assert!(
+        rms(&errs.centroid) < 2.0,
+        "centroid RMS {:.2}",
+        rms(&errs.centroid)
+    );
 }
 
 #[test]
@@ -574,30 +659,15 @@ fn cubes_overlapping_in_the_image_are_read_as_two_boxes_or_not_at_all() {
     // a part cannot be measured (a face-on cube whose corner the cut takes),
     // the blob is not read as boxes at all: never one box for two.
     for (label, across) in [("partly behind", 0.8), ("touching at a corner", 1.1)] {
-        let (mut errs, mut read, mut merged) = (Errors::default(), 0, 0);
+        let mut pairs = PairReadings::default();
         let trials = 40;
-        for seed in 0..trials {
+        for seed in 0..trials as u64 {
             let mut rng = Rng::new(7000 + seed);
             let across = across + rng.uniform(-0.1, 0.1);
             let (cam, cubes) = overlapping_pair(&mut rng, across);
-            let groups: Vec<Vec<Cuboid>> = cubes.iter().map(|b| vec![b.clone()]).collect();
-            let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, BLUR, 2.0, &mut rng);
-            let (r, report) = extract(&img);
-            let count = r.as_ref().map_or(0, block_count);
-            assert_ne!(count, 1, "{label}, seed {seed}: two cubes read as one box");
-            if report.blobs != 1 {
-                continue; // the silhouettes do not touch in this view
-            }
-            merged += 1;
-            if let (Ok(obs), 2) = (&r, count) {
-                read += 1;
-                let mut truths: Vec<BoxTruth> = cubes.iter().map(|b| box_truth(&cam, b)).collect();
-                truths.sort_by(|a, b| a.centre.x.total_cmp(&b.centre.x));
-                for (i, t) in truths.iter().enumerate() {
-                    errs.add(obs, i, t, None);
-                }
-            }
+            pairs.read(&cam, &cubes, &mut rng, &format!("{label}, seed {seed}"));
         }
+        let PairReadings { errs, read, merged } = pairs;
         errs.print(label);
         assert!(
             merged * 4 >= trials * 3,

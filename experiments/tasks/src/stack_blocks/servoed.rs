@@ -98,12 +98,16 @@ impl StackBlocks {
         let lost = |why: String| (Outcome::LostFeatures, why);
         self.check_tower(observation)?;
         let Some(&block) = self.plan.order.get(self.plan.step) else {
-            let seen = |h: Option<f64>| h.map_or("no reading".to_string(), |h| format!("{h:.1}"));
+            let seen = |h: Option<f64>| {
+                h.map_or("no reading".to_string(), |h| {
+                    format!("{h:.1} block heights high")
+                })
+            };
             let [l, r] = self.scene.tower_measured;
             return Err((
                 Outcome::Converged,
                 format!(
-                    "stacked {} blocks (the tower stands {} block heights high in the left image, {} in the right)",
+                    "stacked {} blocks (the tower: {} in the left image, {} in the right)",
                     self.scene.tracks.len(),
                     seen(l),
                     seen(r)
