@@ -7,7 +7,9 @@
 use nalgebra::{Point2, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use uvs_rigs::sim::BlocksPixels;
 use uvs_rigs::sim::blocks::{BlocksConfig, LayoutScreen, wrap_quarter};
+use uvs_rigs::sim::vary::VaryConfig;
 use uvs_rigs::{GripperCommand, ParamGuard, Rig, SimConfig, SimRig};
 use uvs_vision::{
     BlockExtractor, FeatureExtractor, HAND, HELD_BOTTOM, HELD_CENTROID, HELD_SILHOUETTE, HELD_TOP,
@@ -78,6 +80,21 @@ fn report(label: &str, v: &[f64]) -> (f64, f64) {
 /// A box's true image points: centre, top-face centre, bottom-face centre.
 type Truth = (Point2<f64>, Point2<f64>, Point2<f64>);
 
+/// The true boxes every block makes in camera `cam`'s image.
+fn true_boxes(truth: &BlocksPixels, cam: usize) -> Vec<Truth> {
+    truth
+        .blocks
+        .iter()
+        .map(|b| {
+            (
+                b.centre[cam].expect("visible"),
+                b.top[cam].expect("visible"),
+                b.bottom[cam].expect("visible"),
+            )
+        })
+        .collect()
+}
+
 /// Errors of the block list against the true boxes (matched by nearest centroid).
 fn block_errors(obs: &Observation, truths: &[Truth], errs: &mut [Vec<f64>; 3], what: &str) {
     assert_eq!(block_count(obs), truths.len(), "{what}: block count");
@@ -109,6 +126,67 @@ fn block_errors(obs: &Observation, truths: &[Truth], errs: &mut [Vec<f64>; 3], w
 }
 
 #[test]
+fn small_blocks_seen_steeply_through_strong_blur_are_all_read() {
+    // 30 and 40 mm blocks, the cameras further round and looking down 34-40
+    // degrees, 1-1.5 px blur and noise 3-4, the light from either side:
+    // small cubes whose blurred obtuse corners can bevel the outline beside
+    // a vertical side. The strict screen keeps the silhouettes apart.
+    let mut errs: [Vec<f64>; 3] = Default::default();
+    let (mut read, mut images) = (0, 0);
+    for seed in 0..300 {
+        let config = SimConfig {
+            blocks: Some(BlocksConfig {
+                size_mm: [30.0, 40.0][seed as usize % 2],
+                light_azimuth_deg: [20.0, 200.0][seed as usize / 2 % 2],
+                layout_screen: LayoutScreen::Strict,
+                ..BlocksConfig::default()
+            }),
+            vary: Some(VaryConfig {
+                azimuth_deg: Some([30.0, 50.0]),
+                elevation_deg: Some([34.0, 40.0]),
+                blur_sigma_px: Some([1.0, 1.5]),
+                noise_sigma: Some([3.0, 4.0]),
+                ..VaryConfig::default()
+            }),
+            ..config()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut rig = SimRig::new(
+            config.check(()).expect("a valid config"),
+            &mut rng,
+            seed + 1000,
+        )
+        .expect("a blocks scene sets up");
+        let frame = rig.capture().expect("sim capture");
+        let truth = rig.true_block_points_px().expect("blocks scene");
+        for (cam, img) in [&frame.left, &frame.right].into_iter().enumerate() {
+            images += 1;
+            let Ok(obs) = BlockExtractor::default().extract(img) else {
+                continue;
+            };
+            if block_count(&obs) != truth.blocks.len() {
+                continue;
+            }
+            read += 1;
+            let truths = true_boxes(&truth, cam);
+            block_errors(
+                &obs,
+                &truths,
+                &mut errs,
+                &format!("seed {seed} camera {cam}"),
+            );
+        }
+    }
+    eprintln!("{read} of {images} images with every block read");
+    let (c, cm) = report("block centres", &errs[0]);
+    report("block top-face centres", &errs[1]);
+    report("block bottom-face centres", &errs[2]);
+    // 98 %: 591 of 600 (583 while a side was read from a bevel).
+    assert!(read * 50 >= images * 49, "{read} of {images} images read");
+    assert!(c < 0.5 && cm < 3.0, "centres RMS {c:.3} max {cm:.3}");
+}
+
+#[test]
 fn free_blocks_and_the_open_hand_match_the_simulator() {
     let mut errs: [Vec<f64>; 3] = Default::default();
     let mut hand = Vec::new();
@@ -117,17 +195,7 @@ fn free_blocks_and_the_open_hand_match_the_simulator() {
         let obs = observe(&mut rig, &format!("free {seed}"));
         let truth = rig.true_block_points_px().expect("blocks scene");
         for (cam, o) in obs.iter().enumerate() {
-            let truths: Vec<Truth> = truth
-                .blocks
-                .iter()
-                .map(|b| {
-                    (
-                        b.centre[cam].expect("visible"),
-                        b.top[cam].expect("visible"),
-                        b.bottom[cam].expect("visible"),
-                    )
-                })
-                .collect();
+            let truths = true_boxes(&truth, cam);
             block_errors(o, &truths, &mut errs, &format!("seed {seed} camera {cam}"));
             let mid = truth.pad_midpoint[cam].expect("visible");
             let found = o

@@ -356,11 +356,24 @@ fn merge_collinear(poly: &mut Vec<Point2<f64>>) {
     }
 }
 
-/// The sides of the simplified hull, classified; `three`: see [`split_chains`].
+/// How an outline is read into sides.
+#[derive(Clone, Copy, Default)]
+struct SideReading {
+    /// A chain over the top or under the bottom may split into three (see
+    /// [`split_chains`]).
+    three: bool,
+    /// The vertical sides run on through the near-vertical edges beside
+    /// them going the same way: a blurred obtuse corner bevels the outline
+    /// with a short steep edge, and a side read from the bevel leaves the
+    /// edge.
+    bevelled: bool,
+}
+
+/// The sides of the simplified hull, classified as `reading` says.
 fn outline_segments(
     runs: &[Run],
     p: &BlockParams,
-    three: bool,
+    reading: SideReading,
 ) -> Result<(Vec<Segment>, Vec<Point2<f64>>), String> {
     let boundary = outer_boundary(runs);
     if boundary.len() < 8 {
@@ -384,20 +397,35 @@ fn outline_segments(
         return Err(format!("outline has only {n} corners"));
     }
     let max_tan = p.max_vertical_tilt_deg.to_radians().tan();
-    let mut best_l: Option<(usize, f64)> = None;
-    let mut best_r: Option<(usize, f64)> = None;
-    for k in 0..n {
+    // Edge k's way: up (the left side), down (the right), or not vertical.
+    let up = |k: usize| {
         let d = poly[(k + 1) % n] - poly[k];
-        if d.x.abs() > max_tan * d.y.abs() {
+        (d.x.abs() <= max_tan * d.y.abs()).then_some(d.y < 0.0)
+    };
+    let edge_len = |k: usize| (poly[(k + 1) % n] - poly[k]).norm();
+    // The longest near-vertical edge on each side (its index), with the
+    // vertices where its side starts and ends.
+    let mut best_l: Option<(usize, usize, usize)> = None;
+    let mut best_r: Option<(usize, usize, usize)> = None;
+    for k in 0..n {
+        let Some(going_up) = up(k) else {
             continue;
+        };
+        let (mut start, mut end) = (k, (k + 1) % n);
+        if reading.bevelled {
+            while up((start + n - 1) % n) == Some(going_up) && (start + n - 1) % n != end {
+                start = (start + n - 1) % n;
+            }
+            while up(end) == Some(going_up) && end != start {
+                end = (end + 1) % n;
+            }
         }
-        let len = d.norm();
-        let slot = if d.y < 0.0 { &mut best_l } else { &mut best_r };
-        if slot.is_none_or(|(_, l)| len > l) {
-            *slot = Some((k, len));
+        let slot = if going_up { &mut best_l } else { &mut best_r };
+        if slot.is_none_or(|(l, _, _)| edge_len(k) > edge_len(l)) {
+            *slot = Some((k, start, end));
         }
     }
-    let (Some((il, _)), Some((ir, _))) = (best_l, best_r) else {
+    let (Some((_, il_start, il_end)), Some((_, ir_start, ir_end))) = (best_l, best_r) else {
         return Err(format!(
             "no vertical sides (within {} degrees of the image vertical) on both sides of the outline",
             p.max_vertical_tilt_deg
@@ -412,26 +440,26 @@ fn outline_segments(
         }
         v
     };
-    let upper = chain(il + 1, ir);
-    let lower = chain(ir + 1, il);
+    let upper = chain(il_end, ir_start);
+    let lower = chain(ir_end, il_start);
     if upper.len() < 2 || lower.len() < 2 {
         return Err("the vertical sides meet without a top or a bottom between them".into());
     }
     let mut segs = vec![Segment {
         kind: SideKind::LeftVertical,
-        a: poly[il],
-        b: poly[(il + 1) % n],
+        a: poly[il_start],
+        b: poly[il_end],
     }];
     let [over, under] = split_chains(
         [(&upper, SideKind::Upper), (&lower, SideKind::Lower)],
         p.min_corner_depth_px,
-        three,
+        reading.three,
     );
     segs.extend(over);
     segs.push(Segment {
         kind: SideKind::RightVertical,
-        a: poly[ir],
-        b: poly[(ir + 1) % n],
+        a: poly[ir_start],
+        b: poly[ir_end],
     });
     segs.extend(under);
     Ok((segs, poly))
@@ -967,21 +995,36 @@ struct Outline {
 /// first error. Not for a partly hidden silhouette: a finger or a pad on it
 /// bends a chain too, and [`analyse_partial`] measures it.
 fn fit_outline(s: &Sampler<'_>, runs: &[Run], search: &ShapeSearch<'_>) -> Result<Outline, String> {
-    fit_outline_split(s, runs, search, false).or_else(|e| match search.occluded {
-        true => Err(e),
-        false => fit_outline_split(s, runs, search, true).map_err(|_| e),
+    let first = fit_outline_read(s, runs, search, SideReading::default());
+    if search.occluded {
+        return first;
+    }
+    first.or_else(|e| {
+        [
+            SideReading {
+                three: true,
+                bevelled: false,
+            },
+            SideReading {
+                three: false,
+                bevelled: true,
+            },
+        ]
+        .into_iter()
+        .find_map(|reading| fit_outline_read(s, runs, search, reading).ok())
+        .ok_or(e)
     })
 }
 
-/// [`fit_outline`] with the chains split as `three` says ([`split_chains`]).
-fn fit_outline_split(
+/// [`fit_outline`] with the sides read as `reading` says.
+fn fit_outline_read(
     s: &Sampler<'_>,
     runs: &[Run],
     search: &ShapeSearch<'_>,
-    three: bool,
+    reading: SideReading,
 ) -> Result<Outline, String> {
     let p = search.params;
-    let (segs, outline) = outline_segments(runs, p, three)?;
+    let (segs, outline) = outline_segments(runs, p, reading)?;
     let mut groups: Vec<Vec<Fit>> = Vec::with_capacity(segs.len());
     for k in 0..segs.len() {
         match fit_segment(s, &segs, k, search) {
@@ -1136,7 +1179,7 @@ fn lower_half(
     search: &ShapeSearch<'_>,
 ) -> Result<LowerHalf, String> {
     let p = search.params;
-    let (segs, _) = outline_segments(runs, p, false)?;
+    let (segs, _) = outline_segments(runs, p, SideReading::default())?;
     let mut fits: Vec<Fit> = Vec::new();
     for k in 0..segs.len() {
         if segs[k].kind == SideKind::Upper {
@@ -1289,7 +1332,7 @@ pub fn top_face_cube(
     search: &ShapeSearch<'_>,
 ) -> Result<BoxShape, String> {
     let p = search.params;
-    let (segs, _) = outline_segments(runs, p, false)?;
+    let (segs, _) = outline_segments(runs, p, SideReading::default())?;
     let fits = fits_that_fit(s, &segs, search);
     let best = |kind: SideKind| {
         fits.iter()
@@ -1503,7 +1546,7 @@ fn analyse_partial(
     search: &ShapeSearch<'_>,
 ) -> Result<BoxShape, String> {
     let p = search.params;
-    let (segs, outline) = outline_segments(runs, p, false)?;
+    let (segs, outline) = outline_segments(runs, p, SideReading::default())?;
     let fits = fits_that_fit(s, &segs, search);
     let uppers = best_two(&fits, SideKind::Upper);
     let lowers = best_two(&fits, SideKind::Lower);
