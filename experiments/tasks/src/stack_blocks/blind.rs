@@ -5,11 +5,25 @@
 //! after the grasp, the lowering onto the tower (the held block and the
 //! tower are one blob when close) and the lift after the release.
 
-use super::view::{BlockView, Hand, Track, column, p_vector};
+use super::view::{BlockView, Descent, Hand, Track, column, p_vector};
 use super::{Phase, StackBlocks};
 use crate::{Decision, Outcome, RigState, StereoObservation};
-use nalgebra::{DVector, Vector3};
+use nalgebra::{DVector, Point2, Vector3};
 use uvs_rig_api::GripperCommand;
+use uvs_vision::{FINGERTIP_0, FINGERTIP_1, Observation};
+
+/// The largest fraction of a blind descent the look before the grip adds
+/// (or takes back): a column off by more than half is not what it sees.
+const MAX_DESCENT_CORRECTION: f64 = 0.5;
+
+/// The fingertips' midpoint in one image where both are seen with a fit
+/// residual of at most `clean_px`.
+fn clean_midpoint(seen: Option<&Observation>, clean_px: f64) -> Option<Point2<f64>> {
+    let seen = seen?;
+    let tip = |name| seen.point(name).filter(|p| p.residual_px <= clean_px);
+    let (a, b) = (tip(FINGERTIP_0)?, tip(FINGERTIP_1)?);
+    Some(Point2::from((a.position.coords + b.position.coords) / 2.0))
+}
 
 /// Blind moves still to send (nothing is servoed), then the phase `then`.
 #[derive(Debug, Clone)]
@@ -40,6 +54,13 @@ impl StackBlocks {
             .svd(true, true)
             .solve(&column(dp), 1e-9)
             .map_err(|e| format!("blind move: {e}"))?;
+        self.blind_pieces(&dm, rig)
+    }
+
+    /// The position motors' counts `dm`, split into moves the per-move
+    /// bound allows; an error, before anything is queued, where the end
+    /// point lies outside a joint's range.
+    fn blind_pieces(&self, dm: &DVector<f64>, rig: RigState<'_>) -> Result<Vec<Vec<i32>>, String> {
         let largest_step = self
             .motors
             .position
@@ -147,6 +168,17 @@ impl StackBlocks {
         let moves = self
             .blind_moves(&(centre - hand.1), rig)
             .map_err(|e| (Outcome::LawFailed, e))?;
+        let clean = self.params.clean_pad_px;
+        self.grasp.descent = Some(Descent {
+            counts: self
+                .motors
+                .position
+                .iter()
+                .map(|&i| moves.iter().map(|m| f64::from(m[i])).sum())
+                .collect(),
+            start: [false, true]
+                .map(|right| clean_midpoint(Self::side(observation, right).ok(), clean)),
+        });
         // Once touched, the block and the fingertips are one blob: it is no
         // longer tracked on the table.
         self.scene.tracks[block] = None;
@@ -161,6 +193,64 @@ impl StackBlocks {
         Ok(self
             .next_blind(moves, Phase::Close, None)
             .unwrap_or(Decision::Grip(GripperCommand::Close)))
+    }
+
+    /// Before the grip, look: the blind descent ends short of the block's
+    /// centre (or past it) where J's zed column was off, or where the image
+    /// motion per count changes on the way down. In each image that shows
+    /// both fingertips cleanly at the start and now, the part of the
+    /// remaining offset to the block's centre (as seen before the descent)
+    /// along the descent's own image motion gives the fraction of the
+    /// descent still to go: that much again, blind, once, where an image
+    /// has it off by more than a quarter of the block's height. Nothing
+    /// where the fingertips are merged with the block in both images, or
+    /// where the fraction is beyond [`MAX_DESCENT_CORRECTION`] (then
+    /// something other than the column is wrong).
+    pub(super) fn finish_descent(
+        &mut self,
+        observation: &StereoObservation,
+        rig: RigState<'_>,
+    ) -> Result<Option<Decision>, (Outcome, String)> {
+        let (Some(descent), Some(track)) = (self.grasp.descent.take(), self.grasp.track) else {
+            return Ok(None);
+        };
+        let clean = self.params.clean_pad_px;
+        let (vl, vr) = self.grasp.grasped_vertical;
+        let (mut along, mut moved, mut off) = (0.0, 0.0, false);
+        for (right, target, vertical) in [(false, track.left, vl), (true, track.right, vr)] {
+            let now = clean_midpoint(Self::side(observation, right).ok(), clean);
+            let (Some(start), Some(now)) = (descent.start[usize::from(right)], now) else {
+                continue;
+            };
+            let motion = now - start;
+            if motion.norm() <= clean {
+                continue;
+            }
+            let rest = (target - now).dot(&motion);
+            along += rest;
+            moved += motion.norm_squared();
+            // Off by more than a quarter of the block's height: half way
+            // from its centre to its top face, where the fingertips miss.
+            off |= (rest / motion.norm()).abs() > vertical.norm() / 4.0;
+        }
+        if !off {
+            return Ok(None);
+        }
+        let fraction = along / moved;
+        if fraction.abs() > MAX_DESCENT_CORRECTION {
+            return Ok(None);
+        }
+        let dm = DVector::from_iterator(
+            descent.counts.len(),
+            descent.counts.iter().map(|c| c * fraction),
+        );
+        let moves = self
+            .blind_pieces(&dm, rig)
+            .map_err(|e| (Outcome::LawFailed, e))?;
+        self.servo.count_recovery("descent-finished");
+        // Nothing is learnt from it: the fingertips beside the block are
+        // about to merge with it.
+        Ok(self.next_blind(moves, Phase::Close, None))
     }
 
     /// The gripper closed: check it holds something, then lift the held

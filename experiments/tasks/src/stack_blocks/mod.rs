@@ -79,7 +79,12 @@
 //!   it, so each image's motion is measured on a fingertip fitted cleanly at
 //!   both ends where there is one: a pad merged with the block below, or a
 //!   sliver beside its finger, would put pixels of error into the column, and
-//!   the long blind descent multiplies them. The column is vertical, so the
+//!   the long blind descent multiplies them. After the descent the task
+//!   looks before it grips: where an image shows both fingertips cleanly
+//!   at both ends of it and they stopped more than a quarter of the block's
+//!   height short of its centre (or past it) along the descent's own image
+//!   motion, that fraction of the descent is made again, once, at most half
+//!   of it (`descent-finished` among the recoveries). The column is vertical, so the
 //!   empty hand's check runs along the image of the vertical, which the block
 //!   below shows: a motion more than 3 degrees off it (a fingertip
 //!   mismeasured at one end) keeps only its part along it. Where both
@@ -356,10 +361,13 @@ impl StackBlocks {
                 self.read_zed_check(observation, &check);
                 self.start_descent(observation, rig, check.predicted)
             }
-            Phase::Close => {
-                self.phase = Phase::Closed;
-                Ok(Decision::Grip(GripperCommand::Close))
-            }
+            Phase::Close => match self.finish_descent(observation, rig)? {
+                Some(finishing) => Ok(finishing),
+                None => {
+                    self.phase = Phase::Closed;
+                    Ok(Decision::Grip(GripperCommand::Close))
+                }
+            },
             Phase::Closed => self.closed(observation, rig),
             Phase::Carry => self.carry(observation, rig),
             Phase::Turn(turn) => self.turn(observation, rig, turn),

@@ -105,6 +105,9 @@ struct World {
     gripper: Option<i32>,
     /// The gripper's reading after a close.
     closes_on: i32,
+    /// Below `.0` zed counts each zed count moves the hand `.1` times as
+    /// far as above (the image motion per count changes on the way down).
+    zed_gain_below: Option<(i32, f64)>,
 }
 
 /// The fingertip line's image angle at `yaw` counts: a turn not quite
@@ -145,6 +148,7 @@ impl World {
             slipped: 0,
             gripper: Some(90),
             closes_on: 45,
+            zed_gain_below: None,
         };
         // After the probes the hand is a little off the approach goal over
         // block 0 (two block heights above its centre).
@@ -155,10 +159,17 @@ impl World {
     }
 
     fn hand(&self) -> Vector3<f64> {
+        let mut zed = f64::from(self.positions[ZED]);
+        if let Some((below, gain)) = self.zed_gain_below {
+            let below = f64::from(below);
+            if zed < below {
+                zed = below + (zed - below) * gain;
+            }
+        }
         let m = Vector3::new(
             f64::from(self.positions[0]),
             f64::from(self.positions[1]),
-            f64::from(self.positions[2]),
+            zed,
         );
         self.hand0 + self.j * m
     }
@@ -617,6 +628,28 @@ fn the_descent_goes_down_blind_to_the_blocks_centre_then_closes_and_a_grip_on_no
             }
         ),
         "{d:?}"
+    );
+}
+
+#[test]
+fn a_descent_that_ends_short_of_the_blocks_centre_is_finished_before_the_grip() {
+    // Each zed count moves the hand 0.7 times as far on the way down as in
+    // the zed check above: the blind descent stops 30 % short, the
+    // fingertips still seen apart from the block.
+    let mut world = World::new();
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 20, |p| matches!(p, Phase::Descend(_)));
+    world.zed_gain_below = Some((world.positions[ZED], 0.7));
+    let blind = run_until(&mut t, &mut world, 12, |p| matches!(p, Phase::Closed));
+    assert_eq!(blind.last(), Some(&Decision::Grip(GripperCommand::Close)));
+    // Down to the centre (not 30 % of the descent short); across, within the
+    // pixel the shoulder and elbow's part of the descent leaves.
+    let (hand, centre) = (world.hand(), world.blocks[0]);
+    assert!((hand.z - centre.z).abs() < 0.5, "{hand} vs {centre}");
+    assert!((hand - centre).amax() < 1.5, "{hand} vs {centre}");
+    assert_eq!(
+        t.snapshot().counts.recoveries.get("descent-finished"),
+        Some(&1)
     );
 }
 

@@ -171,6 +171,18 @@ pub(super) struct Grasp {
     /// shift no larger than the approach left), and again at each turn over
     /// the tower (which turns the pads about the block's centre).
     pub(super) silhouette_offset: [Option<Vector2<f64>>; 2],
+    /// The blind descent onto the block, until the look before the grip.
+    pub(super) descent: Option<Descent>,
+}
+
+/// A blind descent onto a block: its counts, and where each image (left,
+/// right) saw both fingertips cleanly at its start.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Descent {
+    /// The position motors' counts of the whole descent.
+    pub(super) counts: Vec<f64>,
+    /// The fingertips' midpoint at the start, where both were seen cleanly.
+    pub(super) start: [Option<Point2<f64>>; 2],
 }
 
 impl Default for Grasp {
@@ -183,6 +195,7 @@ impl Default for Grasp {
             last: None,
             turned_in_place: false,
             silhouette_offset: [None, None],
+            descent: None,
         }
     }
 }
