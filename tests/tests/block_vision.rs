@@ -125,6 +125,23 @@ fn block_errors(obs: &Observation, truths: &[Truth], errs: &mut [Vec<f64>; 3], w
     }
 }
 
+/// A rig with `blocks`, its cameras, blur and noise drawn from `vary`; none
+/// where no layout of the blocks suits its cameras.
+fn varied_rig(seed: u64, blocks: BlocksConfig, vary: VaryConfig) -> Option<SimRig> {
+    let config = SimConfig {
+        blocks: Some(blocks),
+        vary: Some(vary),
+        ..config()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    SimRig::new(
+        config.check(()).expect("a valid config"),
+        &mut rng,
+        seed + 1000,
+    )
+    .ok()
+}
+
 #[test]
 fn small_blocks_seen_steeply_through_strong_blur_are_all_read() {
     // 30 and 40 mm blocks, the cameras further round and looking down 34-40
@@ -134,29 +151,20 @@ fn small_blocks_seen_steeply_through_strong_blur_are_all_read() {
     let mut errs: [Vec<f64>; 3] = Default::default();
     let (mut read, mut images) = (0, 0);
     for seed in 0..300 {
-        let config = SimConfig {
-            blocks: Some(BlocksConfig {
-                size_mm: [30.0, 40.0][seed as usize % 2],
-                light_azimuth_deg: [20.0, 200.0][seed as usize / 2 % 2],
-                layout_screen: LayoutScreen::Strict,
-                ..BlocksConfig::default()
-            }),
-            vary: Some(VaryConfig {
-                azimuth_deg: Some([30.0, 50.0]),
-                elevation_deg: Some([34.0, 40.0]),
-                blur_sigma_px: Some([1.0, 1.5]),
-                noise_sigma: Some([3.0, 4.0]),
-                ..VaryConfig::default()
-            }),
-            ..config()
+        let blocks = BlocksConfig {
+            size_mm: [30.0, 40.0][seed as usize % 2],
+            light_azimuth_deg: [20.0, 200.0][seed as usize / 2 % 2],
+            layout_screen: LayoutScreen::Strict,
+            ..BlocksConfig::default()
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut rig = SimRig::new(
-            config.check(()).expect("a valid config"),
-            &mut rng,
-            seed + 1000,
-        )
-        .expect("a blocks scene sets up");
+        let vary = VaryConfig {
+            azimuth_deg: Some([30.0, 50.0]),
+            elevation_deg: Some([34.0, 40.0]),
+            blur_sigma_px: Some([1.0, 1.5]),
+            noise_sigma: Some([3.0, 4.0]),
+            ..VaryConfig::default()
+        };
+        let mut rig = varied_rig(seed, blocks, vary).expect("a blocks scene sets up");
         let frame = rig.capture().expect("sim capture");
         let truth = rig.true_block_points_px().expect("blocks scene");
         for (cam, img) in [&frame.left, &frame.right].into_iter().enumerate() {
@@ -184,6 +192,60 @@ fn small_blocks_seen_steeply_through_strong_blur_are_all_read() {
     // 98 %: 591 of 600 (583 while a side was read from a bevel).
     assert!(read * 50 >= images * 49, "{read} of {images} images read");
     assert!(c < 0.5 && cm < 3.0, "centres RMS {c:.3} max {cm:.3}");
+}
+
+#[test]
+fn blocks_overlapping_in_an_image_are_never_read_as_one_box() {
+    // Blocks laid out as a person would (nothing keeps their silhouettes
+    // apart), 30-50 mm, from cameras further round and looking down more
+    // steeply: in some images two cubes' silhouettes cross or touch. Every
+    // box read is one block: its centre within half that block's image
+    // height of the block's true centre (a box read for two lies between
+    // them).
+    let (mut boxes, mut images) = (0, 0);
+    for seed in 0..200 {
+        let blocks = BlocksConfig {
+            size_mm: [30.0, 40.0, 50.0][seed as usize % 3],
+            light_azimuth_deg: [20.0, 200.0][seed as usize / 3 % 2],
+            ..BlocksConfig::default()
+        };
+        let vary = VaryConfig {
+            azimuth_deg: Some([30.0, 50.0]),
+            elevation_deg: Some([25.0, 40.0]),
+            distance_mm: Some([1000.0, 1400.0]),
+            blur_sigma_px: Some([0.5, 1.5]),
+            noise_sigma: Some([1.0, 4.0]),
+            ..VaryConfig::default()
+        };
+        let Some(mut rig) = varied_rig(seed, blocks, vary) else {
+            continue; // no layout these cameras see whole
+        };
+        let frame = rig.capture().expect("sim capture");
+        let truth = rig.true_block_points_px().expect("blocks scene");
+        for (cam, img) in [&frame.left, &frame.right].into_iter().enumerate() {
+            images += 1;
+            let Ok(obs) = BlockExtractor::default().extract(img) else {
+                continue;
+            };
+            for i in 0..block_count(&obs) {
+                boxes += 1;
+                let c = obs
+                    .point(&block_point(i, "centroid"))
+                    .expect("a centroid")
+                    .position;
+                let near = truth.blocks.iter().any(|b| {
+                    let (centre, top, bottom) = (b.centre[cam], b.top[cam], b.bottom[cam]);
+                    let (Some(centre), Some(top), Some(bottom)) = (centre, top, bottom) else {
+                        return false;
+                    };
+                    (c - centre).norm() < (top - bottom).norm() / 2.0
+                });
+                assert!(near, "seed {seed} camera {cam}: box {i} at {c} is no block");
+            }
+        }
+    }
+    eprintln!("{boxes} boxes read in {images} images");
+    assert!(boxes >= 2 * images, "{boxes} boxes read in {images} images");
 }
 
 #[test]

@@ -214,15 +214,42 @@ pub fn hull(runs: &[Run]) -> Vec<Point2<f64>> {
 /// The silhouette's dark notches: (area of the largest connected part of
 /// its convex hull that it misses, total missed area), px².
 pub fn notch_area(runs: &[Run]) -> (usize, usize) {
+    let Some((parts, _)) = notches(runs) else {
+        return (0, 0);
+    };
+    let total = parts.iter().map(|b| b.area).sum();
+    (parts.first().map_or(0, |b| b.area), total)
+}
+
+/// The median grey of `image` over the silhouette's largest notch, if it
+/// has one. A finger in front of a box fills its notch with the finger's
+/// grey; two boxes' silhouettes crossing leave the table between them.
+pub fn notch_grey(image: &GrayImage, runs: &[Run]) -> Option<f64> {
+    let (parts, (ox, oy)) = notches(runs)?;
+    let largest = parts.first()?;
+    let mut greys: Vec<u8> = Vec::with_capacity(largest.area);
+    for r in &largest.runs {
+        // Mask pixel (i, j) is image pixel (i + ox - 1, j + oy - 1).
+        let y = (r.y + oy).checked_sub(1)?;
+        for x in r.x0..r.x1 {
+            let x = (x + ox).checked_sub(1)?;
+            greys.push(image.get_pixel_checked(x, y)?.0[0]);
+        }
+    }
+    greys.sort_unstable();
+    greys.get(greys.len() / 2).map(|&g| f64::from(g))
+}
+
+/// The connected parts of the silhouette's convex hull that it misses,
+/// largest first, as runs in the mask of [`runs_mask`], with its origin.
+fn notches(runs: &[Run]) -> Option<(Vec<crate::blobs::Blob>, (u32, u32))> {
     let boundary = outer_boundary(runs);
     let pts: Vec<Point<f64>> = boundary.iter().map(|q| Point::new(q.x, q.y)).collect();
     let hull = convex_hull(pts);
-    let Some((mask, (ox, oy))) = runs_mask(runs) else {
-        return (0, 0);
-    };
+    let (mask, (ox, oy)) = runs_mask(runs)?;
     let n = hull.len();
     if n < 3 {
-        return (0, 0);
+        return None;
     }
     // Orientation-independent point-in-convex-polygon test.
     let mut area2 = 0.0;
@@ -244,9 +271,10 @@ pub fn notch_area(runs: &[Run]) -> (usize, usize) {
         Luma([if hole { 255 } else { 0 }])
     });
     let (w, h) = missed.dimensions();
-    let parts = find_blobs(&missed, 127, Rect::full(w, h), 1, usize::MAX);
-    let total = parts.iter().map(|b| b.area).sum();
-    (parts.first().map_or(0, |b| b.area), total)
+    Some((
+        find_blobs(&missed, 127, Rect::full(w, h), 1, usize::MAX),
+        (ox, oy),
+    ))
 }
 
 #[cfg(test)]

@@ -571,7 +571,12 @@ impl BlockExtractor {
                 );
                 continue;
             }
-            let occluded = notch as f64 >= p.min_notch_area_px;
+            // A notch is a finger's, so that part of the box may be hidden,
+            // where the finger's grey fills it; the table between two
+            // boxes' silhouettes is no finger.
+            let occluded = notch as f64 >= p.min_notch_area_px
+                && held::notch_grey(image, &b.runs)
+                    .is_some_and(|g| g > lv.background + p.occluder_grey_margin);
             match search(&|_| false, occluded, &b.runs).and_then(|shape| {
                 box_report(image, &b.runs, lv.threshold, lv.background, shape, notch, 0)
             }) {
