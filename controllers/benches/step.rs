@@ -72,34 +72,42 @@ fn steps(c: &mut Criterion) {
         let case = Case::new(motors);
         bench(
             c,
-            &format!("qp/{motors} motors, reused solver"),
+            &format!("qp/{motors} motors (default: active set from rest)"),
             &mut QpLaw::default(),
             &case,
         );
-        bench(
-            c,
-            &format!("qp/{motors} motors, new solver per step"),
-            &mut QpLaw::new(
+        let clarabel = |params: QpParams| {
+            QpLaw::new(
                 QpParams {
-                    reuse_solver: false,
-                    ..QpParams::default()
+                    active_set_first: false,
+                    ..params
                 }
                 .check(PAPER_FEATURES)
                 .expect("valid parameters"),
-            ),
+            )
+        };
+        bench(
+            c,
+            &format!("qp/{motors} motors, Clarabel every step, reused solver"),
+            &mut clarabel(QpParams::default()),
             &case,
         );
         bench(
             c,
-            &format!("qp/{motors} motors, reused, unpolished"),
-            &mut QpLaw::new(
-                QpParams {
-                    polish: false,
-                    ..QpParams::default()
-                }
-                .check(PAPER_FEATURES)
-                .expect("valid parameters"),
-            ),
+            &format!("qp/{motors} motors, Clarabel every step, new solver per step"),
+            &mut clarabel(QpParams {
+                reuse_solver: false,
+                ..QpParams::default()
+            }),
+            &case,
+        );
+        bench(
+            c,
+            &format!("qp/{motors} motors, Clarabel every step, unpolished"),
+            &mut clarabel(QpParams {
+                polish: false,
+                ..QpParams::default()
+            }),
             &case,
         );
     }

@@ -24,7 +24,14 @@
 //! down to the clearance height in one move, descend onto the target in the
 //! next.
 //!
-//! The QP (k = 3 or 4 variables) is solved with Clarabel, then "polished": a
+//! The QP (k = 3 or 4 variables) is first solved by a primal active-set
+//! method from dm = 0 (feasible unless the hand already breaks an image or
+//! collision constraint): a few exact KKT solves, kept only when they end at
+//! a proven optimum, which is unique (P is positive definite), so it is the
+//! step Clarabel would give. Measured side by side (`step` bench, 2 cores):
+//! 5.8 us a 4-motor step with the collision constraint active, against 62 us
+//! with Clarabel on every step ([`QpParams::active_set_first`] off).
+//! Otherwise the QP is solved with Clarabel, then "polished": a
 //! few primal active-set iterations started from Clarabel's answer and the
 //! constraints it found active, each an exact KKT solve, kept only if they end
 //! at a point that is feasible with multipliers >= 0 (provably the optimum).
@@ -86,8 +93,14 @@ pub struct QpParams {
     /// Refine Clarabel's answer to the exact optimum with active-set iterations (kept only
     /// if the result checks out); costs ~5 us a step.
     pub polish: bool,
+    /// First solve the QP by the active-set method from dm = 0 (a few exact
+    /// KKT solves, as the polish does), and call Clarabel only when dm = 0
+    /// is infeasible or that method does not end at a proven optimum: the
+    /// same step (the optimum is unique), in a fraction of the time (`step`
+    /// bench). Off: Clarabel solves every step.
+    pub active_set_first: bool,
     /// Keep one Clarabel solver and update its data in place between steps, rather than
-    /// building one per step: same answers, ~20 us (a quarter) less per step (`step` bench).
+    /// building one per step: same answers, ~11 us (a sixth) less per Clarabel step (`step` bench).
     pub reuse_solver: bool,
 }
 
@@ -107,6 +120,7 @@ impl Default for QpParams {
             noise_sigmas: 2.0,
             fallback_damping: 1e-3,
             polish: true,
+            active_set_first: true,
             reuse_solver: true,
         }
     }
@@ -193,6 +207,10 @@ pub enum QpStatus {
         /// Polishing replaced Clarabel's answer with the exact optimum.
         polished: bool,
     },
+    /// The step is the QP's optimum, found by the active-set method from
+    /// dm = 0 and proven by its optimality conditions; Clarabel was not
+    /// needed ([`QpParams::active_set_first`]).
+    ActiveSet,
     /// The constraints contradict each other for this step (e.g. the hand is below the
     /// clearance height and the bounds do not let it climb back in one move).
     Infeasible {
@@ -211,7 +229,7 @@ pub enum QpStatus {
 impl QpStatus {
     /// Whether the last step is the QP's optimum.
     pub fn is_optimal(&self) -> bool {
-        matches!(self, Self::Solved { .. })
+        matches!(self, Self::Solved { .. } | Self::ActiveSet)
     }
 
     /// The shared status of the step this describes: [`StepStatus::Optimal`]
@@ -222,7 +240,7 @@ impl QpStatus {
     pub fn step_status(&self) -> Option<StepStatus> {
         match self {
             Self::NoStep => None,
-            Self::Solved { .. } => Some(StepStatus::Optimal),
+            Self::Solved { .. } | Self::ActiveSet => Some(StepStatus::Optimal),
             Self::Infeasible { fallback } | Self::SolverFailed { fallback, .. } => {
                 Some(match fallback {
                     QpFallback::Relaxed => StepStatus::Relaxed,
@@ -408,8 +426,9 @@ struct Cached {
 
 /// Solve `problem`, updating `cache`'s solver in place when it has the same
 /// shape (and `reuse`), else building a new one (kept in `cache` if `reuse`).
-/// Measured (`step` bench, 2 cores): a step with an updated solver takes 63 us
-/// (3 motors) / 85 us (4), with a new one 83 / 109 us, so reusing is the default.
+/// Measured (`step` bench, 2 cores, Clarabel on every step): a step with an
+/// updated solver takes 43 us (3 motors) / 62 us (4), with a new one 54 / 73
+/// us, so reusing is the default.
 fn solve(cache: &mut Option<Cached>, reuse: bool, problem: &Problem) -> Result<Answer, String> {
     let (m, k) = problem.a.shape();
     let p_nz = upper_triangle(&problem.p);
@@ -489,14 +508,35 @@ fn eqp_step(
     ))
 }
 
-/// Polish Clarabel's answer to the exact optimum: a primal active-set method
-/// started at Clarabel's x with the constraints it found active (multiplier
-/// above slack). Usually one or two KKT solves. `None` unless it ends at a
-/// point that is feasible with multipliers >= 0, i.e. provably the optimum.
+/// Polish Clarabel's answer to the exact optimum: [`active_set`] started at
+/// Clarabel's x with the constraints it found active (multiplier above
+/// slack). Usually one or two KKT solves.
 fn polish(problem: &Problem, answer: &Answer) -> Option<DVector<f64>> {
+    let m = problem.a.nrows();
+    let working: Vec<usize> = (0..m).filter(|&i| answer.z[i] > answer.s[i]).collect();
+    active_set(problem, answer.x.clone(), working)
+}
+
+/// The QP solved by [`active_set`] from dm = 0, when that is feasible (the
+/// step bounds contain 0, so it is unless the hand already breaks an image
+/// or collision constraint).
+fn from_rest(problem: &Problem) -> Option<DVector<f64>> {
+    if !problem.b.iter().all(|&b| b >= 0.0) {
+        return None;
+    }
+    active_set(problem, DVector::zeros(problem.a.ncols()), Vec::new())
+}
+
+/// A primal active-set method from the feasible `x` with the constraints
+/// `working` taken as active. `None` unless it ends at a point that is
+/// feasible with multipliers >= 0, i.e. provably the optimum (P is positive
+/// definite, so the optimum is unique and this is it).
+fn active_set(
+    problem: &Problem,
+    mut x: DVector<f64>,
+    mut working: Vec<usize>,
+) -> Option<DVector<f64>> {
     let (m, k) = problem.a.shape();
-    let mut x = answer.x.clone();
-    let mut working: Vec<usize> = (0..m).filter(|&i| answer.z[i] > answer.s[i]).collect();
     if working.len() > k || eqp_step(problem, &x, &working).is_none() {
         working.clear();
     }
@@ -654,6 +694,11 @@ impl QpLaw {
 
     /// The optimum of `problem`, or why there is none.
     fn optimum(&mut self, problem: &Problem) -> Result<(DVector<f64>, QpStatus), NoOptimum> {
+        if self.params.active_set_first
+            && let Some(x) = from_rest(problem)
+        {
+            return Ok((x, QpStatus::ActiveSet));
+        }
         let answer =
             solve(&mut self.cache, self.params.reuse_solver, problem).map_err(NoOptimum::Failed)?;
         let almost = match answer.status {
@@ -952,6 +997,7 @@ mod tests {
     fn oracle_matches_closed_form_and_active_set_enumeration() {
         let mut rng = ChaCha8Rng::seed_from_u64(20_261_213);
         let (mut unconstrained, mut constrained, mut infeasible, mut polished) = (0, 0, 0, 0);
+        let mut by_active_set = 0;
         let mut max_dev: f64 = 0.0;
         // Unpolished Clarabel answers, per (k, n): for the record, not asserted.
         let mut raw_max = std::collections::BTreeMap::new();
@@ -971,9 +1017,19 @@ mod tests {
                     }
                 };
                 let mut reused = QpLaw::new(params.clone().check(n).expect("valid parameters"));
+                // Clarabel on every step, with a new and with a kept solver.
                 let mut rebuilt = QpLaw::new(
                     QpParams {
                         reuse_solver: false,
+                        active_set_first: false,
+                        ..params.clone()
+                    }
+                    .check(n)
+                    .expect("valid parameters"),
+                );
+                let mut clarabel = QpLaw::new(
+                    QpParams {
+                        active_set_first: false,
                         ..params.clone()
                     }
                     .check(n)
@@ -982,6 +1038,7 @@ mod tests {
                 let mut raw = QpLaw::new(
                     QpParams {
                         polish: false,
+                        active_set_first: false,
                         ..params.clone()
                     }
                     .check(n)
@@ -992,7 +1049,7 @@ mod tests {
                     let input = case.input();
                     let qp = independent(&params, &input);
                     let oracle = brute_force(&qp);
-                    for law in [&mut reused, &mut rebuilt, &mut raw] {
+                    for law in [&mut reused, &mut rebuilt, &mut clarabel, &mut raw] {
                         let LawStep { step: dm, status } = law.step(&input).expect("valid input");
                         assert_eq!(law.last_status().step_status(), Some(status));
                         assert!(case.bounds.contains(&dm));
@@ -1010,8 +1067,12 @@ mod tests {
                                     if matches!(
                                         law.last_status(),
                                         QpStatus::Solved { polished: true, .. }
+                                            | QpStatus::ActiveSet
                                     ) {
                                         polished += 1;
+                                    }
+                                    if matches!(law.last_status(), QpStatus::ActiveSet) {
+                                        by_active_set += 1;
                                     }
                                 } else {
                                     let shape = raw_max.entry((k, n)).or_insert(0.0_f64);
@@ -1050,9 +1111,10 @@ mod tests {
         }
         eprintln!(
             "oracle: {unconstrained} unconstrained, {constrained} constrained, {infeasible} \
-             infeasible; polished {polished} of {}; max |dm - oracle| = {max_dev:.3e} counts; \
-             unpolished Clarabel, max per (k, n): {raw_max:?}",
-            2 * (unconstrained + constrained)
+             infeasible; polished {polished} of {}, {by_active_set} by the active set from rest; \
+             max |dm - oracle| = {max_dev:.3e} counts; unpolished Clarabel, max per (k, n): \
+             {raw_max:?}",
+            3 * (unconstrained + constrained)
         );
         assert!(
             // A descent onto the target always meets the height floor, so
@@ -1062,8 +1124,14 @@ mod tests {
         );
         assert_eq!(
             polished,
-            2 * (unconstrained + constrained),
+            3 * (unconstrained + constrained),
             "every optimum polished"
+        );
+        // dm = 0 is feasible wherever the hand is not already below the
+        // floor or outside the image limits: most of the random cases.
+        assert!(
+            2 * by_active_set >= unconstrained + constrained,
+            "the active set from rest solved only {by_active_set}"
         );
         assert!(max_dev < 1e-6, "max deviation {max_dev:e}");
     }
@@ -1393,7 +1461,10 @@ mod tests {
         // Alternating with and without limits (and 3 or 4 motors) changes the
         // problem's shape; the kept solver must be rebuilt, not misused.
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let params = QpParams::default();
+        let params = QpParams {
+            active_set_first: false,
+            ..QpParams::default()
+        };
         let mut kept = QpLaw::new(
             params
                 .clone()

@@ -30,6 +30,7 @@ impl<'a> Sampler<'a> {
 
     /// Interpolated grey value at `p`, or `None` outside the square spanned
     /// by the pixel centres.
+    #[inline]
     pub fn at(&self, p: Point2<f64>) -> Option<f64> {
         let (x, y) = (p.x - 0.5, p.y - 0.5);
         let (xmax, ymax) = (self.width as f64 - 1.0, self.height as f64 - 1.0);
@@ -62,8 +63,6 @@ pub struct EdgeSearch {
 
 /// Step of the coarse profile (px).
 const PROFILE_STEP: f64 = 0.5;
-/// Bisection steps refining a crossing: 0.5 px / 2^14, about 3e-5 px.
-const BISECTIONS: usize = 14;
 /// Coarse samples averaged at each end for the local levels.
 const END_SAMPLES: usize = 3;
 
@@ -108,17 +107,76 @@ pub fn edge_crossing(
         }
     }
     let k = crossing?;
-    // Bisection on the continuous (bilinear) profile inside the bracket.
-    let (mut lo, mut hi) = (t_of(k), t_of(k + 1));
-    for _ in 0..BISECTIONS {
-        let m = 0.5 * (lo + hi);
-        if s.at(p + n * m)? > mid {
-            lo = m;
-        } else {
-            hi = m;
+    let (lo, hi) = (t_of(k), t_of(k + 1));
+    let t = bilinear_crossing(s, p, n, mid, (lo, prof[k] - mid), (hi, prof[k + 1] - mid))?;
+    Some(p + n * t)
+}
+
+/// Where the bilinear profile `s(p + t n)` crosses `mid` between the
+/// bracket's ends `(t, value - mid)`, exactly (to rounding): inside one pixel cell
+/// the bilinear interpolant along a line is a quadratic in `t`, so the
+/// bracket is cut where the line crosses a row or column of pixel centres
+/// (at most once each, as the bracket is shorter than a pixel), the piece
+/// holding the crossing is fitted by the quadratic through its ends and
+/// middle, and that is solved. Three samples or fewer, no branchy bisection
+/// (which took 14 and dominated the tip fit's time).
+fn bilinear_crossing(
+    s: &Sampler<'_>,
+    p: Point2<f64>,
+    n: Vector2<f64>,
+    mid: f64,
+    lo: (f64, f64),
+    hi: (f64, f64),
+) -> Option<f64> {
+    let level = |t: f64| -> Option<f64> { Some(s.at(p + n * t)? - mid) };
+    // Pixel-centre rows and columns the bracket crosses.
+    let mut cuts = [f64::NAN; 2];
+    for (cut, (c, d)) in cuts.iter_mut().zip([(p.x, n.x), (p.y, n.y)]) {
+        let (a, b) = (c + d * lo.0 - 0.5, c + d * hi.0 - 0.5);
+        if a.floor() != b.floor() {
+            let line = a.max(b).floor();
+            *cut = lo.0 + (line - a) / (b - a) * (hi.0 - lo.0);
         }
     }
-    Some(p + n * (0.5 * (lo + hi)))
+    if cuts[0] > cuts[1] {
+        cuts.swap(0, 1);
+    }
+    // The first piece whose ends straddle zero, as the coarse test saw it.
+    let mut start = lo;
+    let mut piece = hi;
+    for t in cuts
+        .into_iter()
+        .filter(|t| t.is_finite() && *t > lo.0 && *t < hi.0)
+    {
+        let v = level(t)?;
+        if (start.1 > 0.0) != (v > 0.0) {
+            piece = (t, v);
+            break;
+        }
+        start = (t, v);
+    }
+    let ((ta, ga), (tb, gb)) = (start, piece);
+    let gm = level(0.5 * (ta + tb))?;
+    // g(u) = ga + b u + c u^2 on u in [0, 1].
+    let b = 4.0 * gm - 3.0 * ga - gb;
+    let c = 2.0 * (ga + gb) - 4.0 * gm;
+    let u = if c.abs() <= 1e-12 * (b.abs() + ga.abs() + gb.abs()) {
+        -ga / b
+    } else {
+        let disc = (b * b - 4.0 * c * ga).max(0.0).sqrt();
+        // The numerically stable pair of roots; the one inside [0, 1].
+        let q = -0.5 * (b + b.signum() * disc);
+        let (r0, r1) = (q / c, ga / q);
+        let inside = |r: f64| (-1e-9..=1.0 + 1e-9).contains(&r);
+        if inside(r0) && !(inside(r1) && (r1 - 0.5).abs() < (r0 - 0.5).abs()) {
+            r0
+        } else {
+            r1
+        }
+    };
+    // Rounding can leave no usable root where the piece is flat: its chord.
+    let u = if u.is_finite() { u } else { ga / (ga - gb) };
+    Some(ta + u.clamp(0.0, 1.0) * (tb - ta))
 }
 
 /// Standard deviation of a normal distribution per unit of its interquartile range.

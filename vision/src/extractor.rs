@@ -23,6 +23,8 @@ use uvs_params::Checked;
 /// Refinement passes: each refits both triangles from the previous lines
 /// (the first pass starts from the boundary-polygon corners).
 const REFINE_PASSES: usize = 2;
+/// Profiles of the passes before the last are this many times as far apart.
+const EARLY_PASS_SPACING: f64 = 3.0;
 /// Blur assumed for a triangle whose edges gave no clean blur profile (px).
 const DEFAULT_BLUR_PX: f64 = 1.0;
 /// An edge search profile reaches this far plus `PROFILE_BLURS` blur sigmas
@@ -371,13 +373,24 @@ impl TriangleTipExtractor {
                 .map(|c: &&TriangleCandidate| c.corners())
         });
         let mut fits: [Result<TipFit, String>; 2] = [0, 1].map(|_| Err("not fitted".to_string()));
-        for _ in 0..REFINE_PASSES {
+        for pass in 0..REFINE_PASSES {
             let prev = geo;
             for k in 0..2 {
                 let Some([apex, b0, b1]) = prev[k] else {
                     continue;
                 };
-                fits[k] = fit_tip(&s, apex, [b0, b1], prev[1 - k].as_ref(), &cfgs[k]);
+                let fit = |cfg: &TipSearch| fit_tip(&s, apex, [b0, b1], prev[1 - k].as_ref(), cfg);
+                // Only the last pass's lines are the result: the earlier
+                // ones only place its profiles, for which a sparser set does.
+                let coarse = TipSearch {
+                    spacing: cfgs[k].spacing * EARLY_PASS_SPACING,
+                    ..cfgs[k]
+                };
+                fits[k] = if pass + 1 < REFINE_PASSES {
+                    fit(&coarse).or_else(|_| fit(&cfgs[k]))
+                } else {
+                    fit(&cfgs[k])
+                };
                 if let Ok(f) = &fits[k] {
                     geo[k] = Some([
                         f.tip,

@@ -157,20 +157,37 @@ fn median(v: &mut [u8]) -> Option<u8> {
 /// The 3 x 3 box mean of `image` over `rect` (neighbours outside the image
 /// clamped to its border), as an image of the rect's size.
 fn box3(image: &GrayImage, rect: Rect) -> GrayImage {
+    // Separable: the row sums of 3 first, then those of 3 rows; the same
+    // sums as the 9-term one, a third of the reads.
     let (w, h) = image.dimensions();
     let raw = image.as_raw();
     let stride = w as usize;
-    let cols = |x: u32| [x.saturating_sub(1), x, (x + 1).min(w - 1)].map(|c| c as usize);
-    let rows = |y: u32| [y.saturating_sub(1), y, (y + 1).min(h - 1)].map(|r| r as usize * stride);
-    GrayImage::from_fn(rect.x1 - rect.x0, rect.y1 - rect.y0, |i, j| {
-        let (x, y) = (rect.x0 + i, rect.y0 + j);
-        let xs = cols(x);
-        let sum: u32 = rows(y)
-            .iter()
-            .flat_map(|&r| xs.iter().map(move |&c| u32::from(raw[r + c])))
-            .sum();
-        image::Luma([((sum + 4) / 9) as u8])
-    })
+    let (cw, ch) = ((rect.x1 - rect.x0) as usize, (rect.y1 - rect.y0) as usize);
+    let cols: Vec<[usize; 3]> = (rect.x0..rect.x1)
+        .map(|x| [x.saturating_sub(1), x, (x + 1).min(w - 1)].map(|c| c as usize))
+        .collect();
+    // Row sums of the source rows y0 - 1 ..= y1 (clamped), one row of the crop each.
+    let mut sums = vec![0u16; (ch + 2) * cw];
+    for (k, row) in sums.chunks_exact_mut(cw.max(1)).enumerate().take(ch + 2) {
+        let y = (rect.y0 + k as u32).saturating_sub(1).min(h - 1) as usize;
+        let src = &raw[y * stride..(y + 1) * stride];
+        for (out, c) in row.iter_mut().zip(&cols) {
+            *out = u16::from(src[c[0]]) + u16::from(src[c[1]]) + u16::from(src[c[2]]);
+        }
+    }
+    let mut out = vec![0u8; ch * cw];
+    for (j, row) in out.chunks_exact_mut(cw.max(1)).enumerate().take(ch) {
+        let (a, b, c) = (
+            &sums[j * cw..],
+            &sums[(j + 1) * cw..],
+            &sums[(j + 2) * cw..],
+        );
+        for (i, v) in row.iter_mut().enumerate() {
+            let sum = u32::from(a[i]) + u32::from(b[i]) + u32::from(c[i]);
+            *v = ((sum + 4) / 9) as u8;
+        }
+    }
+    GrayImage::from_raw(cw as u32, ch as u32, out).expect("a buffer of the crop's size")
 }
 
 /// `blob` moved by `(dx, dy)`.
@@ -238,6 +255,45 @@ mod tests {
                 (25, 54, 25, 54),
                 "level {level}"
             );
+        }
+    }
+
+    #[test]
+    fn the_box_mean_is_the_nine_pixel_mean_with_the_border_clamped() {
+        let mut state = 7u32;
+        let img = GrayImage::from_fn(23, 17, |_, _| {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            Luma([(state >> 24) as u8])
+        });
+        for rect in [
+            Rect::full(23, 17),
+            Rect {
+                x0: 5,
+                y0: 3,
+                x1: 12,
+                y1: 9,
+            },
+            Rect {
+                x0: 20,
+                y0: 14,
+                x1: 23,
+                y1: 17,
+            },
+        ] {
+            let smooth = box3(&img, rect);
+            assert_eq!(smooth.dimensions(), (rect.x1 - rect.x0, rect.y1 - rect.y0));
+            for (i, j, v) in smooth.enumerate_pixels() {
+                let (x, y) = (i64::from(rect.x0 + i), i64::from(rect.y0 + j));
+                let mut sum = 0u32;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let cx = (x + dx).clamp(0, 22) as u32;
+                        let cy = (y + dy).clamp(0, 16) as u32;
+                        sum += u32::from(img.get_pixel(cx, cy).0[0]);
+                    }
+                }
+                assert_eq!(v.0[0], ((sum + 4) / 9) as u8, "at ({x}, {y})");
+            }
         }
     }
 
