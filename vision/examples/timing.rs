@@ -90,6 +90,7 @@ fn main() {
 
     let no_roi = TriangleTipParams {
         roi_margin_px: 0.0,
+        track_window_px: 0.0,
         ..Default::default()
     };
     for (label, image, h, t) in [
@@ -124,9 +125,21 @@ fn main() {
             time(n, || ex.extract(image)),
         );
     }
+    let mut searcher = TriangleTipExtractor::new(
+        TriangleTipParams {
+            track_window_px: 0.0,
+            ..Default::default()
+        }
+        .check(())
+        .expect("valid parameters"),
+    );
+    report(
+        "extract, region of interest (later frames, tracking off)",
+        time(n, || searcher.extract(&img)),
+    );
     let mut tracker = TriangleTipExtractor::default();
     report(
-        "extract, region of interest (second and later frames)",
+        "extract, tracked by the edges (later frames, default)",
         time(n, || tracker.extract(&img)),
     );
 

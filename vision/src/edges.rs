@@ -44,13 +44,61 @@ impl<'a> Sampler<'a> {
         let k = j * self.width + i;
         let top = self.data.get(k..k + 2)?;
         let bottom = self.data.get(k + self.width..k + self.width + 2)?;
-        let (g00, g10) = (f64::from(top[0]), f64::from(top[1]));
-        let (g01, g11) = (f64::from(bottom[0]), f64::from(bottom[1]));
+        let g = |v: u8| GREY[usize::from(v)];
+        let (g00, g10, g01, g11) = (g(top[0]), g(top[1]), g(bottom[0]), g(bottom[1]));
         let t = g00 + fx * (g10 - g00);
         let b = g01 + fx * (g11 - g01);
         Some(t + fy * (b - t))
     }
+
+    /// The values at `start + k step` for `k` in `0..out.len()`, as [`at`](Self::at)
+    /// gives them; `false` (and `out` unspecified) when one lies outside.
+    /// One check for the whole profile (the image's square is convex, so a
+    /// segment with both ends inside is inside), then plain reads: a third
+    /// of the time of one checked call per sample.
+    pub fn profile(&self, start: Point2<f64>, step: Vector2<f64>, out: &mut [f64]) -> bool {
+        let Some(last) = out.len().checked_sub(1) else {
+            return true;
+        };
+        let end = start + step * last as f64;
+        let (xmax, ymax) = (self.width as f64 - 1.0, self.height as f64 - 1.0);
+        let inside = |p: Point2<f64>| {
+            let (x, y) = (p.x - 0.5, p.y - 0.5);
+            x >= 0.0 && y >= 0.0 && x <= xmax && y <= ymax
+        };
+        if self.width < 2 || self.height < 2 || !inside(start) || !inside(end) {
+            return false;
+        }
+        let (w, data) = (self.width, self.data);
+        // Through i32: u64 <-> f64 conversions take several instructions on x86-64.
+        let (wmax, hmax) = ((w - 2) as i32, (self.height - 2) as i32);
+        for (k, v) in out.iter_mut().enumerate() {
+            let p = start + step * f64::from(k as u32);
+            let (x, y) = ((p.x - 0.5).max(0.0), (p.y - 0.5).max(0.0));
+            let (i, j) = ((x as i32).min(wmax), (y as i32).min(hmax));
+            let (fx, fy) = (x - f64::from(i), y - f64::from(j));
+            let k = j as usize * w + i as usize;
+            let g = |i: usize| GREY[usize::from(data[i])];
+            let (g00, g10, g01, g11) = (g(k), g(k + 1), g(k + w), g(k + w + 1));
+            let t = g00 + fx * (g10 - g00);
+            let b = g01 + fx * (g11 - g01);
+            *v = t + fy * (b - t);
+        }
+        true
+    }
 }
+
+/// Grey levels as floats: a load, where converting each byte is a chain of
+/// dependent conversions that made a profile's samples several times slower.
+static GREY: [f64; 256] = {
+    let mut t = [0.0; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = i as f64;
+        i += 1;
+    }
+    t
+};
 
 /// How to search an edge across a side.
 #[derive(Debug, Clone, Copy)]
@@ -87,10 +135,11 @@ pub fn edge_crossing(
     if steps + 1 > prof.len() {
         return None;
     }
-    for (k, v) in prof.iter_mut().enumerate().take(steps + 1) {
-        *v = s.at(p + n * t_of(k))?;
+    let prof = &mut prof[..=steps];
+    if !s.profile(p + n * t_of(0), n * PROFILE_STEP, prof) {
+        return None;
     }
-    let prof = &prof[..=steps];
+    let prof = &prof[..];
     let inside = prof[..END_SAMPLES].iter().sum::<f64>() / END_SAMPLES as f64;
     let outside = prof[steps + 1 - END_SAMPLES..].iter().sum::<f64>() / END_SAMPLES as f64;
     if inside - outside < search.min_contrast {
@@ -422,6 +471,22 @@ mod tests {
         assert!((v - (7.5 + 150.0)).abs() < 1e-12, "{v}");
         assert_eq!(s.at(Point2::new(0.4, 1.0)), None);
         assert_eq!(s.at(Point2::new(3.6, 1.0)), None);
+    }
+
+    #[test]
+    fn a_profile_reads_what_single_samples_read_or_nothing_outside() {
+        let img = GrayImage::from_fn(40, 30, |x, y| Luma([((x * 37 + y * 91) % 251) as u8]));
+        let s = Sampler::new(&img);
+        let (start, step) = (Point2::new(3.3, 27.9), Vector2::new(0.45, -0.21));
+        let mut out = [0.0; 60];
+        assert!(s.profile(start, step, &mut out));
+        for (k, v) in out.iter().enumerate() {
+            let one = s.at(start + step * k as f64).expect("inside");
+            assert!((v - one).abs() < 1e-9, "sample {k}: {v} vs {one}");
+        }
+        // Running out of the image on either end.
+        assert!(!s.profile(start, step, &mut [0.0; 90]));
+        assert!(!s.profile(Point2::new(0.2, 5.0), step, &mut out));
     }
 
     #[test]

@@ -9,6 +9,7 @@ use crate::threshold::{
     Levels, background, class_means, detection_levels, histogram_in, pixel_noise,
 };
 use crate::tip::{TipFit, TipSearch, blur_sigma, fit_tip};
+use crate::track::{self, Track};
 use crate::triangles::{Pointing, Rejection, TriangleCandidate, find_triangles};
 use crate::wedge::{Neighbour, WedgeFit, WedgeStart, fit_wedge, reach_px};
 use crate::{
@@ -151,6 +152,8 @@ pub struct ExtractionReport {
 pub struct TriangleTipExtractor {
     params: Checked<TriangleTipParams>,
     roi: Option<Rect>,
+    /// Both triangles as last fitted, to follow by their edges in the next frame.
+    track: Option<Track>,
     /// The hand's and the target's tips where last found (of doubtful
     /// readings, the one whose tips are clearly nearest these is taken).
     seen: [Option<Point2<f64>>; 2],
@@ -171,6 +174,7 @@ impl TriangleTipExtractor {
         Self {
             params,
             roi: None,
+            track: None,
             seen: [None; 2],
             last: None,
             summary: ExtractorReport::default(),
@@ -205,6 +209,7 @@ impl TriangleTipExtractor {
     /// Forgets the region of interest, so the next frame is searched whole.
     pub fn reset(&mut self) {
         self.roi = None;
+        self.track = None;
         self.seen = [None; 2];
     }
 
@@ -292,7 +297,8 @@ impl TriangleTipExtractor {
         report.rejected = rejected;
         report.roll_deg = oriented.roll_deg;
         report.orientation_margin = oriented.margin;
-        let mut result = self.refine(image, &lv, noise, &oriented, &mut report);
+        let mut track = None;
+        let mut result = self.refine(image, &lv, noise, &oriented, &mut report, &mut track);
         let doubtful = (!oriented.tracked)
             .then_some(oriented.margin)
             .flatten()
@@ -309,6 +315,7 @@ impl TriangleTipExtractor {
                 ),
             });
         }
+        self.track = track.filter(|_| result.is_ok());
         self.last = Some(report);
         result
     }
@@ -320,6 +327,7 @@ impl TriangleTipExtractor {
         noise: f64,
         oriented: &Orientation,
         report: &mut ExtractionReport,
+        track: &mut Option<Track>,
     ) -> Result<Observation, VisionError> {
         let p = &self.params;
         let names = [HAND_TIP, TARGET_TIP];
@@ -432,10 +440,11 @@ impl TriangleTipExtractor {
         });
         let mut points = Vec::new();
         let mut first_err = None;
+        let scatters = [0, 1].map(|k| edge_scatter_px(pixels[k], blurs[k], lv.contrast()));
         for (k, (sel, fit)) in selected.into_iter().zip(fits).enumerate() {
             let outcome = sel.and_then(|cand| {
                 let pixel = pixels[k];
-                let scatter = edge_scatter_px(pixel, blurs[k], lv.contrast());
+                let scatter = scatters[k];
                 let fit = fit
                     .map_err(|e| format!("tip fit failed: {e}"))
                     .and_then(|f| straighten(f, scatter, p));
@@ -501,6 +510,22 @@ impl TriangleTipExtractor {
                 }
             }
         }
+        // Line-fitted tips can be followed into the next frame; a wedge
+        // model's (a blur wide for the triangle) is searched for again.
+        *track = match (&report.hand, &report.target, geo) {
+            (Some(h), Some(t), [Some(gh), Some(gt)])
+                if first_err.is_none() && h.model.is_none() && t.model.is_none() =>
+            {
+                Some(Track {
+                    geo: [gh, gt],
+                    search: cfgs,
+                    scatter: scatters,
+                    reports: [h.clone(), t.clone()],
+                    roll_deg: report.roll_deg,
+                })
+            }
+            _ => None,
+        };
         match first_err {
             Some(e) => Err(e),
             None => Ok(Observation {
@@ -509,6 +534,40 @@ impl TriangleTipExtractor {
                 vertical_tilt_deg: report.roll_deg,
             }),
         }
+    }
+
+    /// Both triangles followed from the last frame by their edges
+    /// ([`crate::track`]), when `track_window_px` allows and they moved
+    /// little enough; `None` sends the frame to the search.
+    fn follow(&mut self, image: &GrayImage) -> Option<Observation> {
+        let track = self.track.take()?;
+        if self.params.track_window_px <= 0.0 {
+            return None;
+        }
+        let (obs, [hand, target], next) = track::follow(image, &track, &self.params).ok()?;
+        let (w, h) = image.dimensions();
+        let corners: Vec<Point2<f64>> = next.geo.iter().flatten().copied().collect();
+        let rect = rect_around(&corners, 0.0, w, h)?;
+        let mut report = self.last.take().unwrap_or_else(|| ExtractionReport {
+            threshold: 0,
+            background: 0.0,
+            foreground: 0.0,
+            search_rect: [0; 4],
+            blobs: 0,
+            rejected: Vec::new(),
+            roll_deg: next.roll_deg,
+            orientation_margin: None,
+            hand: None,
+            target: None,
+        });
+        report.search_rect = [rect.x0, rect.y0, rect.x1, rect.y1];
+        report.blobs = 0;
+        report.rejected.clear();
+        report.hand = Some(hand);
+        report.target = Some(target);
+        self.last = Some(report);
+        self.track = Some(next);
+        Some(obs)
     }
 }
 
@@ -618,6 +677,12 @@ fn edge_scatter_px(noise: f64, blur: f64, contrast: f64) -> f64 {
 /// accepted on top of `max_residual_px`.
 const RESIDUAL_SCATTERS: f64 = 1.5;
 
+/// The largest RMS residual of a tip's side lines accepted when the noise
+/// explains `scatter` px of their points' scatter.
+pub(crate) fn allowed_residual(scatter: f64, p: &TriangleTipParams) -> f64 {
+    p.max_residual_px + RESIDUAL_SCATTERS * scatter
+}
+
 /// Plausibility of a fitted tip against the polygon corners it started
 /// from; `scatter` is the edge points' expected scatter (px).
 fn check_fit(
@@ -627,7 +692,7 @@ fn check_fit(
     p: &TriangleTipParams,
 ) -> Result<(), String> {
     let residual = f.residual_px();
-    let allowed = p.max_residual_px + RESIDUAL_SCATTERS * scatter;
+    let allowed = allowed_residual(scatter, p);
     if residual > allowed {
         return Err(format!(
             "side lines fit badly: RMS residual {residual:.2} px > {allowed:.2} (max_residual_px {} + what the noise explains)",
@@ -643,7 +708,11 @@ fn check_fit(
 /// distractor touches part of it, and the robust fit kept some of its
 /// points): it is refitted to its longest straight stretch, or, if none is
 /// clean, the tip is refused. `scatter` is the expected scatter (px).
-fn straighten(mut f: TipFit, scatter: f64, p: &TriangleTipParams) -> Result<TipFit, String> {
+pub(crate) fn straighten(
+    mut f: TipFit,
+    scatter: f64,
+    p: &TriangleTipParams,
+) -> Result<TipFit, String> {
     for _ in 0..2 {
         let explained = |f: &TipFit, k: usize| scatter.max(f.sides[1 - k].rms);
         let Some(k) = (0..2).find(|&k| f.sides[k].rms > SIDE_SCATTER_RATIO * explained(&f, k))
@@ -910,12 +979,14 @@ impl FeatureExtractor for TriangleTipExtractor {
         }
         let full = Rect::full(w, h);
         let use_roi = self.params.roi_margin_px > 0.0;
-        let (result, search) = match self.roi.take() {
-            Some(roi) if use_roi && roi != full => match self.search(image, roi) {
+        let followed = self.follow(image);
+        let (result, search) = match (followed, self.roi.take()) {
+            (Some(obs), _) => (Ok(obs), SearchKind::Tracked),
+            (None, Some(roi)) if use_roi && roi != full => match self.search(image, roi) {
                 Ok(obs) if self.moved_within_margin(&obs) => (Ok(obs), SearchKind::Roi),
                 _ => (self.search(image, full), SearchKind::RoiThenFull),
             },
-            _ => (self.search(image, full), SearchKind::Full),
+            (None, _) => (self.search(image, full), SearchKind::Full),
         };
         if let Ok(obs) = &result {
             self.seen = [HAND_TIP, TARGET_TIP].map(|name| obs.point(name).map(|p| p.position));
@@ -947,6 +1018,7 @@ impl FeatureExtractor for TriangleTipExtractor {
 mod report_tests {
     use super::*;
     use crate::synth::{Rng, render, triangle};
+    use uvs_params::ParamGuard;
 
     const SIZE: (u32, u32) = (768, 576);
 
@@ -975,7 +1047,16 @@ mod report_tests {
     #[test]
     fn the_report_says_how_each_frame_was_searched() {
         let mut rng = Rng::new(12);
-        let mut ex = TriangleTipExtractor::default();
+        // The region of interest: tracking by the edges would take the
+        // second frame, a copy of the first.
+        let mut ex = TriangleTipExtractor::new(
+            TriangleTipParams {
+                track_window_px: 0.0,
+                ..TriangleTipParams::default()
+            }
+            .check(())
+            .expect("valid parameters"),
+        );
         assert!(ex.params().roi_margin_px > 0.0);
         assert_eq!(ex.report(), ExtractorReport::default());
         let img = scene((350.3, 300.6), (380.7, 380.2), &mut rng);
@@ -1017,6 +1098,52 @@ mod report_tests {
         let err = ex.extract(&GrayImage::new(8, 8)).expect_err("too small");
         assert_eq!(err.kind(), "invalid-image");
         assert_eq!(ex.report(), ExtractorReport::default());
+    }
+
+    #[test]
+    fn triangles_that_moved_a_little_are_followed_by_their_edges_as_a_search_reads_them() {
+        let mut rng = Rng::new(31);
+        let mut ex = TriangleTipExtractor::default();
+        let window = ex.params().track_window_px;
+        let target = (380.7, 380.2);
+        let mut hand = (350.3, 300.6);
+        ex.extract(&scene(hand, target, &mut rng))
+            .expect("both tips");
+        let at = |p: (f64, f64)| Point2::new(p.0, p.1);
+        // A second capture of the same pose, then moves within the window.
+        for (dx, dy) in [(0.0, 0.0), (2.5, -1.5), (-3.0, 4.0), (0.4, 0.3)] {
+            hand = (hand.0 + dx, hand.1 + dy);
+            let img = scene(hand, target, &mut rng);
+            let obs = ex.extract(&img).expect("both tips");
+            assert_eq!(ex.report().search, Some(SearchKind::Tracked));
+            assert_eq!(ex.report().blobs, 0, "nothing searched");
+            let searched = TriangleTipExtractor::default()
+                .extract(&img)
+                .expect("both tips");
+            for (name, truth) in [(HAND_TIP, hand), (TARGET_TIP, target)] {
+                let tip = obs.point(name).expect("tip").position;
+                let other = searched.point(name).expect("tip").position;
+                assert!((tip - other).norm() < 0.05, "{name}: {tip} vs {other}");
+                assert!(
+                    (tip - at(truth)).norm() < 0.15,
+                    "{name}: {tip} vs {truth:?}"
+                );
+            }
+        }
+        // Farther than the window: searched for, and found where it went.
+        hand = (hand.0 + 2.0 * window, hand.1 - window);
+        let obs = ex
+            .extract(&scene(hand, target, &mut rng))
+            .expect("both tips");
+        assert_eq!(ex.report().search, Some(SearchKind::Roi));
+        let tip = obs.point(HAND_TIP).expect("tip").position;
+        assert!((tip - at(hand)).norm() < 0.15, "{tip} vs {hand:?}");
+        // The hand gone from the view: not made up from its last edges.
+        let err = ex
+            .extract(&scene((-400.0, -400.0), target, &mut rng))
+            .expect_err("no hand");
+        assert_eq!(err.kind(), "not-found");
+        assert_ne!(ex.report().search, Some(SearchKind::Tracked));
     }
 
     #[test]

@@ -63,6 +63,7 @@ pub mod segment;
 pub mod shape;
 pub mod threshold;
 pub mod tip;
+mod track;
 pub mod triangles;
 pub mod wedge;
 
@@ -211,6 +212,10 @@ pub enum SearchKind {
     /// The region of interest was searched and failed, then the whole image
     /// (the fallback path; the outcome is the whole image's).
     RoiThenFull,
+    /// Nothing was searched: the features were followed by their edges from
+    /// where the last image had them (the triangle extractor's
+    /// `track_window_px`).
+    Tracked,
 }
 
 impl SearchKind {
@@ -220,6 +225,7 @@ impl SearchKind {
             SearchKind::Full => "full",
             SearchKind::Roi => "roi",
             SearchKind::RoiThenFull => "roi-then-full",
+            SearchKind::Tracked => "tracked",
         }
     }
 }

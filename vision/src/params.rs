@@ -67,6 +67,12 @@ pub struct TriangleTipParams {
     pub max_tip_sigma_px: f64,
     /// Margin around the previous detections searched first in the next frame (px); 0 disables the region of interest.
     pub roi_margin_px: f64,
+    /// Before any search, the next frame's triangles are first followed by
+    /// their edges alone, from where the last frame had them, when each has
+    /// moved at most this far (px): profiles across the sides as wide as
+    /// this find them, and a tip that moved farther is searched for. Costs
+    /// a few hundredths of a search; 0 disables it.
+    pub track_window_px: f64,
 }
 
 impl Default for TriangleTipParams {
@@ -92,9 +98,14 @@ impl Default for TriangleTipParams {
             max_residual_px: 0.6,
             max_tip_sigma_px: 1.0,
             roi_margin_px: 40.0,
+            track_window_px: 6.0,
         }
     }
 }
+
+/// The widest tracking window: an edge profile holds at most 128 samples
+/// half a pixel apart, some of them for the blur.
+pub const MAX_TRACK_WINDOW_PX: f64 = 20.0;
 
 /// `Ok` if `ok`, else the error for `field` with `reason`.
 pub(crate) fn check(
@@ -204,6 +215,17 @@ impl ParamGuard for TriangleTipParams {
             self.roi_margin_px.is_finite() && self.roi_margin_px >= 0.0,
             "roi_margin_px",
             || format!("must be finite and >= 0, got {}", self.roi_margin_px),
+        )?;
+        check(
+            self.track_window_px.is_finite()
+                && (0.0..=MAX_TRACK_WINDOW_PX).contains(&self.track_window_px),
+            "track_window_px",
+            || {
+                format!(
+                    "must be in [0, {MAX_TRACK_WINDOW_PX}], got {}",
+                    self.track_window_px
+                )
+            },
         )?;
         Ok(())
     }
