@@ -218,6 +218,66 @@ impl RunDir {
         let tmp = self.path.join("trials.jsonl.tmp");
         std::fs::write(&tmp, lines).map_err(io_err(&tmp))?;
         std::fs::rename(&tmp, self.trials_path()).map_err(io_err(&tmp))?;
+        self.write_summary(summary)
+    }
+
+    /// Write summary.json and sort trials.jsonl as it stands on disk (the
+    /// records an [`Appender`] wrote as trials ended) by `key` of each
+    /// record, atomically: the same file [`finish`](Self::finish) writes,
+    /// without the records in memory. Only each line's key and place are
+    /// kept; the lines are copied from the file in the sorted order.
+    pub fn finish_on_disk<K: Ord>(
+        &self,
+        summary: &Summary,
+        key: impl Fn(&TrialRecord) -> K,
+    ) -> Result<(), RunDirError> {
+        use std::io::{BufRead, Read, Seek, Write};
+        let path = self.trials_path();
+        let file = std::fs::File::open(&path).map_err(io_err(&path))?;
+        let mut index = Vec::new();
+        let mut reader = std::io::BufReader::new(file);
+        let (mut line, mut offset, mut number) = (String::new(), 0u64, 0usize);
+        loop {
+            line.clear();
+            let read = reader.read_line(&mut line).map_err(io_err(&path))?;
+            if read == 0 {
+                break;
+            }
+            number += 1;
+            if !line.trim().is_empty() {
+                let record: TrialRecord =
+                    serde_json::from_str(&line).map_err(|e| RunDirError::BadRecord {
+                        path: path.display().to_string(),
+                        line: number,
+                        message: e.to_string(),
+                    })?;
+                let text = line.trim_end_matches('\n').len();
+                index.push((key(&record), offset, text));
+            }
+            offset += read as u64;
+        }
+        index.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut file = reader.into_inner();
+        let tmp = self.path.join("trials.jsonl.tmp");
+        let out = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+        let mut out = std::io::BufWriter::new(out);
+        let mut buf = Vec::new();
+        for (_, at, len) in &index {
+            buf.resize(*len, 0);
+            file.seek(std::io::SeekFrom::Start(*at))
+                .and_then(|_| file.read_exact(&mut buf))
+                .map_err(io_err(&path))?;
+            out.write_all(&buf)
+                .and_then(|()| out.write_all(b"\n"))
+                .map_err(io_err(&tmp))?;
+        }
+        out.flush().map_err(io_err(&tmp))?;
+        drop(out);
+        std::fs::rename(&tmp, &path).map_err(io_err(&tmp))?;
+        self.write_summary(summary)
+    }
+
+    fn write_summary(&self, summary: &Summary) -> Result<(), RunDirError> {
         let mut json = serde_json::to_string_pretty(summary).map_err(|e| RunDirError::Io {
             path: "summary.json".into(),
             source: std::io::Error::other(e),
@@ -269,6 +329,58 @@ impl Appender {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use crate::config::{self, DEFAULT_CONFIG};
+    use crate::summary::{Tally, summarize};
+    use crate::sweep;
+
+    #[test]
+    fn records_appended_out_of_order_are_sorted_on_disk_as_from_memory() {
+        let config = config::load(DEFAULT_CONFIG, "default", &[]).expect("built-in config");
+        let name = sweep::arms(&config)[0].name.clone();
+        let records: Vec<TrialRecord> = [5, 0, 3, 1, 4, 2]
+            .into_iter()
+            .map(|t| {
+                let mut r = TrialRecord::empty(&name, t, 100 + t as u64);
+                r.success = t % 2 == 0;
+                r.final_error_mm = 0.1 * t as f64;
+                r.moves = 3 + t;
+                r.jacobian_error = vec![0.05, 0.1 + 0.01 * t as f64];
+                r.vision.insert("found-roi".into(), t);
+                r
+            })
+            .collect();
+        let root = std::env::temp_dir().join(format!("uvs-sort-{}", std::process::id()));
+        let (streamed, kept) = (root.join("streamed"), root.join("kept"));
+        let dir = RunDir::create(&streamed, &config, None).expect("run folder");
+        let appender = dir.appender().expect("appender");
+        let mut tally = Tally::default();
+        for r in &records {
+            appender.append(r);
+            tally.add(r);
+        }
+        appender.finish().expect("written");
+        let summary = tally.summary(&config);
+        dir.finish_on_disk(&summary, sweep::order_key(&config))
+            .expect("sorted");
+        let sorted = sweep::sorted(&config, records.clone());
+        assert_eq!(summary, summarize(&config, &sorted));
+        let other = RunDir::create(&kept, &config, None).expect("run folder");
+        other.finish(&summary, &sorted).expect("written");
+        for file in ["trials.jsonl", "summary.json"] {
+            let read = |d: &Path| std::fs::read_to_string(d.join(file)).expect("file");
+            assert_eq!(read(&streamed), read(&kept), "{file}");
+        }
+        let trials: Vec<usize> = dir
+            .records()
+            .expect("records")
+            .iter()
+            .map(|r| r.trial)
+            .collect();
+        assert_eq!(trials, [0, 1, 2, 3, 4, 5]);
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
     #[test]
     fn civil_dates() {
         assert_eq!(super::civil_from_days(0), (1970, 1, 1));

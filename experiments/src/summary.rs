@@ -178,21 +178,185 @@ pub struct Paired {
     pub jacobian_error_last: Difference,
 }
 
-fn paired(baseline_name: &str, baseline: &[&TrialRecord], this: &[&TrialRecord]) -> Paired {
-    let pairs: Vec<(&TrialRecord, &TrialRecord)> = this
+/// What the summary needs of one trial: a few numbers, not its record.
+#[derive(Debug, Clone)]
+struct Row {
+    trial: usize,
+    success: bool,
+    outcome: Outcome,
+    final_error_mm: f64,
+    moves: usize,
+    probe_moves: usize,
+    limit_violations: usize,
+    setup_redraws: u32,
+    jacobian_error_first: Option<f64>,
+    jacobian_error_last: Option<f64>,
+    moves_per_block: Vec<usize>,
+}
+
+/// One arm's trials as rows, with their counts summed.
+#[derive(Debug, Clone, Default)]
+struct ArmTally {
+    rows: Vec<Row>,
+    law_statuses: BTreeMap<String, usize>,
+    estimator_updates: BTreeMap<String, usize>,
+    vision: BTreeMap<String, usize>,
+    recoveries: BTreeMap<String, usize>,
+    unsafe_moves: BTreeMap<String, usize>,
+}
+
+/// Trial records folded into what the summary needs as they arrive, so that
+/// a sweep need not keep its records: its memory then does not grow with
+/// them (about 100 bytes a trial against some 3 KB a record). The summary
+/// is the same whatever order the records came in.
+#[derive(Debug, Clone, Default)]
+pub struct Tally {
+    arms: BTreeMap<String, ArmTally>,
+}
+
+impl Tally {
+    /// Fold in one record.
+    pub fn add(&mut self, r: &TrialRecord) {
+        let arm = self.arms.entry(r.group.clone()).or_default();
+        arm.rows.push(Row {
+            trial: r.trial,
+            success: r.success,
+            outcome: r.outcome.clone(),
+            final_error_mm: r.final_error_mm,
+            moves: r.moves,
+            probe_moves: r.probe_moves,
+            limit_violations: r.limit_violations,
+            setup_redraws: r.setup_redraws,
+            jacobian_error_first: r.jacobian_error.first().copied(),
+            jacobian_error_last: r.jacobian_error.last().copied(),
+            moves_per_block: r.moves_per_block.clone(),
+        });
+        for (total, counts) in [
+            (&mut arm.law_statuses, &r.law_statuses),
+            (&mut arm.estimator_updates, &r.estimator_updates),
+            (&mut arm.vision, &r.vision),
+            (&mut arm.recoveries, &r.recoveries),
+            (&mut arm.unsafe_moves, &r.unsafe_moves),
+        ] {
+            for (k, v) in counts {
+                *total.entry(k.clone()).or_default() += v;
+            }
+        }
+    }
+
+    /// The summary of everything folded in, for `config`.
+    pub fn summary(&self, config: &ExperimentConfig) -> Summary {
+        let empty = ArmTally::default();
+        let arm_tally = |name: &str| -> (&ArmTally, Vec<&Row>) {
+            let t = self.arms.get(name).unwrap_or(&empty);
+            let mut rows: Vec<&Row> = t.rows.iter().collect();
+            rows.sort_by_key(|r| r.trial);
+            (t, rows)
+        };
+        let arms = sweep::arms(config);
+        let json = |v: &toml::Value| serde_json::to_value(v).unwrap_or(serde_json::Value::Null);
+        let groups = arms
+            .iter()
+            .map(|arm| {
+                let g = arm.group_config();
+                let name = arm.name.clone();
+                let (t, rs) = arm_tally(&name);
+                // Paired within the cell: same conditions, same trials.
+                let baseline = arms
+                    .iter()
+                    .find(|b| b.cell == arm.cell && b.group == 0)
+                    .filter(|_| arm.group > 0);
+                let succeeded = rs.iter().filter(|r| r.success).count();
+                let mut outcomes = BTreeMap::new();
+                for r in &rs {
+                    let key = serde_json::to_value(&r.outcome)
+                        .ok()
+                        .and_then(|v| v.as_str().map(String::from))
+                        .unwrap_or_default();
+                    *outcomes.entry(key).or_insert(0) += 1;
+                }
+                GroupSummary {
+                    group: (!arm.conditions.is_empty()).then(|| g.display_name()),
+                    conditions: arm
+                        .conditions
+                        .iter()
+                        .map(|(k, v)| (k.clone(), json(v)))
+                        .collect(),
+                    estimator: g.estimator.kind.clone(),
+                    law: g.law.kind.clone(),
+                    trials: rs.len(),
+                    succeeded,
+                    success_rate: if rs.is_empty() {
+                        0.0
+                    } else {
+                        succeeded as f64 / rs.len() as f64
+                    },
+                    final_error_mm: Spread::of(rs.iter().map(|r| r.final_error_mm)),
+                    moves: Spread::of(rs.iter().map(|r| r.moves as f64)),
+                    probe_moves: Spread::of(rs.iter().map(|r| r.probe_moves as f64)).median,
+                    collisions: rs.iter().filter(|r| r.outcome == Outcome::Collided).count(),
+                    limit_violations: rs.iter().map(|r| r.limit_violations).sum(),
+                    law_statuses: t.law_statuses.clone(),
+                    estimator_updates: t.estimator_updates.clone(),
+                    vision: t.vision.clone(),
+                    recoveries: t.recoveries.clone(),
+                    unsafe_moves: t.unsafe_moves.clone(),
+                    setup_redraws: if rs.is_empty() {
+                        0.0
+                    } else {
+                        rs.iter().map(|r| f64::from(r.setup_redraws)).sum::<f64>() / rs.len() as f64
+                    },
+                    outcomes,
+                    jacobian_error_first: Spread::of(
+                        rs.iter().filter_map(|r| r.jacobian_error_first),
+                    )
+                    .median,
+                    jacobian_error_last: Spread::of(
+                        rs.iter().filter_map(|r| r.jacobian_error_last),
+                    )
+                    .median,
+                    moves_per_block: rs.iter().any(|r| !r.moves_per_block.is_empty()).then(|| {
+                        Spread::of(
+                            rs.iter()
+                                .flat_map(|r| r.moves_per_block.iter().map(|&m| m as f64)),
+                        )
+                    }),
+                    paired: baseline.map(|b| paired(&b.name, &arm_tally(&b.name).1, &rs)),
+                    name,
+                }
+            })
+            .collect();
+        Summary {
+            experiment: config.experiment.clone(),
+            seed: config.seed,
+            trials: config.trials,
+            sweep: config
+                .sweep
+                .0
+                .iter()
+                .map(|(k, values)| (k.clone(), values.iter().map(json).collect()))
+                .collect(),
+            groups,
+        }
+    }
+}
+
+fn paired(baseline_name: &str, baseline: &[&Row], this: &[&Row]) -> Paired {
+    // Both sorted by trial.
+    let pairs: Vec<(&Row, &Row)> = this
         .iter()
         .filter_map(|t| {
             baseline
-                .iter()
-                .find(|b| b.trial == t.trial)
-                .map(|b| (*b, *t))
+                .binary_search_by_key(&t.trial, |b| b.trial)
+                .ok()
+                .map(|i| (baseline[i], *t))
         })
         .collect();
-    let both: Vec<&(&TrialRecord, &TrialRecord)> = pairs
+    let both: Vec<&(&Row, &Row)> = pairs
         .iter()
         .filter(|(b, t)| b.success && t.success)
         .collect();
-    let last = |r: &TrialRecord| r.jacobian_error.last().copied().unwrap_or(f64::NAN);
+    let last = |r: &Row| r.jacobian_error_last.unwrap_or(f64::NAN);
     Paired {
         baseline: baseline_name.to_string(),
         trials: pairs.len(),
@@ -216,109 +380,11 @@ fn paired(baseline_name: &str, baseline: &[&TrialRecord], this: &[&TrialRecord])
 
 /// Summarise records (any order) for a config.
 pub fn summarize(config: &ExperimentConfig, records: &[TrialRecord]) -> Summary {
-    let of_group = |name: &str| {
-        let mut rs: Vec<&TrialRecord> = records.iter().filter(|r| r.group == name).collect();
-        rs.sort_by_key(|r| r.trial);
-        rs
-    };
-    let arms = sweep::arms(config);
-    let json = |v: &toml::Value| serde_json::to_value(v).unwrap_or(serde_json::Value::Null);
-    let groups = arms
-        .iter()
-        .map(|arm| {
-            let g = arm.group_config();
-            let name = arm.name.clone();
-            let rs = of_group(&name);
-            // Paired within the cell: same conditions, same trials.
-            let baseline = arms
-                .iter()
-                .find(|b| b.cell == arm.cell && b.group == 0)
-                .filter(|_| arm.group > 0);
-            let succeeded = rs.iter().filter(|r| r.success).count();
-            let mut outcomes = BTreeMap::new();
-            for r in &rs {
-                let key = serde_json::to_value(&r.outcome)
-                    .ok()
-                    .and_then(|v| v.as_str().map(String::from))
-                    .unwrap_or_default();
-                *outcomes.entry(key).or_insert(0) += 1;
-            }
-            GroupSummary {
-                group: (!arm.conditions.is_empty()).then(|| g.display_name()),
-                conditions: arm
-                    .conditions
-                    .iter()
-                    .map(|(k, v)| (k.clone(), json(v)))
-                    .collect(),
-                estimator: g.estimator.kind.clone(),
-                law: g.law.kind.clone(),
-                trials: rs.len(),
-                succeeded,
-                success_rate: if rs.is_empty() {
-                    0.0
-                } else {
-                    succeeded as f64 / rs.len() as f64
-                },
-                final_error_mm: Spread::of(rs.iter().map(|r| r.final_error_mm)),
-                moves: Spread::of(rs.iter().map(|r| r.moves as f64)),
-                probe_moves: Spread::of(rs.iter().map(|r| r.probe_moves as f64)).median,
-                collisions: rs.iter().filter(|r| r.outcome == Outcome::Collided).count(),
-                limit_violations: rs.iter().map(|r| r.limit_violations).sum(),
-                law_statuses: totals(rs.iter().map(|r| &r.law_statuses)),
-                estimator_updates: totals(rs.iter().map(|r| &r.estimator_updates)),
-                vision: totals(rs.iter().map(|r| &r.vision)),
-                recoveries: totals(rs.iter().map(|r| &r.recoveries)),
-                unsafe_moves: totals(rs.iter().map(|r| &r.unsafe_moves)),
-                setup_redraws: if rs.is_empty() {
-                    0.0
-                } else {
-                    rs.iter().map(|r| f64::from(r.setup_redraws)).sum::<f64>() / rs.len() as f64
-                },
-                outcomes,
-                jacobian_error_first: Spread::of(
-                    rs.iter().filter_map(|r| r.jacobian_error.first().copied()),
-                )
-                .median,
-                jacobian_error_last: Spread::of(
-                    rs.iter().filter_map(|r| r.jacobian_error.last().copied()),
-                )
-                .median,
-                moves_per_block: rs.iter().any(|r| !r.moves_per_block.is_empty()).then(|| {
-                    Spread::of(
-                        rs.iter()
-                            .flat_map(|r| r.moves_per_block.iter().map(|&m| m as f64)),
-                    )
-                }),
-                paired: baseline.map(|b| paired(&b.name, &of_group(&b.name), &rs)),
-                name,
-            }
-        })
-        .collect();
-    Summary {
-        experiment: config.experiment.clone(),
-        seed: config.seed,
-        trials: config.trials,
-        sweep: config
-            .sweep
-            .0
-            .iter()
-            .map(|(k, values)| (k.clone(), values.iter().map(json).collect()))
-            .collect(),
-        groups,
+    let mut tally = Tally::default();
+    for r in records {
+        tally.add(r);
     }
-}
-
-/// Counts by key, summed.
-fn totals<'a>(
-    counts: impl Iterator<Item = &'a BTreeMap<String, usize>>,
-) -> BTreeMap<String, usize> {
-    let mut out = BTreeMap::new();
-    for c in counts {
-        for (k, v) in c {
-            *out.entry(k.clone()).or_default() += v;
-        }
-    }
-    out
+    tally.summary(config)
 }
 
 /// `a 3, b 1`, or `none`.

@@ -146,20 +146,32 @@ pub fn jobs(config: &ExperimentConfig, shard: Option<Shard>, done: &[TrialRecord
 
 /// Run every (arm, trial) pair; records come back sorted by arm order, then trial.
 pub fn run(registry: &Registry, config: &ExperimentConfig, progress: bool) -> Vec<TrialRecord> {
-    let records = run_jobs(registry, config, &jobs(config, None, &[]), progress, |_| {});
-    sorted(config, records)
+    let records = std::sync::Mutex::new(Vec::new());
+    run_jobs(registry, config, &jobs(config, None, &[]), progress, |r| {
+        records
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .push(r);
+    });
+    sorted(
+        config,
+        records
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    )
 }
 
 /// Run `jobs`, handing each record to `sink` as soon as its trial ends (from
-/// whichever worker ran it, so the sink must be thread-safe); returns the
-/// records in no particular order.
+/// whichever worker ran it, so the sink must be thread-safe), in no
+/// particular order; nothing is kept here, so a sink that folds the records
+/// (a [`crate::summary::Tally`]) and writes them out keeps memory flat.
 pub fn run_jobs(
     registry: &Registry,
     config: &ExperimentConfig,
     jobs: &[Job],
     progress: bool,
-    sink: impl Fn(&TrialRecord) + Sync,
-) -> Vec<TrialRecord> {
+    sink: impl Fn(TrialRecord) + Sync,
+) {
     let bar = if progress {
         ProgressBar::new(jobs.len() as u64).with_style(
             ProgressStyle::with_template(
@@ -171,17 +183,21 @@ pub fn run_jobs(
         ProgressBar::hidden()
     };
     let arms = arms(config);
-    let records = jobs
-        .par_iter()
+    jobs.par_iter()
         .progress_with(bar.clone())
-        .map(|&(a, t)| {
-            let record = run_guarded(registry, &arms[a], t);
-            sink(&record);
-            record
-        })
-        .collect();
+        .for_each(|&(a, t)| sink(run_guarded(registry, &arms[a], t)));
     bar.finish_and_clear();
-    records
+}
+
+/// The order [`sorted`] puts records in: arm order, then trial index
+/// (records of no arm last).
+pub fn order_key(config: &ExperimentConfig) -> impl Fn(&TrialRecord) -> (usize, usize) {
+    let order: BTreeMap<String, usize> = arms(config)
+        .into_iter()
+        .enumerate()
+        .map(|(i, a)| (a.name, i))
+        .collect();
+    move |r| (order.get(&r.group).copied().unwrap_or(usize::MAX), r.trial)
 }
 
 /// One trial of one arm, recorded under the arm's name; a panic becomes a
@@ -208,11 +224,6 @@ fn run_guarded(registry: &Registry, arm: &Arm, t: usize) -> TrialRecord {
 
 /// Records sorted by arm order, then trial index (records of no arm last).
 pub fn sorted(config: &ExperimentConfig, mut records: Vec<TrialRecord>) -> Vec<TrialRecord> {
-    let order: BTreeMap<String, usize> = arms(config)
-        .into_iter()
-        .enumerate()
-        .map(|(i, a)| (a.name, i))
-        .collect();
-    records.sort_by_key(|r| (order.get(&r.group).copied().unwrap_or(usize::MAX), r.trial));
+    records.sort_by_key(order_key(config));
     records
 }

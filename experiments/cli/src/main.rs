@@ -291,22 +291,57 @@ fn run(cli: Cli) -> Result<()> {
                     jobs.len()
                 );
             }
+            // Each record goes to trials.jsonl as its trial ends and is folded
+            // into the summary's tally; only what the end needs is kept (the
+            // first trials of the first group for --rerun, the interrupted
+            // trials' details), so memory stays flat however many trials.
             let appender = dir.appender()?;
-            let mut records = pool.install(|| {
-                sweep::run_jobs(&registry, &config, &jobs, !quiet, |r| appender.append(r))
+            let tally = std::sync::Mutex::new(summary::Tally::default());
+            let kept = std::sync::Mutex::new(Vec::new());
+            let first_group = replay::first_group(&config).map(|(name, ..)| name);
+            let first = |r: &uvs_experiments::trial::TrialRecord| {
+                rerun.is_some() && first_group.as_deref() == Some(r.group.as_str())
+            };
+            let keep = |r: uvs_experiments::trial::TrialRecord| {
+                if !(first(&r) || r.detail.contains("interrupted")) {
+                    return;
+                }
+                let mut kept = locked(&kept);
+                kept.push(r);
+                // Of the first group, only the `rerun_trials` lowest trials.
+                let spare = |r: &uvs_experiments::trial::TrialRecord| {
+                    first(r) && !r.detail.contains("interrupted")
+                };
+                if kept.iter().filter(|r| spare(r)).count() > rerun_trials
+                    && let Some(i) = (0..kept.len())
+                        .filter(|&i| spare(&kept[i]))
+                        .max_by_key(|&i| kept[i].trial)
+                {
+                    kept.remove(i);
+                }
+            };
+            for r in done {
+                locked(&tally).add(&r);
+                keep(r);
+            }
+            pool.install(|| {
+                sweep::run_jobs(&registry, &config, &jobs, !quiet, |r| {
+                    appender.append(&r);
+                    locked(&tally).add(&r);
+                    keep(r);
+                })
             });
             appender.finish()?;
-            records.extend(done);
-            let records = sweep::sorted(&config, records);
-            let summary = summary::summarize(&config, &records);
+            let summary = locked(&tally).summary(&config);
             print!("{}", summary::table(&summary));
-            dir.finish(&summary, &records)?;
+            dir.finish_on_disk(&summary, sweep::order_key(&config))?;
             println!("wrote {}", dir.path().display());
+            let kept = sweep::sorted(&config, std::mem::take(&mut *locked(&kept)));
             if let Some(path) = &rerun {
-                record_first_trials(&registry, &config, &records, path, rerun_trials)?;
+                record_first_trials(&registry, &config, &kept, path, rerun_trials)?;
             }
             if interrupt.as_ref().is_some_and(Interrupt::is_set) {
-                for r in records.iter().filter(|r| r.detail.contains("interrupted")) {
+                for r in kept.iter().filter(|r| r.detail.contains("interrupted")) {
                     eprintln!("trial {} ({}): {}", r.trial, r.group, r.detail);
                 }
                 anyhow::bail!(
@@ -543,6 +578,12 @@ fn replay(
         dir.join("trials.jsonl").display()
     );
     Ok(())
+}
+
+/// The value behind `m`, even if a thread panicked holding it (a trial's
+/// panic is caught and recorded; the tally and the kept records stay whole).
+fn locked<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// `uvs run --rerun`: record the first `count` trials of the first arm (the
