@@ -664,6 +664,21 @@ pub fn load_with(
     let mut config: ExperimentConfig = toml::from_str(text).map_err(parse_err)?;
     if !overrides.is_empty() {
         let mut table: toml::Table = text.parse().map_err(parse_err)?;
+        // Without a [vision] table the config uses the default extractor:
+        // a --set of one of its keys changes that one (it would otherwise
+        // make a table that names no kind).
+        let sets_vision = overrides.iter().any(|a| {
+            a.trim_start().starts_with("vision.") && !a.trim_start().starts_with("vision.kind")
+        });
+        if sets_vision
+            && !table.contains_key("vision")
+            && let Ok(toml::Value::Table(default)) = toml::Value::try_from(&config.vision)
+            && let Some(kind) = default.get("kind")
+        {
+            let mut vision = toml::Table::new();
+            vision.insert("kind".into(), kind.clone());
+            table.insert("vision".into(), toml::Value::Table(vision));
+        }
         for assignment in overrides {
             apply_override(&mut table, assignment)?;
         }
@@ -1373,6 +1388,20 @@ mod tests {
         assert!(e.to_string().contains("nois"), "{e}");
         let e = load(DEFAULT_CONFIG, "d", &["trials".into()]).expect_err("no value");
         assert!(matches!(e, ConfigError::Override { .. }));
+    }
+
+    #[test]
+    fn a_set_of_a_vision_key_without_a_vision_table_changes_the_default_extractor() {
+        let text = "experiment = \"x\"\ntrials = 1\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";
+        let c = load(text, "x.toml", &["vision.track_window_px=0".into()]).expect("valid override");
+        let VisionConfig::TriangleTips(p) = &c.vision else {
+            panic!("the default extractor: {:?}", c.vision)
+        };
+        assert_eq!(p.track_window_px, 0.0);
+        let e = load(text, "x.toml", &["vision.track_windw_px=0".into()]).expect_err("typo");
+        assert!(e.to_string().contains("track_windw_px"), "{e}");
+        let c = load(text, "x.toml", &["vision.kind=\"blocks\"".into()]).expect("valid kind");
+        assert!(matches!(c.vision, VisionConfig::Blocks(_)));
     }
 
     const RTX: &str = "experiment = \"x\"\ntrials = 1\n[rig]\nkind = \"rtx\"\ndevice = \"/dev/ttyUSB0\"\ncameras = { kind = \"pipe\", left = \"cat l\", right = \"cat r\", width = 64, height = 48 }\n[[groups]]\nestimator = { kind = \"three-probe\" }\nlaw = { kind = \"decoupled\" }\n";
