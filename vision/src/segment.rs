@@ -128,30 +128,55 @@ pub const MAX_RUNGS: usize = 12;
 /// The level half-way between the seed's foreground and the median of the
 /// crop's border (the background around it), as a binarisation level.
 fn mid_level(smooth: &GrayImage, seed: &Blob, crop: Rect, noise_sigma: f64) -> Option<u8> {
-    let (w, h) = smooth.dimensions();
-    let at = |x: u32, y: u32| smooth.get_pixel(x, y).0[0];
-    let mut border: Vec<u8> = (0..w).flat_map(|x| [at(x, 0), at(x, h - 1)]).collect();
-    border.extend((1..h.saturating_sub(1)).flat_map(|y| [at(0, y), at(w - 1, y)]));
-    let mut inside: Vec<u8> = seed
-        .runs
+    // Grey levels counted, not collected and selected: the same order
+    // statistics, a fraction of the time (this ran on every blob).
+    let (w, h) = (smooth.width() as usize, smooth.height() as usize);
+    let raw = smooth.as_raw();
+    let mut border = [0u32; 256];
+    if w > 0 && h > 0 {
+        for &v in raw[..w].iter().chain(&raw[(h - 1) * w..h * w]) {
+            border[usize::from(v)] += 1;
+        }
+        for y in 1..h.saturating_sub(1) {
+            border[usize::from(raw[y * w])] += 1;
+            border[usize::from(raw[y * w + w - 1])] += 1;
+        }
+    }
+    let mut inside = [0u32; 256];
+    for r in &seed.runs {
+        let row = (r.y - crop.y0) as usize * w;
+        let (x0, x1) = ((r.x0 - crop.x0) as usize, (r.x1 - crop.x0) as usize);
+        for &v in &raw[row + x0..row + x1] {
+            inside[usize::from(v)] += 1;
+        }
+    }
+    let border_n: usize = border.iter().map(|&c| c as usize).sum();
+    let background = f64::from(nth_smallest(
+        &border,
+        border_n.checked_sub(1).map(|_| border_n / 2)?,
+    )?);
+    let last = inside
         .iter()
-        .flat_map(|r| (r.x0..r.x1).map(move |x| at(x - crop.x0, r.y - crop.y0)))
-        .collect();
-    let background = f64::from(median(&mut border)?);
-    let last = inside.len().checked_sub(1)?;
+        .map(|&c| c as usize)
+        .sum::<usize>()
+        .checked_sub(1)?;
     let k = ((last as f64 * FOREGROUND_QUANTILE).round() as usize).min(last);
-    let fg = *inside.select_nth_unstable(k).1;
+    let fg = nth_smallest(&inside, k)?;
     let floor = background + MIN_LEVEL_SIGMAS * noise_sigma;
     let mid = 0.5 * (background + f64::from(fg));
     (f64::from(fg) > floor + 1.0).then(|| mid.max(floor).floor().clamp(0.0, 254.0) as u8)
 }
 
-fn median(v: &mut [u8]) -> Option<u8> {
-    if v.is_empty() {
-        return None;
+/// The `k`-th smallest (from 0) of the grey levels counted in `counts`.
+fn nth_smallest(counts: &[u32; 256], k: usize) -> Option<u8> {
+    let mut below = 0usize;
+    for (g, &c) in counts.iter().enumerate() {
+        below += c as usize;
+        if below > k {
+            return u8::try_from(g).ok();
+        }
     }
-    let k = v.len() / 2;
-    Some(*v.select_nth_unstable(k).1)
+    None
 }
 
 /// The 3 x 3 box mean of `image` over `rect` (neighbours outside the image
@@ -295,6 +320,27 @@ mod tests {
                 assert_eq!(v.0[0], ((sum + 4) / 9) as u8, "at ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn counted_order_statistics_are_those_of_the_sorted_values() {
+        let mut state = 3u32;
+        let values: Vec<u8> = (0..301)
+            .map(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 26) as u8 + 40
+            })
+            .collect();
+        let mut counts = [0u32; 256];
+        for &v in &values {
+            counts[usize::from(v)] += 1;
+        }
+        let mut sorted = values.clone();
+        sorted.sort_unstable();
+        for k in [0, 1, 150, 225, 300] {
+            assert_eq!(nth_smallest(&counts, k), Some(sorted[k]), "k = {k}");
+        }
+        assert_eq!(nth_smallest(&counts, 301), None);
     }
 
     #[test]
