@@ -142,6 +142,18 @@ fn main() {
         "extract, tracked by the edges (later frames, default)",
         time(n, || tracker.extract(&img)),
     );
+    let mut dense = TriangleTipExtractor::new(
+        TriangleTipParams {
+            track_spacing_px: 1.0,
+            ..Default::default()
+        }
+        .check(())
+        .expect("valid parameters"),
+    );
+    report(
+        "extract, tracked, every pixel of the sides (spacing 1)",
+        time(n, || dense.extract(&img)),
+    );
 
     report(
         "ours: histogram + Otsu",

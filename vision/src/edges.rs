@@ -69,24 +69,81 @@ impl<'a> Sampler<'a> {
         if self.width < 2 || self.height < 2 || !inside(start) || !inside(end) {
             return false;
         }
-        let (w, data) = (self.width, self.data);
-        // Through i32: u64 <-> f64 conversions take several instructions on x86-64.
-        let (wmax, hmax) = ((w - 2) as i32, (self.height - 2) as i32);
-        for (k, v) in out.iter_mut().enumerate() {
-            let p = start + step * f64::from(k as u32);
-            let (x, y) = ((p.x - 0.5).max(0.0), (p.y - 0.5).max(0.0));
-            let (i, j) = ((x as i32).min(wmax), (y as i32).min(hmax));
-            let (fx, fy) = (x - f64::from(i), y - f64::from(j));
+        // Positions in 32.32 fixed point, stepped by adding: the cell and
+        // the fractions by shifts and masks, where floats need saturating
+        // conversions both ways (a third of the samples' time).
+        let fix = |v: f64| (v * FIXED_ONE) as i64;
+        let (mut x, mut y) = (fix(start.x - 0.5), fix(start.y - 0.5));
+        let (dx, dy) = (fix(step.x), fix(step.y));
+        let w = self.width;
+        let (wmax, hmax) = ((w - 2) as i64, (self.height - 2) as i64);
+        for v in out.iter_mut() {
+            // Rounding of the step can take the last point a hair outside.
+            let (xc, yc) = (x.max(0), y.max(0));
+            let (i, j) = ((xc >> 32).min(wmax), (yc >> 32).min(hmax));
+            let fx = (xc - (i << 32)) as f64 / FIXED_ONE;
+            let fy = (yc - (j << 32)) as f64 / FIXED_ONE;
             let k = j as usize * w + i as usize;
-            let g = |i: usize| GREY[usize::from(data[i])];
-            let (g00, g10, g01, g11) = (g(k), g(k + 1), g(k + w), g(k + w + 1));
-            let t = g00 + fx * (g10 - g00);
-            let b = g01 + fx * (g11 - g01);
-            *v = t + fy * (b - t);
+            *v = self.lerp_cell(k, fx, fy);
+            x += dx;
+            y += dy;
         }
         true
     }
+
+    /// The bilinear value at fractions `fx`, `fy` into the cell whose
+    /// top-left pixel is at index `k`.
+    #[inline(always)]
+    fn lerp_cell(&self, k: usize, fx: f64, fy: f64) -> f64 {
+        let w = self.width;
+        // One bounds check for the four pixels, not one each.
+        let cell = &self.data[k..k + w + 2];
+        let g = |i: usize| GREY[usize::from(cell[i])];
+        let (g00, g10, g01, g11) = (g(0), g(1), g(w), g(w + 1));
+        let t = g00 + fx * (g10 - g00);
+        let b = g01 + fx * (g11 - g01);
+        t + fy * (b - t)
+    }
+
+    /// The bilinear value minus `level` along `origin + t n` (pixel-centre
+    /// coordinates) as a quadratic `[c0, c1, c2]` in `u = t - ta`, exact
+    /// for `t` in `[ta, tb]` when that stretch lies in one pixel cell (the
+    /// cell of its middle). The cell is clamped into the image, so rounding at its border cannot read outside it.
+    #[inline(always)]
+    fn cell_quadratic(
+        &self,
+        origin: (f64, f64),
+        n: Vector2<f64>,
+        ta: f64,
+        tb: f64,
+        level: f64,
+    ) -> [f64; 3] {
+        let w = self.width;
+        let (wmax, hmax) = ((w - 2) as i32, (self.height - 2) as i32);
+        let tm = 0.5 * (ta + tb);
+        let (xm, ym) = (
+            (origin.0 + n.x * tm).max(0.0),
+            (origin.1 + n.y * tm).max(0.0),
+        );
+        let (i, j) = ((xm as i32).min(wmax), (ym as i32).min(hmax));
+        let k = j as usize * w + i as usize;
+        let cell = &self.data[k..k + w + 2];
+        let g = |i: usize| GREY[usize::from(cell[i])];
+        let (g00, g10, g01, g11) = (g(0), g(1), g(w), g(w + 1));
+        let (a, b, c) = (g10 - g00, g01 - g00, g11 - g10 - g01 + g00);
+        // The fractions into the cell at ta, and their rates along the line.
+        let fx = origin.0 + n.x * ta - f64::from(i);
+        let fy = origin.1 + n.y * ta - f64::from(j);
+        [
+            g00 + a * fx + b * fy + c * fx * fy - level,
+            a * n.x + b * n.y + c * (fx * n.y + fy * n.x),
+            c * n.x * n.y,
+        ]
+    }
 }
+
+/// One pixel in the 32.32 fixed point of [`Sampler::profile`].
+const FIXED_ONE: f64 = 4_294_967_296.0;
 
 /// Grey levels as floats: a load, where converting each byte is a chain of
 /// dependent conversions that made a profile's samples several times slower.
@@ -107,10 +164,27 @@ pub struct EdgeSearch {
     pub half_width: f64,
     /// Smallest accepted local foreground-background difference (grey levels).
     pub min_contrast: f64,
+    /// Step between the profile's samples (px), at most 1: a crossing is
+    /// solved exactly between the two that bracket it, so a coarser step
+    /// only sees less of what else the profile crosses.
+    pub step_px: f64,
 }
 
-/// Step of the coarse profile (px).
-const PROFILE_STEP: f64 = 0.5;
+impl EdgeSearch {
+    /// A search `half_width` either side of the expected edge for at least
+    /// `min_contrast`, sampled every [`PROFILE_STEP_PX`].
+    pub fn new(half_width: f64, min_contrast: f64) -> Self {
+        Self {
+            half_width,
+            min_contrast,
+            step_px: PROFILE_STEP_PX,
+        }
+    }
+}
+
+/// The usual step of a search profile (px): a second edge half a pixel or
+/// more from the first shows as a second crossing.
+pub const PROFILE_STEP_PX: f64 = 0.5;
 /// Coarse samples averaged at each end for the local levels.
 const END_SAMPLES: usize = 3;
 
@@ -126,17 +200,35 @@ pub fn edge_crossing(
     n: Vector2<f64>,
     search: &EdgeSearch,
 ) -> Option<Point2<f64>> {
-    let steps = (2.0 * search.half_width / PROFILE_STEP).round() as usize;
-    if steps < 2 * END_SAMPLES {
+    // Most profiles are short: a buffer of their size, not the longest's
+    // (zeroing it was a tenth of a tracked frame).
+    let step = search.step_px.clamp(0.01, 1.0);
+    // Rounded by adding a half: both are positive (`f64::round` is a library call).
+    let steps = (2.0 * search.half_width / step + 0.5) as usize;
+    if steps < 32 {
+        crossing_in::<32>(s, p, n, search, step, steps)
+    } else {
+        crossing_in::<128>(s, p, n, search, step, steps)
+    }
+}
+
+/// [`edge_crossing`] with its profile of `steps + 1` samples in a buffer
+/// of `N`.
+fn crossing_in<const N: usize>(
+    s: &Sampler<'_>,
+    p: Point2<f64>,
+    n: Vector2<f64>,
+    search: &EdgeSearch,
+    step: f64,
+    steps: usize,
+) -> Option<Point2<f64>> {
+    if steps < 2 * END_SAMPLES || steps + 1 > N {
         return None;
     }
-    let t_of = |k: usize| -search.half_width + k as f64 * PROFILE_STEP;
-    let mut prof = [0.0f64; 128];
-    if steps + 1 > prof.len() {
-        return None;
-    }
+    let t_of = |k: usize| -search.half_width + k as f64 * step;
+    let mut prof = [0.0f64; N];
     let prof = &mut prof[..=steps];
-    if !s.profile(p + n * t_of(0), n * PROFILE_STEP, prof) {
+    if !s.profile(p + n * t_of(0), n * step, prof) {
         return None;
     }
     let prof = &prof[..];
@@ -161,14 +253,24 @@ pub fn edge_crossing(
     Some(p + n * t)
 }
 
+/// `x.floor()` for the image coordinates here (|x| < 2^31), without the
+/// library call that `f64::floor` is on x86-64's baseline (no SSE4.1): a
+/// tenth of a tracked frame's time.
+#[inline]
+fn floor(x: f64) -> f64 {
+    let t = f64::from(x as i32);
+    if t > x { t - 1.0 } else { t }
+}
+
 /// Where the bilinear profile `s(p + t n)` crosses `mid` between the
-/// bracket's ends `(t, value - mid)`, exactly (to rounding): inside one pixel cell
-/// the bilinear interpolant along a line is a quadratic in `t`, so the
-/// bracket is cut where the line crosses a row or column of pixel centres
-/// (at most once each, as the bracket is shorter than a pixel), the piece
-/// holding the crossing is fitted by the quadratic through its ends and
-/// middle, and that is solved. Three samples or fewer, no branchy bisection
-/// (which took 14 and dominated the tip fit's time).
+/// bracket's ends `(t, value - mid)`, exactly (to rounding): inside one
+/// pixel cell the bilinear interpolant along a line is a quadratic in `t`,
+/// whose coefficients follow from the cell's four pixels, so the bracket is
+/// cut where the line crosses a row or column of pixel centres (at most
+/// once each, as the bracket is at most a pixel long), and the quadratic of
+/// the first piece whose ends straddle the level is solved. One to three
+/// cell reads, no samples to fit and no branchy bisection (which took 14
+/// and dominated the tip fit's time).
 fn bilinear_crossing(
     s: &Sampler<'_>,
     p: Point2<f64>,
@@ -177,55 +279,62 @@ fn bilinear_crossing(
     lo: (f64, f64),
     hi: (f64, f64),
 ) -> Option<f64> {
-    let level = |t: f64| -> Option<f64> { Some(s.at(p + n * t)? - mid) };
-    // Pixel-centre rows and columns the bracket crosses.
+    // Positions in pixel-centre coordinates: pixel (i, j) is at (i, j).
+    let origin = (p.x - 0.5, p.y - 0.5);
+    // Where the bracket crosses whole columns and rows.
     let mut cuts = [f64::NAN; 2];
-    for (cut, (c, d)) in cuts.iter_mut().zip([(p.x, n.x), (p.y, n.y)]) {
-        let (a, b) = (c + d * lo.0 - 0.5, c + d * hi.0 - 0.5);
-        if a.floor() != b.floor() {
-            let line = a.max(b).floor();
-            *cut = lo.0 + (line - a) / (b - a) * (hi.0 - lo.0);
+    for (cut, (c, d)) in cuts.iter_mut().zip([(origin.0, n.x), (origin.1, n.y)]) {
+        let (a, b) = (c + d * lo.0, c + d * hi.0);
+        if floor(a) != floor(b) {
+            *cut = (floor(a.max(b)) - c) / d;
         }
     }
     if cuts[0] > cuts[1] {
         cuts.swap(0, 1);
     }
-    // The first piece whose ends straddle zero, as the coarse test saw it.
-    let mut start = lo;
-    let mut piece = hi;
-    for t in cuts
+    let ends = cuts
         .into_iter()
         .filter(|t| t.is_finite() && *t > lo.0 && *t < hi.0)
-    {
-        let v = level(t)?;
-        if (start.1 > 0.0) != (v > 0.0) {
-            piece = (t, v);
-            break;
+        .chain(std::iter::once(hi.0));
+    // The first piece whose ends straddle zero, as the coarse test saw it.
+    let (mut ta, mut start_above) = (lo.0, lo.1 > 0.0);
+    for tb in ends {
+        let q = s.cell_quadratic(origin, n, ta, tb, mid);
+        let len = tb - ta;
+        let end = q[0] + len * (q[1] + len * q[2]);
+        if start_above != (end > 0.0) || tb == hi.0 {
+            return Some(ta + quadratic_root(q, len));
         }
-        start = (t, v);
+        (ta, start_above) = (tb, end > 0.0);
     }
-    let ((ta, ga), (tb, gb)) = (start, piece);
-    let gm = level(0.5 * (ta + tb))?;
-    // g(u) = ga + b u + c u^2 on u in [0, 1].
-    let b = 4.0 * gm - 3.0 * ga - gb;
-    let c = 2.0 * (ga + gb) - 4.0 * gm;
-    let u = if c.abs() <= 1e-12 * (b.abs() + ga.abs() + gb.abs()) {
-        -ga / b
+    None
+}
+
+/// The root in `[0, len]` of `q[0] + q[1] u + q[2] u^2` (the one nearer the
+/// middle if both are), clamped there; the chord's where rounding leaves none.
+fn quadratic_root(q: [f64; 3], len: f64) -> f64 {
+    let [c0, c1, c2] = q;
+    let u = if c2.abs() * len <= 1e-12 * (c1.abs() + c0.abs()) {
+        -c0 / c1
     } else {
-        let disc = (b * b - 4.0 * c * ga).max(0.0).sqrt();
-        // The numerically stable pair of roots; the one inside [0, 1].
-        let q = -0.5 * (b + b.signum() * disc);
-        let (r0, r1) = (q / c, ga / q);
-        let inside = |r: f64| (-1e-9..=1.0 + 1e-9).contains(&r);
-        if inside(r0) && !(inside(r1) && (r1 - 0.5).abs() < (r0 - 0.5).abs()) {
+        let disc = (c1 * c1 - 4.0 * c2 * c0).max(0.0).sqrt();
+        // The numerically stable pair of roots.
+        let h = -0.5 * (c1 + c1.signum() * disc);
+        let (r0, r1) = (h / c2, c0 / h);
+        let inside = |r: f64| (-1e-9 * len..=len * (1.0 + 1e-9)).contains(&r);
+        let centre = 0.5 * len;
+        if inside(r0) && !(inside(r1) && (r1 - centre).abs() < (r0 - centre).abs()) {
             r0
         } else {
             r1
         }
     };
-    // Rounding can leave no usable root where the piece is flat: its chord.
-    let u = if u.is_finite() { u } else { ga / (ga - gb) };
-    Some(ta + u.clamp(0.0, 1.0) * (tb - ta))
+    if u.is_finite() {
+        u.clamp(0.0, len)
+    } else {
+        let end = c0 + len * (c1 + len * c2);
+        (len * c0 / (c0 - end)).clamp(0.0, len)
+    }
 }
 
 /// Standard deviation of a normal distribution per unit of its interquartile range.
@@ -368,8 +477,8 @@ pub fn fit_line_robust(points: &[Point2<f64>], outlier_sigma: f64) -> Option<Lin
             .iter()
             .map(|p| line.signed_distance(*p).abs())
             .collect();
-        abs_r.sort_by(f64::total_cmp);
-        let sigma = 1.4826 * abs_r[abs_r.len() / 2];
+        let half = abs_r.len() / 2;
+        let sigma = 1.4826 * *abs_r.select_nth_unstable_by(half, f64::total_cmp).1;
         let cut = (outlier_sigma * sigma).max(MIN_OUTLIER_CUT_PX);
         let next: Vec<Point2<f64>> = kept
             .iter()
@@ -474,15 +583,48 @@ mod tests {
     }
 
     #[test]
+    fn a_crossing_is_where_the_bilinear_image_meets_the_level_inside_its_bracket() {
+        // A rough image, brackets of half a pixel to a pixel in every
+        // direction, crossing cell borders or not: the solved point's
+        // bilinear value is the level, to rounding.
+        let img = GrayImage::from_fn(24, 24, |x, y| Luma([((x * 73 + y * 151) % 241) as u8]));
+        let s = Sampler::new(&img);
+        let mut solved = 0;
+        for k in 0..2000u32 {
+            let f = |m: u32| f64::from((k * m) % 1000) / 1000.0;
+            let p = Point2::new(6.0 + 12.0 * f(7919), 6.0 + 12.0 * f(104_729));
+            let angle = std::f64::consts::TAU * f(31);
+            let n = Vector2::new(angle.cos(), angle.sin());
+            let (lo, hi) = (-0.5 * f(613), -0.5 * f(613) + 0.5 + 0.5 * f(887));
+            let (a, b) = (s.at(p + n * lo).expect("in"), s.at(p + n * hi).expect("in"));
+            if (a - b).abs() < 1.0 {
+                continue;
+            }
+            let mid = a + (b - a) * (0.1 + 0.8 * f(401));
+            let t = bilinear_crossing(&s, p, n, mid, (lo, a - mid), (hi, b - mid)).expect("a root");
+            assert!((lo..=hi).contains(&t), "{t} outside [{lo}, {hi}]");
+            let v = s.at(p + n * t).expect("in");
+            assert!(
+                (v - mid).abs() < 1e-7,
+                "value {v} at the crossing of level {mid}"
+            );
+            solved += 1;
+        }
+        assert!(solved > 1500, "{solved}");
+    }
+
+    #[test]
     fn a_profile_reads_what_single_samples_read_or_nothing_outside() {
         let img = GrayImage::from_fn(40, 30, |x, y| Luma([((x * 37 + y * 91) % 251) as u8]));
         let s = Sampler::new(&img);
         let (start, step) = (Point2::new(3.3, 27.9), Vector2::new(0.45, -0.21));
         let mut out = [0.0; 60];
         assert!(s.profile(start, step, &mut out));
+        // The profile steps in fixed point, 2^-32 px: within a millionth of
+        // a grey level of the float position's sample.
         for (k, v) in out.iter().enumerate() {
             let one = s.at(start + step * k as f64).expect("inside");
-            assert!((v - one).abs() < 1e-9, "sample {k}: {v} vs {one}");
+            assert!((v - one).abs() < 1e-6, "sample {k}: {v} vs {one}");
         }
         // Running out of the image on either end.
         assert!(!s.profile(start, step, &mut [0.0; 90]));
@@ -501,10 +643,7 @@ mod tests {
             }])
         });
         let s = Sampler::new(&img);
-        let search = EdgeSearch {
-            half_width: 4.0,
-            min_contrast: 50.0,
-        };
+        let search = EdgeSearch::new(4.0, 50.0);
         let e = edge_crossing(&s, Point2::new(9.0, 5.0), Vector2::new(1.0, 0.0), &search)
             .expect("edge");
         assert!((e.x - 10.5).abs() < 1e-4, "{e}");
@@ -523,10 +662,7 @@ mod tests {
             Luma([if x < 10 || x == 13 { 220 } else { 20 }])
         });
         let s = Sampler::new(&img);
-        let search = EdgeSearch {
-            half_width: 4.0,
-            min_contrast: 50.0,
-        };
+        let search = EdgeSearch::new(4.0, 50.0);
         assert!(
             edge_crossing(&s, Point2::new(10.0, 2.5), Vector2::new(1.0, 0.0), &search).is_none()
         );

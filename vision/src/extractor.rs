@@ -360,13 +360,13 @@ impl TriangleTipExtractor {
                 .unwrap_or(noise)
         });
         let cfgs = [0, 1].map(|k| TipSearch {
-            edge: EdgeSearch {
-                half_width: p
-                    .edge_search_half_width_px
+            edge: EdgeSearch::new(
+                p.edge_search_half_width_px
                     .max(PROFILE_BASE_PX + PROFILE_BLURS * blurs[k]),
-                min_contrast: edge_contrast,
-            },
+                edge_contrast,
+            ),
             spacing: p.edge_sample_spacing_px,
+            max_profiles: usize::MAX,
             clearance: p.edge_clearance_px.max(CLEARANCE_BLURS * blurs[k]),
             min_points: p.min_edge_points,
             min_fraction: p.min_edge_fraction,
@@ -1101,10 +1101,45 @@ mod report_tests {
     }
 
     #[test]
+    fn a_still_scene_captured_over_and_over_stays_tracked_with_its_corners_in_place() {
+        // The hand held still while the loop confirms readings: every frame
+        // is the same pose with new noise. Each is followed from the last
+        // one, and the base corners, which tracking measures again rather
+        // than carrying over, do not wander along the sides.
+        let mut rng = Rng::new(47);
+        let (hand, target) = ((350.3, 300.6), (380.7, 380.2));
+        let mut ex = TriangleTipExtractor::default();
+        ex.extract(&scene(hand, target, &mut rng))
+            .expect("both tips");
+        let corners = |ex: &TriangleTipExtractor| {
+            let r = ex.last_report().expect("report");
+            [&r.hand, &r.target].map(|t| t.as_ref().expect("triangle").corners)
+        };
+        let mut first = None;
+        for frame in 0..150 {
+            ex.extract(&scene(hand, target, &mut rng))
+                .expect("both tips");
+            assert_eq!(
+                ex.report().search,
+                Some(SearchKind::Tracked),
+                "frame {frame}"
+            );
+            first = first.or(Some(corners(&ex)));
+        }
+        let first = first.expect("tracked frames");
+        for (now, then) in corners(&ex).iter().zip(&first) {
+            for (a, b) in now.iter().zip(then) {
+                assert!((a - b).norm() < 0.5, "corner {b} went to {a}");
+            }
+        }
+    }
+
+    #[test]
     fn triangles_that_moved_a_little_are_followed_by_their_edges_as_a_search_reads_them() {
         let mut rng = Rng::new(31);
         let mut ex = TriangleTipExtractor::default();
-        let window = ex.params().track_window_px;
+        let p = ex.params().clone();
+        let window = p.track_window_px;
         let target = (380.7, 380.2);
         let mut hand = (350.3, 300.6);
         ex.extract(&scene(hand, target, &mut rng))
@@ -1121,9 +1156,28 @@ mod report_tests {
                 .extract(&img)
                 .expect("both tips");
             for (name, truth) in [(HAND_TIP, hand), (TARGET_TIP, target)] {
-                let tip = obs.point(name).expect("tip").position;
-                let other = searched.point(name).expect("tip").position;
-                assert!((tip - other).norm() < 0.05, "{name}: {tip} vs {other}");
+                let (tracked, fresh) = (
+                    obs.point(name).expect("tip"),
+                    searched.point(name).expect("tip"),
+                );
+                let (tip, other) = (tracked.position, fresh.position);
+                let sigma = |p: &PointFeature| p.sigma_px.map(|[x, y]| x.hypot(y)).expect("sigma");
+                // The tracked fit reads every `track_spacing_px` of the sides,
+                // the search every `edge_sample_spacing_px`: its sigma is
+                // larger by about the root of their ratio, and the two
+                // readings of one image agree within their sigmas.
+                let ratio = (p.track_spacing_px / p.edge_sample_spacing_px).sqrt();
+                assert!(
+                    sigma(tracked) < 1.25 * ratio * sigma(fresh),
+                    "{name}: sigma {} vs {}",
+                    sigma(tracked),
+                    sigma(fresh)
+                );
+                let both = sigma(tracked).hypot(sigma(fresh));
+                assert!(
+                    (tip - other).norm() < 4.0 * both,
+                    "{name}: {tip} vs {other}, sigmas {both}"
+                );
                 assert!(
                     (tip - at(truth)).norm() < 0.15,
                     "{name}: {tip} vs {truth:?}"

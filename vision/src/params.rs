@@ -73,6 +73,12 @@ pub struct TriangleTipParams {
     /// this find them, and a tip that moved farther is searched for. Costs
     /// a few hundredths of a search; 0 disables it.
     pub track_window_px: f64,
+    /// Spacing along each side of a tracked frame's tip profiles (px): a
+    /// followed tip is fitted from every this many pixels of its sides
+    /// instead of every `edge_sample_spacing_px` (the larger of the two
+    /// counts), for a tip sigma larger by about the square root of their
+    /// ratio at a fraction of the cost.
+    pub track_spacing_px: f64,
 }
 
 impl Default for TriangleTipParams {
@@ -99,6 +105,7 @@ impl Default for TriangleTipParams {
             max_tip_sigma_px: 1.0,
             roi_margin_px: 40.0,
             track_window_px: 6.0,
+            track_spacing_px: 3.0,
         }
     }
 }
@@ -226,6 +233,11 @@ impl ParamGuard for TriangleTipParams {
                     self.track_window_px
                 )
             },
+        )?;
+        check(
+            self.track_spacing_px.is_finite() && self.track_spacing_px >= 0.1,
+            "track_spacing_px",
+            || format!("must be >= 0.1, got {}", self.track_spacing_px),
         )?;
         Ok(())
     }

@@ -26,6 +26,9 @@ pub struct TipSearch {
     pub edge: EdgeSearch,
     /// Spacing of samples along a side (px).
     pub spacing: f64,
+    /// At most this many profiles along a side: where the stretch sampled
+    /// holds more at `spacing`, they are spread evenly over it instead.
+    pub max_profiles: usize,
     /// Clearance between a profile and other edges (px).
     pub clearance: f64,
     /// Smallest number of inlier edge points per side.
@@ -150,7 +153,7 @@ pub(crate) fn sin_angle(at: Point2<f64>, p: Point2<f64>, q: Point2<f64>) -> f64 
 /// Smallest sine used for corner margins (keeps margins finite for slivers).
 const MIN_SIN: f64 = 0.2;
 /// Lines closer to parallel than this (sine of the angle) have no usable intersection.
-const MIN_SIN_INTERSECTION: f64 = 0.08;
+pub(crate) const MIN_SIN_INTERSECTION: f64 = 0.08;
 
 fn fit_side(
     s: &Sampler<'_>,
@@ -169,12 +172,27 @@ fn fit_side(
     let need = cfg.edge.half_width + cfg.clearance;
     let s0 = need / sin_angle(apex, end, other).max(MIN_SIN);
     let s1 = len - need / sin_angle(end, apex, other).max(MIN_SIN);
-    let mut points = Vec::new();
+    // Only a triangle near the side's sampled stretch can be too close to
+    // one of its profiles: the others cost a distance per profile for nothing.
+    let avoid = avoid.filter(|tri| {
+        let (a, b) = (apex + d * s0, apex + d * s1.max(s0));
+        let near = |lo: f64, hi: f64, v: [f64; 3]| {
+            let (vmin, vmax) = (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2]));
+            vmin < hi + need && vmax > lo - need
+        };
+        near(a.x.min(b.x), a.x.max(b.x), tri.map(|p| p.x))
+            && near(a.y.min(b.y), a.y.max(b.y), tri.map(|p| p.y))
+    });
+    let spacing = cfg
+        .spacing
+        .max((s1 - s0) / cfg.max_profiles.saturating_sub(1).max(1) as f64);
+    let mut points = Vec::with_capacity(((s1 - s0) / spacing).max(0.0) as usize + 1);
     let mut tried = 0usize;
     let mut t = s0;
-    while t <= s1 {
+    // (Evenly spread profiles end at s1 but for rounding.)
+    while t <= s1 + 1e-9 * len {
         let p = apex + d * t;
-        t += cfg.spacing;
+        t += spacing;
         if avoid.is_some_and(|tri| distance_to_triangle(p, tri) < need) {
             continue;
         }

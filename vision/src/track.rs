@@ -17,10 +17,10 @@
 //! triangles too close for clean profiles, a blur that needs the wedge
 //! model) hands the frame to the search.
 
-use crate::edges::{EdgeSearch, Sampler, edge_crossing, outward_normal};
+use crate::edges::{EdgeSearch, Sampler, edge_crossing, fit_line, outward_normal};
 use crate::extractor::{allowed_residual, straighten};
 use crate::params::TriangleTipParams;
-use crate::tip::{TipSearch, fit_tip};
+use crate::tip::{MIN_SIN_INTERSECTION, TipSearch, fit_tip};
 use crate::{HAND_TIP, Observation, PointFeature, TARGET_TIP, TriangleReport};
 use nalgebra::Point2;
 
@@ -44,13 +44,17 @@ pub(crate) struct Track {
 /// spacing apart, and at most [`FIRST_PASS_PROFILES`] fit along a side.
 const FIRST_PASS_SPACING: f64 = 3.0;
 /// See [`FIRST_PASS_SPACING`].
-const FIRST_PASS_PROFILES: f64 = 8.0;
+const FIRST_PASS_PROFILES: usize = 5;
 /// Only triangles seen whole and clean are followed: at least this fraction
 /// of each side's profiles must give an edge point on its line. Where
 /// something bright touches a side (a distractor, a band, the other
 /// triangle's blur) many fail, and the search, which reads the blob and can
 /// cut it apart or refuse it, takes the frame.
 const MIN_CLEAN_FRACTION: f64 = 0.8;
+/// Step of the first pass's and the base's profiles (px): they only find
+/// an edge (solved as exactly as the fine pass's), which the usual
+/// half-pixel profiles of the second pass then check for a second crossing.
+const COARSE_STEP_PX: f64 = 1.0;
 /// Fractions of the base along which its edge is looked for.
 const BASE_PROFILES_AT: [f64; 3] = [0.3, 0.5, 0.7];
 /// The base may lie this far from where the moved sides put it (px), plus
@@ -78,12 +82,13 @@ pub(crate) fn follow(
         let wide = TipSearch {
             edge: EdgeSearch {
                 half_width: cfg.edge.half_width + window,
+                step_px: COARSE_STEP_PX,
                 ..cfg.edge
             },
             // A line from a handful of points is within a few hundredths of
             // a pixel: enough to place the profiles of the pass that counts.
-            spacing: (cfg.spacing * FIRST_PASS_SPACING)
-                .max((b0 - apex).norm().min((b1 - apex).norm()) / FIRST_PASS_PROFILES),
+            spacing: cfg.spacing * FIRST_PASS_SPACING,
+            max_profiles: FIRST_PASS_PROFILES,
             min_fraction: cfg.min_fraction.max(MIN_CLEAN_FRACTION),
             ..*cfg
         };
@@ -107,6 +112,7 @@ pub(crate) fn follow(
         let [apex, b0, b1] = geo[k];
         let clean = TipSearch {
             min_fraction: track.search[k].min_fraction.max(MIN_CLEAN_FRACTION),
+            spacing: track.search[k].spacing.max(p.track_spacing_px),
             ..track.search[k]
         };
         let f = fit_tip(&s, apex, [b0, b1], Some(&geo[1 - k]), &clean)?;
@@ -118,15 +124,27 @@ pub(crate) fn follow(
                 "side lines fit badly: RMS residual {residual:.2} px > {allowed:.2}"
             ));
         }
-        geo[k] = [
-            f.tip,
-            f.sides[0].line.project(b0),
-            f.sides[1].line.project(b1),
-        ];
+        // The base corners where the sides meet the base as measured now:
+        // projected from the last frame's, they would slide along the
+        // sides from frame to frame as the side lines turn by their noise.
+        let base = fit_line(&base_where_expected(
+            &s,
+            &[
+                f.tip,
+                f.sides[0].line.project(b0),
+                f.sides[1].line.project(b1),
+            ],
+            &track.search[k],
+        )?)
+        .ok_or_else(|| "the base's edge points are not on a line".to_string())?;
+        let corner = |side: usize| {
+            f.sides[side]
+                .line
+                .intersect(&base, MIN_SIN_INTERSECTION)
+                .ok_or_else(|| "a side is nearly parallel to the base".to_string())
+        };
+        geo[k] = [f.tip, corner(0)?, corner(1)?];
         fits.push(f);
-    }
-    for (g, search) in geo.iter().zip(&track.search) {
-        base_where_expected(&s, g, search, window)?;
     }
     let names = [HAND_TIP, TARGET_TIP];
     let mut points = Vec::with_capacity(2);
@@ -171,26 +189,27 @@ pub(crate) fn follow(
     Ok((observation, reports, next))
 }
 
-/// `Ok` when the base of the triangle `[apex, b0, b1]` is an edge, bright
-/// inside, where the fitted sides put it: a triangle's two sides alone could
-/// be any bright wedge's.
+/// The base's edge points when the base of the triangle `[apex, b0, b1]`
+/// is an edge, bright inside, where the fitted sides put it: a triangle's
+/// two sides alone could be any bright wedge's.
 fn base_where_expected(
     s: &Sampler<'_>,
     g: &[Point2<f64>; 3],
     cfg: &TipSearch,
-    window: f64,
-) -> Result<(), String> {
+) -> Result<Vec<Point2<f64>>, String> {
     let [apex, b0, b1] = *g;
     let len = (b1 - b0).norm();
     if len < 1.0 {
         return Err("degenerate base".into());
     }
     let n = outward_normal((b1 - b0) / len, apex - b0);
+    let slack = BASE_SLACK_PX + BASE_SLACK_OF_SIDE * (b0 - apex).norm().max((b1 - apex).norm());
     let search = EdgeSearch {
-        half_width: cfg.edge.half_width + window,
+        half_width: cfg.edge.half_width + slack,
+        step_px: COARSE_STEP_PX,
         ..cfg.edge
     };
-    let slack = BASE_SLACK_PX + BASE_SLACK_OF_SIDE * (b0 - apex).norm().max((b1 - apex).norm());
+    let mut points = Vec::with_capacity(BASE_PROFILES_AT.len());
     for f in BASE_PROFILES_AT {
         let at = b0 + (b1 - b0) * f;
         let found = edge_crossing(s, at, n, &search)
@@ -201,6 +220,7 @@ fn base_where_expected(
                 "the base lies {off:.1} px from where the sides put it (slack {slack:.1})"
             ));
         }
+        points.push(found);
     }
-    Ok(())
+    Ok(points)
 }

@@ -516,10 +516,7 @@ fn fit_segment(
         hw,
         p.edge_clearance_px,
     );
-    let edge = EdgeSearch {
-        half_width: hw,
-        min_contrast: 0.5 * search.contrast,
-    };
+    let edge = EdgeSearch::new(hw, 0.5 * search.contrast);
     let mut points = Vec::new();
     let mut t = c0;
     while t <= len - c1 {
@@ -1122,10 +1119,7 @@ pub fn cube_centre(
             // The ears are only a few pixels wide: profiles along the
             // vertical 1 px in from the vertical sides, about the outline's
             // top corners (which blur rounds off by a few pixels).
-            let edge = EdgeSearch {
-                half_width: p.edge_search_half_width_px + 3.0,
-                min_contrast: 0.5 * search.contrast,
-            };
+            let edge = EdgeSearch::new(p.edge_search_half_width_px + 3.0, 0.5 * search.contrast);
             let ear = |top: Point2<f64>, inward: Vector2<f64>| {
                 edge_crossing(s, top + inward * 1.0, up, &edge)
             };
@@ -1489,10 +1483,7 @@ pub fn column_box(
                 return None;
             }
         }
-        let edge = EdgeSearch {
-            half_width: p.edge_search_half_width_px,
-            min_contrast: 0.5 * search.contrast,
-        };
+        let edge = EdgeSearch::new(p.edge_search_half_width_px, 0.5 * search.contrast);
         let e = edge_crossing(s, on_axis + dir * t, dir, &edge)?;
         Some((e - on_axis).dot(&dir))
     };
