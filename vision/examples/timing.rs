@@ -206,7 +206,7 @@ fn main() {
     report(
         "ours: orient (apex readings of both triangles)",
         time(n, || {
-            uvs_vision::orientation::orient(&shapes, &no_roi, [None; 2])
+            uvs_vision::orientation::orient(&shapes, &no_roi, &Default::default())
         }),
     );
     let sampler = uvs_vision::edges::Sampler::new(&img);

@@ -2,7 +2,7 @@
 
 use crate::blobs::{Blob, Rect, find_blobs};
 use crate::edges::{EdgeSearch, Sampler};
-use crate::orientation::{Orientation, orient};
+use crate::orientation::{LastSeen, Orientation, orient};
 use crate::params::TriangleTipParams;
 use crate::segment::{at_mid_level, by_levels, overlaps};
 use crate::threshold::{
@@ -154,9 +154,8 @@ pub struct TriangleTipExtractor {
     roi: Option<Rect>,
     /// Both triangles as last fitted, to follow by their edges in the next frame.
     track: Option<Track>,
-    /// The hand's and the target's tips where last found (of doubtful
-    /// readings, the one whose tips are clearly nearest these is taken).
-    seen: [Option<Point2<f64>>; 2],
+    /// The tips and the roll last found, for the next frame's orientation.
+    seen: LastSeen,
     last: Option<ExtractionReport>,
     summary: ExtractorReport,
 }
@@ -175,7 +174,7 @@ impl TriangleTipExtractor {
             params,
             roi: None,
             track: None,
-            seen: [None; 2],
+            seen: LastSeen::default(),
             last: None,
             summary: ExtractorReport::default(),
         }
@@ -199,7 +198,7 @@ impl TriangleTipExtractor {
     fn moved_within_margin(&self, obs: &Observation) -> bool {
         [HAND_TIP, TARGET_TIP]
             .iter()
-            .zip(&self.seen)
+            .zip(&self.seen.tips)
             .all(|(name, seen)| match (obs.point(name), seen) {
                 (Some(p), Some(at)) => (p.position - at).norm() <= self.params.roi_margin_px,
                 _ => true,
@@ -210,7 +209,7 @@ impl TriangleTipExtractor {
     pub fn reset(&mut self) {
         self.roi = None;
         self.track = None;
-        self.seen = [None; 2];
+        self.seen = LastSeen::default();
     }
 
     fn search(&mut self, image: &GrayImage, rect: Rect) -> Result<Observation, VisionError> {
@@ -291,7 +290,7 @@ impl TriangleTipExtractor {
             }));
             blobs.extend(parts);
         }
-        let oriented = orient(&shapes, p, self.seen);
+        let oriented = orient(&shapes, p, &self.seen);
         rejected.extend(oriented.rejected.iter().cloned());
         report.blobs = blobs.len();
         report.rejected = rejected;
@@ -989,7 +988,14 @@ impl FeatureExtractor for TriangleTipExtractor {
             (None, _) => (self.search(image, full), SearchKind::Full),
         };
         if let Ok(obs) = &result {
-            self.seen = [HAND_TIP, TARGET_TIP].map(|name| obs.point(name).map(|p| p.position));
+            self.seen = LastSeen {
+                tips: [HAND_TIP, TARGET_TIP].map(|name| obs.point(name).map(|p| p.position)),
+                roll_deg: self
+                    .last
+                    .as_ref()
+                    .and_then(|r| r.roll_deg)
+                    .or(self.seen.roll_deg),
+            };
         }
         if use_roi && result.is_ok() {
             self.roi = self

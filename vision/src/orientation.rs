@@ -26,6 +26,9 @@
 //!   roll (the hand's triangle hangs above the table the target stands on),
 //!   and, when the triangles nearly touch, their apexes being the nearest
 //!   corners (tips meet tips);
+//! * the camera's roll as the last frames read it: a pair whose roll
+//!   differs from it by more than perspective explains pays (reading the
+//!   pair the other way round turns the roll by 40-65 degrees);
 //! * a scene with two or more triangles but no pair pays a fixed penalty;
 //! * which triangles are the hand and the target is part of the reading:
 //!   any triangle pointing down may be the hand, any pointing up the
@@ -92,6 +95,19 @@ const W_TIPS: f64 = 1.0;
 const TOUCH_PX: f64 = 15.0;
 /// Cost of a scene with two or more triangles but none pointing one of the ways.
 const MISSING_PAIR: f64 = 4.0;
+/// Cost per 50 degrees by which a pair's roll differs from the last frame's
+/// beyond [`ROLL_DRIFT_DEG`]. The camera's roll is the camera's: between
+/// frames only perspective moves the pair's (the hand's tilt changes as it
+/// crosses the view), while reading the pair the other way round turns it
+/// by 40-65 degrees. Where the hand is level beside the target and
+/// perspective makes both triangles nearly equilateral, the shape and
+/// layout cues can favour that swap; the roll the last frames showed does
+/// not. Weak enough that the other cues still win after a camera knocked
+/// 30 degrees round (0.75 against the true reading there).
+const W_ROLL_PRIOR: f64 = 2.5;
+/// A pair's roll may differ this much from the last frame's at no cost
+/// (degrees): half the hand's change of tilt across the view.
+const ROLL_DRIFT_DEG: f64 = 15.0;
 /// Of doubtful readings, the one whose tips are nearest where they were last
 /// seen is taken when nearer than this fraction of the next one's distance.
 const NEAREST_RATIO: f64 = 0.5;
@@ -213,13 +229,28 @@ impl SceneReading {
     }
 }
 
+/// What earlier frames showed, which the readings of the next are weighed
+/// against.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LastSeen {
+    /// The hand's and the target's tips where they were last found: of
+    /// doubtful readings, the one whose tips are clearly nearest these is
+    /// taken.
+    pub tips: [Option<Point2<f64>>; 2],
+    /// The pair's roll as last read (degrees): a reading that turns it far
+    /// more than perspective can pays for it ([`W_ROLL_PRIOR`]).
+    pub roll_deg: Option<f64>,
+}
+
 /// Every way to read `pick` as a scene: the hand is any triangle read
 /// pointing down (none only when no triangle points down), the target any
-/// one pointing up; the pair's cues decide between them.
+/// one pointing up; the pair's cues decide between them, and a roll far
+/// from `last_roll` costs.
 fn scene_readings(
     shapes: &[TriangleShape],
     pick: &[Reading],
     combo: usize,
+    last_roll: Option<f64>,
     out: &mut Vec<SceneReading>,
 ) {
     let own: f64 = pick.iter().map(|r| r.cost).sum();
@@ -255,8 +286,11 @@ fn scene_readings(
                 continue;
             };
             let (pair, roll) = pair_cost((&shapes[h], &pick[h]), (&shapes[t], &pick[t]));
+            let turned = last_roll.map_or(0.0, |last| {
+                W_ROLL_PRIOR * ((roll - last).abs() - ROLL_DRIFT_DEG).max(0.0) / 50.0
+            });
             out.push(SceneReading {
-                cost: own + pair,
+                cost: own + pair + turned,
                 combo,
                 hand,
                 target,
@@ -298,8 +332,9 @@ pub struct Orientation {
 pub fn orient(
     shapes: &[TriangleShape],
     params: &TriangleTipParams,
-    seen: [Option<Point2<f64>>; 2],
+    last: &LastSeen,
 ) -> Orientation {
+    let seen = last.tips;
     let options: Vec<Vec<Reading>> = shapes.iter().map(readings).collect();
     let mut combos: Vec<Vec<Reading>> = Vec::new();
     if shapes.len() <= MAX_JOINT {
@@ -330,7 +365,7 @@ pub fn orient(
     }
     let mut scored = Vec::new();
     for (c, pick) in combos.iter().enumerate() {
-        scene_readings(shapes, pick, c, &mut scored);
+        scene_readings(shapes, pick, c, last.roll_deg, &mut scored);
     }
     // Ties (no pair, equal costs) go to the earlier reading.
     let Some(mut best) =
@@ -480,6 +515,38 @@ mod tests {
     }
 
     #[test]
+    fn a_hand_level_beside_the_target_is_not_read_swapped_when_the_roll_was_upright() {
+        // The hand swung out to the edge of the view, level with the
+        // target: perspective makes both triangles nearly equilateral (each
+        // one's true base is longer than a leg), and the hand beside the
+        // target fails the layout cue. On their own the cues read the pair
+        // the other way round, as if the camera had rolled 48 degrees. The
+        // frames before showed it upright: that reading turns the roll far
+        // more than perspective can, and the true one is taken.
+        let params = TriangleTipParams::default();
+        let target = [p(368.5, 410.4), p(340.8, 457.7), p(399.5, 481.5)];
+        let hand = [p(728.5, 412.7), p(704.2, 359.3), p(762.6, 369.4)];
+        let shapes = [shape(target, 1.0), shape(hand, 1.0)];
+        let apexes = |o: &Orientation| {
+            let at = |k: Option<usize>| k.map(|k| o.candidates[k].apex);
+            (at(o.hand), at(o.target))
+        };
+        let alone = orient(&shapes, &params, &LastSeen::default());
+        assert_eq!(
+            apexes(&alone),
+            (Some(target[2]), Some(hand[1])),
+            "{alone:?}"
+        );
+        let upright = LastSeen {
+            tips: [None; 2],
+            roll_deg: Some(-0.8),
+        };
+        let o = orient(&shapes, &params, &upright);
+        assert_eq!(apexes(&o), (Some(hand[0]), Some(target[0])), "{o:?}");
+        assert!(o.roll_deg.expect("a pair").abs() < 10.0, "{o:?}");
+    }
+
+    #[test]
     fn tilt_sign_follows_a_rotation() {
         // Rotating the image by +30 deg (x towards y) tilts both ways by +30.
         let r = Rotation2::new(30f64.to_radians());
@@ -501,7 +568,11 @@ mod tests {
             let place = |q: Point2<f64>| c + rot * (q - c);
             let hand = iso(p(380.0, 250.0), 40.0, 40.0, true, 0.0).map(place);
             let target = iso(p(384.0, 330.0), 50.0, 50.0, false, 0.0).map(place);
-            let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params, [None; 2]);
+            let o = orient(
+                &[shape(hand, 1.0), shape(target, 1.0)],
+                &params,
+                &LastSeen::default(),
+            );
             assert_eq!(o.candidates.len(), 2, "roll {roll}: {o:?}");
             for (cand, truth, want) in [
                 (&o.candidates[0], hand, Pointing::Down),
@@ -526,7 +597,11 @@ mod tests {
         let place = |q: Point2<f64>| c + rot * (q - c);
         let hand = iso(p(380.0, 250.0), 30.0, 55.0, true, 0.0).map(place);
         let target = iso(p(384.0, 330.0), 36.0, 65.0, false, 0.0).map(place);
-        let o = orient(&[shape(hand, 1.0), shape(target, 1.0)], &params, [None; 2]);
+        let o = orient(
+            &[shape(hand, 1.0), shape(target, 1.0)],
+            &params,
+            &LastSeen::default(),
+        );
         assert!(o.candidates.is_empty(), "{:?}", o.candidates);
         assert_eq!(o.rejected.len(), 2);
         assert!(
@@ -546,7 +621,7 @@ mod tests {
             s.merged = true;
             s.waist_corner = Some(2); // apex is last in `shape`'s order
         }
-        let o = orient(&shapes, &params, [None; 2]);
+        let o = orient(&shapes, &params, &LastSeen::default());
         assert_eq!(o.candidates.len(), 2);
         assert_eq!(o.candidates[0].pointing, Pointing::Down);
         assert_eq!(o.candidates[1].pointing, Pointing::Up);
@@ -559,7 +634,7 @@ mod tests {
         // tilted -30 deg pointing down.
         let params = TriangleTipParams::default();
         let t = iso(p(300.0, 300.0), 50.0, 50.0 * 0.75f64.sqrt(), false, 30.0);
-        let o = orient(&[shape(t, 1.0)], &params, [None; 2]);
+        let o = orient(&[shape(t, 1.0)], &params, &LastSeen::default());
         let m = o.margin.expect("three readings");
         assert!(m.abs() < 1e-6, "{m}");
     }
@@ -569,7 +644,7 @@ mod tests {
         let params = TriangleTipParams::default();
         // Equilateral: readings 0 and +-60 deg; the upright one wins.
         let t = iso(p(300.0, 300.0), 50.0, 43.3, false, 0.0);
-        let o = orient(&[shape(t, 1.0)], &params, [None; 2]);
+        let o = orient(&[shape(t, 1.0)], &params, &LastSeen::default());
         assert_eq!(o.candidates.len(), 1);
         assert_eq!(o.candidates[0].pointing, Pointing::Up);
         assert!((o.candidates[0].apex - t[0]).norm() < 1e-9);
@@ -589,7 +664,7 @@ mod tests {
             .into_iter()
             .map(|t| shape(t, 1.0))
             .collect();
-        let o = orient(&shapes, &params, [None; 2]);
+        let o = orient(&shapes, &params, &LastSeen::default());
         let (h, t) = (o.hand.expect("hand"), o.target.expect("target"));
         assert!((o.candidates[h].apex - hand[0]).norm() < 1e-9, "{o:?}");
         assert!((o.candidates[t].apex - target[0]).norm() < 1e-9, "{o:?}");
@@ -598,7 +673,7 @@ mod tests {
         // the whole one either, however it is read.
         let mut shapes = shapes;
         shapes[2].higher_level = true;
-        let o = orient(&shapes, &params, [None; 2]);
+        let o = orient(&shapes, &params, &LastSeen::default());
         let t = o.target.expect("target");
         assert!((o.candidates[t].apex - target[0]).norm() < 1e-9, "{o:?}");
     }

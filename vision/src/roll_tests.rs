@@ -133,6 +133,8 @@ fn run_rolled(
         let (hand, target, roll) = rolled_scene(&mut rng, shapes, &mut offset);
         let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, noise, &mut rng);
         let what = format!("scene {i} (seed {seed}, roll {roll:.1} deg)");
+        // Each scene is another camera at another roll: nothing carries over.
+        ex.reset();
         match ex.extract(&img) {
             Ok(obs) => {
                 let err = |name: &str, truth: Point2<f64>| {
@@ -305,6 +307,8 @@ fn hand_level_beside_target_with_a_bumped_camera() {
         let target = rotate_about(&with_axis_tilt(&target, own(&mut rng)), c, roll);
         assert!(inside_image(&hand) && inside_image(&target), "scene {i}");
         let img = render(SIZE, &[hand, target], &[], LEVELS, BLUR, 2.0, &mut rng);
+        // Each scene is another camera at another roll: nothing carries over.
+        ex.reset();
         match crate::accuracy_tests::tip_errors(&mut ex, &img, &hand, &target) {
             Ok(e) if e.iter().all(|&x| x < MISREAD_PX) => stats.errors.extend(e),
             other => wrong.push(format!("scene {i}, roll {roll:.1}: {other:?}")),
