@@ -43,7 +43,7 @@ pub trait UpdateRule: Send {
 }
 
 /// An adaptive Jacobian estimator: J, the guards every move must pass, and the
-/// rule that learns from the moves that do. See the [module documentation](self).
+/// rule that learns from the moves that do. See the `adaptive` module documentation.
 #[derive(Debug, Clone)]
 pub struct Adaptive<R> {
     jacobian: Option<DMatrix<f64>>,

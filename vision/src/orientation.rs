@@ -238,7 +238,7 @@ pub struct LastSeen {
     /// taken.
     pub tips: [Option<Point2<f64>>; 2],
     /// The pair's roll as last read (degrees): a reading that turns it far
-    /// more than perspective can pays for it ([`W_ROLL_PRIOR`]).
+    /// more than perspective can pays for it (`W_ROLL_PRIOR`).
     pub roll_deg: Option<f64>,
 }
 
@@ -327,7 +327,7 @@ pub struct Orientation {
 /// more than `params.max_axis_tilt_deg`. `seen` holds the hand's and the
 /// target's tips where they were last found: of readings within
 /// `params.min_orientation_margin` of the best, the one whose tips are
-/// clearly nearest those (less than [`NEAREST_RATIO`] times the next one's
+/// clearly nearest those (less than `NEAREST_RATIO` times the next one's
 /// distance) is taken.
 pub fn orient(
     shapes: &[TriangleShape],

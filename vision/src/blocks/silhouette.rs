@@ -1442,7 +1442,7 @@ pub fn top_face_cube(
 
 /// Measures the box silhouette made of `runs` in the image behind `s`.
 /// When part of it is hidden (`search.occluded`) and the full measurement
-/// fails, a partial one: see [`analyse_partial`].
+/// fails, a partial one: see `analyse_partial`.
 pub fn analyse(
     s: &Sampler<'_>,
     runs: &[Run],

@@ -2,7 +2,7 @@
 //! ([`ServoLoop`]: probing, learning, the law step, damping and the stopping
 //! rules), and its pieces: reading a named point from both images, the step
 //! bounds from the encoder counts, the image limits, one law step turned
-//! into whole, checked counts ([`law_step`], the one place a law is called),
+//! into whole, checked counts (`law_step`, the one place a law is called),
 //! and the step damping that a servo on an estimated J can use against
 //! swinging about its goal.
 

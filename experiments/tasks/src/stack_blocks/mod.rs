@@ -221,7 +221,7 @@ pub struct StackBlocks {
 
 impl StackBlocks {
     /// A task with its estimator and law (both for the position motors).
-    /// (`params` checked once, by [`ParamGuard::check`].)
+    /// (`params` checked once, by [`ParamGuard::check`](uvs_params::ParamGuard::check).)
     pub fn new(
         params: Checked<StackBlocksParams>,
         estimator: Box<dyn JacobianEstimator>,
