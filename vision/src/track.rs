@@ -6,8 +6,11 @@
 //! target, the last small moves of an alignment), their sides are where they
 //! were, give or take the motion: profiles across each side, as wide as the
 //! motion allowed ([`TriangleTipParams::track_window_px`]), find them again
-//! (a sparse first pass), and the usual profiles fit the tip from there. The
-//! moving-edges idea of model-based trackers, on the tip fit's own profiles.
+//! (a sparse first pass), profiles every
+//! [`TriangleTipParams::track_spacing_px`] fit the tip from there, and the
+//! base corners are measured again where the sides meet the base's edge.
+//! The moving-edges idea of model-based trackers, on the tip fit's own
+//! profiles.
 //!
 //! Every check of a search's fit still applies (the profiles' contrast and
 //! single crossing, the sides' scatter and residual, the tip's sigma), and
