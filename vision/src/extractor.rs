@@ -995,6 +995,12 @@ impl FeatureExtractor for TriangleTipExtractor {
                     .as_ref()
                     .and_then(|r| r.roll_deg)
                     .or(self.seen.roll_deg),
+                target: self
+                    .last
+                    .as_ref()
+                    .and_then(|r| r.target.as_ref())
+                    .map(|t| t.corners)
+                    .or(self.seen.target),
             };
         }
         if use_roi && result.is_ok() {

@@ -29,6 +29,12 @@
 //! * the camera's roll as the last frames read it: a pair whose roll
 //!   differs from it by more than perspective explains pays (reading the
 //!   pair the other way round turns the roll by 40-65 degrees);
+//! * where the target was last seen: the target stands still, so a
+//!   triangle whose corners lie where the target's were is the target, and
+//!   a reading that makes it anything else (the hand, when the pair is read
+//!   the other way round) pays as much as a scene without a pair; after a
+//!   knocked camera, or with the hand over the target, no triangle lies
+//!   there and the cue is silent;
 //! * a scene with two or more triangles but no pair pays a fixed penalty;
 //! * which triangles are the hand and the target is part of the reading:
 //!   any triangle pointing down may be the hand, any pointing up the
@@ -108,6 +114,18 @@ const W_ROLL_PRIOR: f64 = 2.5;
 /// A pair's roll may differ this much from the last frame's at no cost
 /// (degrees): half the hand's change of tilt across the view.
 const ROLL_DRIFT_DEG: f64 = 15.0;
+/// Cost of a reading that does not take the triangle lying where the
+/// target was last seen as the target, with the apex it had: as much as a
+/// scene without a pair ([`MISSING_PAIR`]). The target stands still, so
+/// between frames its corners stay put unless the camera moves; reading the
+/// pair the other way round makes the target's triangle the hand.
+const W_TARGET_MOVED: f64 = MISSING_PAIR;
+/// The target's corners lie where they were last seen when each is within
+/// this fraction of its apex axis of its place (4-8 px on the rig's
+/// plates): polygon corners have pixel accuracy, while a knocked camera or
+/// the hand overlapping the target moves them further, and then the cue is
+/// not used.
+const STILL_FRACTION: f64 = 0.1;
 /// Of doubtful readings, the one whose tips are nearest where they were last
 /// seen is taken when nearer than this fraction of the next one's distance.
 const NEAREST_RATIO: f64 = 0.5;
@@ -166,6 +184,14 @@ pub fn readings(shape: &TriangleShape) -> Vec<Reading> {
     }
 }
 
+/// Length of a triangle's apex axis as `r` reads it (px), from the apex to
+/// the middle of the opposite side.
+fn apex_axis(s: &TriangleShape, r: &Reading) -> f64 {
+    let k = r.apex;
+    let mid = (s.corners[(k + 1) % 3].coords + s.corners[(k + 2) % 3].coords) * 0.5;
+    (s.corners[k].coords - mid).norm().max(1e-9)
+}
+
 /// Cost of reading `hand` (pointing down) and `target` (pointing up) as the
 /// pair, with their chosen readings; and the pair's roll (degrees).
 fn pair_cost(hand: (&TriangleShape, &Reading), target: (&TriangleShape, &Reading)) -> (f64, f64) {
@@ -176,12 +202,7 @@ fn pair_cost(hand: (&TriangleShape, &Reading), target: (&TriangleShape, &Reading
     // Plates of about one size at about one distance: apex axes (which a
     // plate turned about the vertical keeps, unlike its width) within a
     // factor MAX_AXIS_RATIO of each other.
-    let axis = |s: &TriangleShape, r: &Reading| {
-        let k = r.apex;
-        let mid = (s.corners[(k + 1) % 3].coords + s.corners[(k + 2) % 3].coords) * 0.5;
-        (s.corners[k].coords - mid).norm().max(1e-9)
-    };
-    let ratio = (axis(hs, hr) / axis(ts, tr)).ln().abs();
+    let ratio = (apex_axis(hs, hr) / apex_axis(ts, tr)).ln().abs();
     cost += W_SIZE * (ratio - MAX_AXIS_RATIO.ln()).max(0.0);
     let to_target = ts.centroid - hs.centroid;
     if to_target.norm() > 0.0 {
@@ -235,25 +256,60 @@ impl SceneReading {
 pub struct LastSeen {
     /// The hand's and the target's tips where they were last found: of
     /// doubtful readings, the one whose tips are clearly nearest these is
-    /// taken.
+    /// taken, and a reading whose target tip is far from the last one pays
+    /// (`W_TARGET_MOVED`).
     pub tips: [Option<Point2<f64>>; 2],
     /// The pair's roll as last read (degrees): a reading that turns it far
     /// more than perspective can pays for it (`W_ROLL_PRIOR`).
     pub roll_deg: Option<f64>,
+    /// The target's corners where it was last found, apex first: a
+    /// triangle still lying there is the target (`W_TARGET_MOVED`).
+    pub target: Option<[Point2<f64>; 3]>,
+}
+
+/// The shape and apex corner lying where the target's corners were `seen`
+/// (apex first), each corner within [`STILL_FRACTION`] of the apex axis.
+fn still_target(shapes: &[TriangleShape], seen: &[Point2<f64>; 3]) -> Option<(usize, usize)> {
+    let mid = (seen[1].coords + seen[2].coords) * 0.5;
+    let axis = (seen[0].coords - mid).norm();
+    let mut best: Option<(f64, usize, usize)> = None;
+    for (i, shape) in shapes.iter().enumerate() {
+        for k in 0..3 {
+            let c = |j: usize| shape.corners[(k + j) % 3];
+            let apex = (c(0) - seen[0]).norm();
+            // The base corners in either order.
+            let base = ((c(1) - seen[1]).norm().max((c(2) - seen[2]).norm()))
+                .min((c(1) - seen[2]).norm().max((c(2) - seen[1]).norm()));
+            let d = apex.max(base);
+            if best.is_none_or(|(b, _, _)| d < b) {
+                best = Some((d, i, k));
+            }
+        }
+    }
+    best.filter(|&(d, _, _)| d <= STILL_FRACTION * axis)
+        .map(|(_, i, k)| (i, k))
 }
 
 /// Every way to read `pick` as a scene: the hand is any triangle read
 /// pointing down (none only when no triangle points down), the target any
 /// one pointing up; the pair's cues decide between them, and a roll far
-/// from `last_roll` costs.
+/// from the last one read costs, as does a reading that does not take the
+/// `still` target (shape, apex corner) as the target.
 fn scene_readings(
     shapes: &[TriangleShape],
     pick: &[Reading],
     combo: usize,
-    last_roll: Option<f64>,
+    last: &LastSeen,
+    still: Option<(usize, usize)>,
     out: &mut Vec<SceneReading>,
 ) {
     let own: f64 = pick.iter().map(|r| r.cost).sum();
+    // A reading that does not take the still target as the target pays.
+    let moved = |t: Option<usize>| match still {
+        Some((i, k)) if t == Some(i) && pick[i].apex == k => 0.0,
+        Some(_) => W_TARGET_MOVED,
+        None => 0.0,
+    };
     // The triangles that may take a role.
     let eligible = |want| -> Vec<Option<usize>> {
         let mut of: Vec<usize> = (0..shapes.len())
@@ -277,7 +333,7 @@ fn scene_readings(
             let (Some(h), Some(t)) = (hand, target) else {
                 let missing = if shapes.len() >= 2 { MISSING_PAIR } else { 0.0 };
                 out.push(SceneReading {
-                    cost: own + missing,
+                    cost: own + missing + moved(target),
                     combo,
                     hand,
                     target,
@@ -286,11 +342,11 @@ fn scene_readings(
                 continue;
             };
             let (pair, roll) = pair_cost((&shapes[h], &pick[h]), (&shapes[t], &pick[t]));
-            let turned = last_roll.map_or(0.0, |last| {
+            let turned = last.roll_deg.map_or(0.0, |last| {
                 W_ROLL_PRIOR * ((roll - last).abs() - ROLL_DRIFT_DEG).max(0.0) / 50.0
             });
             out.push(SceneReading {
-                cost: own + pair + turned,
+                cost: own + pair + turned + moved(Some(t)),
                 combo,
                 hand,
                 target,
@@ -363,9 +419,10 @@ pub fn orient(
                 .collect(),
         );
     }
+    let still = last.target.and_then(|seen| still_target(shapes, &seen));
     let mut scored = Vec::new();
     for (c, pick) in combos.iter().enumerate() {
-        scene_readings(shapes, pick, c, last.roll_deg, &mut scored);
+        scene_readings(shapes, pick, c, last, still, &mut scored);
     }
     // Ties (no pair, equal costs) go to the earlier reading.
     let Some(mut best) =
@@ -538,12 +595,66 @@ mod tests {
             "{alone:?}"
         );
         let upright = LastSeen {
-            tips: [None; 2],
             roll_deg: Some(-0.8),
+            ..LastSeen::default()
         };
         let o = orient(&shapes, &params, &upright);
         assert_eq!(apexes(&o), (Some(hand[0]), Some(target[0])), "{o:?}");
         assert!(o.roll_deg.expect("a pair").abs() < 10.0, "{o:?}");
+    }
+
+    #[test]
+    fn a_hand_flung_below_the_target_is_not_read_as_the_target() {
+        // A wild move took the hand down and left of the target, below it
+        // in the image. Read the other way round, the target (its apex at
+        // its lower left corner) hangs above the hand (its apex at its
+        // upper right), as if the camera had rolled 41 degrees: the
+        // shape and layout cues prefer that by more than the roll prior
+        // weighs. The target has not moved since the last frame; that
+        // reading moves its tip 69 px, onto the hand.
+        let params = TriangleTipParams::default();
+        let target = [p(334.87, 404.54), p(313.63, 467.94), p(355.72, 441.50)];
+        let hand = [p(265.13, 504.21), p(287.66, 454.37), p(239.58, 469.51)];
+        let shapes = [shape(target, 1.0), shape(hand, 1.0)];
+        let apexes = |o: &Orientation| {
+            let at = |k: Option<usize>| k.map(|k| o.candidates[k].apex);
+            (at(o.hand), at(o.target))
+        };
+        let swapped = (Some(target[1]), Some(hand[1]));
+        let upright = LastSeen {
+            roll_deg: Some(-0.75),
+            ..LastSeen::default()
+        };
+        let o = orient(&shapes, &params, &upright);
+        assert_eq!(apexes(&o), swapped, "{o:?}");
+        // The last frame's corners, the hand then far above.
+        let target_seen = LastSeen {
+            tips: [Some(p(279.37, 205.12)), Some(p(334.69, 403.18))],
+            target: Some([p(334.87, 404.54), p(313.56, 468.18), p(355.69, 441.43)]),
+            ..upright
+        };
+        // The target is read where it stands. The hand below it fails the
+        // layout cue by so much that no hand is read at all: a missing
+        // view, from which the loop steps back, never a wrong one.
+        let o = orient(&shapes, &params, &target_seen);
+        assert_eq!(apexes(&o), (None, Some(target[0])), "{o:?}");
+        assert!(o.margin.expect("a runner-up") > 1.0, "{o:?}");
+        // Seen a little off (a knocked camera), the target is no cue.
+        let shifted = target_seen
+            .target
+            .map(|c| c.map(|q| q + Vector2::new(9.0, -4.0)));
+        let knocked = LastSeen {
+            target: shifted,
+            ..target_seen
+        };
+        assert_eq!(apexes(&orient(&shapes, &params, &knocked)), swapped);
+        // Seen where the hand now is, read as pointing up from its upper
+        // right corner, it pulls the reading over.
+        let elsewhere = LastSeen {
+            target: Some([hand[1], hand[2], hand[0]]),
+            ..upright
+        };
+        assert_eq!(apexes(&orient(&shapes, &params, &elsewhere)), swapped);
     }
 
     #[test]
