@@ -13,8 +13,8 @@
 use crate::config::{ExperimentConfig, GroupConfig, RigConfig, RtxCameras, RtxConfig, RtxHoming};
 use crate::registry::{self, ParamGuard, Registry};
 use crate::replay::{Action, CaptureEvent, MoveEvent, TrialObserver, TruthSnapshot};
-use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task};
-use nalgebra::DMatrix;
+use crate::tasks::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TipReading};
+use nalgebra::{DMatrix, Point2};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -725,6 +725,7 @@ fn run_loop<R: TrialRig>(
                 if !retreat
                     && let Some(kind) = unjustified(
                         &observation,
+                        probe.decided_on.as_ref(),
                         rig.ground_truth().zip(rig.cameras()),
                         config.metrics.wrong_reading_px,
                     )
@@ -781,32 +782,40 @@ fn run_loop<R: TrialRig>(
 
 /// Why a move decided on `observation` is unjustified, if it is: a view
 /// found nothing, or (triangle scenes, with the truth) a tip it reports is
-/// farther than `wrong_px` from the true one.
+/// farther than `wrong_px` from the true one. Where the task says which
+/// reading it decided on (`decided_on`: an earlier capture it confirmed,
+/// or a mean), that reading's tips are judged instead of the capture's.
 fn unjustified(
     observation: &StereoObservation,
+    decided_on: Option<&TipReading>,
     truth: Option<(&dyn GroundTruth, &[Camera; 2])>,
     wrong_px: f64,
 ) -> Option<&'static str> {
     let views = [&observation.left, &observation.right];
-    if views.iter().any(|v| v.is_err()) {
+    if decided_on.is_none() && views.iter().any(|v| v.is_err()) {
         return Some("missing-view");
     }
     let (truth, cameras) = truth?;
     if truth.blocks().is_some() {
         return None;
     }
-    let tips = [
-        (uvs_vision::HAND_TIP, truth.hand_point_mm()),
-        (uvs_vision::TARGET_TIP, truth.target_point_mm()),
-    ];
-    let wrong = views.iter().zip(cameras).any(|(view, camera)| {
-        let Ok(found) = view else { return false };
-        tips.iter().any(
-            |(name, point)| match (found.point(name), camera.project(point)) {
-                (Some(seen), Some(true_px)) => (seen.position - true_px).norm() > wrong_px,
+    let points = [truth.hand_point_mm(), truth.target_point_mm()];
+    // Each view's (hand, target) tips as read, where it found them.
+    let read: [[Option<Point2<f64>>; 2]; 2] = match decided_on {
+        Some(r) => [0, 1].map(|v| [Some(r.hand[v]), Some(r.target[v])]),
+        None => views.map(|view| {
+            let found = view.as_ref().ok();
+            [uvs_vision::HAND_TIP, uvs_vision::TARGET_TIP]
+                .map(|name| found.and_then(|f| f.point(name)).map(|p| p.position))
+        }),
+    };
+    let wrong = read.iter().zip(cameras).any(|(tips, camera)| {
+        tips.iter()
+            .zip(&points)
+            .any(|(seen, point)| match (seen, camera.project(point)) {
+                (Some(seen), Some(true_px)) => (seen - true_px).norm() > wrong_px,
                 _ => false,
-            },
-        )
+            })
     });
     wrong.then_some("wrong-reading")
 }

@@ -6,7 +6,9 @@
 //! names the hand and target points and the stopping tolerances.
 
 use super::servo::{self, LoopRules, LostHand, ServoGoal, ServoLoop, ServoStep};
-use super::{Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe};
+use super::{
+    Decision, MoveKind, Outcome, RigState, StereoObservation, Task, TaskProbe, TipReading,
+};
 use crate::{ViewAgreement, image_point, stereo_point};
 use nalgebra::{DVector, Point2, Rotation2, SVector, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
@@ -263,6 +265,16 @@ fn median(all: &[Measured]) -> Measured {
 }
 
 impl Measured {
+    /// Its tips, as [`TipReading`].
+    fn reading(&self) -> TipReading {
+        let t = &self.tips;
+        let at = |k: usize| Point2::new(t[k], t[k + 1]);
+        TipReading {
+            hand: [at(0), at(2)],
+            target: [at(4), at(6)],
+        }
+    }
+
     /// The mean of captures at one pose: its sigma shrinks with their number.
     fn mean(all: &[Measured]) -> Measured {
         let n = all.len().max(1) as f64;
@@ -320,6 +332,8 @@ pub struct AlignTriangles {
     confirmed_hand: Option<Vector4<f64>>,
     /// Times the median of unconfirmed readings was taken at this pose.
     medians_here: usize,
+    /// The reading the last decision was made on ([`TaskProbe::decided_on`]).
+    decided_on: Option<TipReading>,
 }
 
 /// What [`AlignTriangles::confirm`] made of a reading.
@@ -367,6 +381,7 @@ impl AlignTriangles {
             moves: 0,
             recaptures: 0,
             at_pose: Vec::new(),
+            decided_on: None,
             upright_deg: [None; 2],
             views: ViewAgreement::default(),
             last_agreed: None,
@@ -420,10 +435,19 @@ impl AlignTriangles {
                     off.abs() <= tip_gate + self.params.view_disagreement * motion.norm()
                 })
             });
-        let here = self.confirmed_here.as_ref().is_some_and(|c| agree(c, &m));
-        let paired = self.unconfirmed.iter().any(|u| agree(u, &m));
-        if predicted || here || paired {
+        if predicted {
             return Confirmation::Use(self.confirmed(m));
+        }
+        // Two readings at this pose that agree: the sharper one is used (a
+        // reflection on a tip widens its reading's noise, and so the gate,
+        // without making it the better one).
+        let here = self.confirmed_here.as_ref().filter(|c| agree(c, &m));
+        if let Some(other) = here.or_else(|| self.unconfirmed.iter().find(|u| agree(u, &m))) {
+            let sharper = match (other.error_sigma, m.error_sigma) {
+                (Some(o), Some(n)) if o.norm() < n.norm() => other.clone(),
+                _ => m,
+            };
+            return Confirmation::Use(self.confirmed(sharper));
         }
         self.unconfirmed.push(m);
         if self.unconfirmed.len() < self.params.confirm_captures {
@@ -510,33 +534,37 @@ impl AlignTriangles {
 
     fn measure(&self, observation: &StereoObservation) -> Result<Measured, String> {
         let point = servo::point;
-        let h = observation.image_height;
-        let (lt, rt) = (
-            point(&observation.left, "left", TARGET_TIP)?,
-            point(&observation.right, "right", TARGET_TIP)?,
-        );
-        let (lh, rh) = (
-            upright(
-                point(&observation.left, "left", HAND_TIP)?,
-                lt,
-                self.upright_deg[0],
-            ),
-            upright(
-                point(&observation.right, "right", HAND_TIP)?,
-                rt,
-                self.upright_deg[1],
-            ),
-        );
+        for name in [TARGET_TIP, HAND_TIP] {
+            point(&observation.left, "left", name)?;
+            point(&observation.right, "right", name)?;
+        }
         let seen = SeenInBoth::of(observation).ok_or("a tip is not seen in both views")?;
         let mut tips = SVector::<f64, 8>::zeros();
         tips.fixed_rows_mut::<4>(0).copy_from(&seen.hand);
         tips.fixed_rows_mut::<4>(4).copy_from(&seen.target);
-        Ok(Measured {
-            hand: stereo_point(&lh, &rh, h),
-            target: stereo_point(&lt, &rt, h),
+        Ok(self.formed(tips, error_sigma(observation), observation.image_height))
+    }
+
+    /// The reading of `tips` ([`Measured::tips`]) with p formed upright in
+    /// the cameras' verticals as now measured (`upright_deg`).
+    fn formed(
+        &self,
+        tips: SVector<f64, 8>,
+        error_sigma: Option<Vector3<f64>>,
+        image_height: u32,
+    ) -> Measured {
+        let at = |k: usize| Point2::new(tips[k], tips[k + 1]);
+        let (lt, rt) = (at(4), at(6));
+        let (lh, rh) = (
+            upright(at(0), lt, self.upright_deg[0]),
+            upright(at(2), rt, self.upright_deg[1]),
+        );
+        Measured {
+            hand: stereo_point(&lh, &rh, image_height),
+            target: stereo_point(&lt, &rt, image_height),
             tips,
-            error_sigma: error_sigma(observation),
-        })
+            error_sigma,
+        }
     }
 
     /// The hand or the target is not seen (`why`): undo the probe or the
@@ -577,6 +605,7 @@ impl AlignTriangles {
 
 impl Task for AlignTriangles {
     fn decide(&mut self, observation: &StereoObservation, rig: RigState<'_>) -> Decision {
+        self.decided_on = None;
         let decision = self.decide_here(observation, rig);
         if matches!(decision, Decision::Move { .. }) {
             // A new pose: what was seen here says nothing there.
@@ -641,16 +670,15 @@ impl AlignTriangles {
         let (m, hand) = if self.servo.probing() && self.servo.probes_taken() == 0 {
             self.upright_deg = [&observation.left, &observation.right]
                 .map(|o| o.as_ref().ok().and_then(|o| o.vertical_tilt_deg));
-            match self.measure(observation) {
-                Ok(m) => {
-                    let hand = DVector::from_column_slice(m.hand.as_slice());
-                    (m, hand)
-                }
-                Err(why) => return self.lost(why),
-            }
+            // The confirmed reading (not necessarily this capture's) in
+            // the new frame.
+            let m = self.formed(m.tips, m.error_sigma, observation.image_height);
+            let hand = DVector::from_column_slice(m.hand.as_slice());
+            (m, hand)
         } else {
             (m, hand)
         };
+        self.decided_on = Some(m.reading());
         // Probe stage: one motor at a time (eq. 6).
         let limits = servo::feature_limits(observation, self.params.image_margin_px);
         let all: Vec<usize> = (0..rig.motors.len()).collect();
@@ -678,6 +706,7 @@ impl AlignTriangles {
         // Servo stage: the mean of the captures at this pose.
         self.at_pose.push(m);
         let m = Measured::mean(&self.at_pose);
+        self.decided_on = Some(m.reading());
         let hand = DVector::from_column_slice(m.hand.as_slice());
         if self.worth_averaging(&(m.target - m.hand), m.error_sigma.as_ref()) {
             return Decision::Recapture;
@@ -726,6 +755,7 @@ impl AlignTriangles {
             counts: self.servo.counts().clone(),
             upright_deg: self.upright_deg,
             jacobian_motors: None,
+            decided_on: self.decided_on,
         }
     }
 }
@@ -772,6 +802,9 @@ mod tests {
         /// The misread grows by its size from capture to capture: no two
         /// readings alike.
         flutter: bool,
+        /// The standard deviation the vision reports for a misread tip,
+        /// where not `hand_sigma_px` (a reflection widens its fit).
+        misread_sigma_px: Option<[f64; 2]>,
         captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
@@ -803,6 +836,7 @@ mod tests {
                 hand_sigma_px: None,
                 misread: (0..0, 0.0),
                 flutter: false,
+                misread_sigma_px: None,
                 captures: 0,
                 moves: Vec::new(),
                 recaptures: 0,
@@ -829,6 +863,7 @@ mod tests {
             let hand = self.hand();
             let hidden = self.glint.is_some_and(|(at, r)| (hand - at).norm() < r)
                 || self.flicker.contains(&self.captures);
+            let misreading = self.misread.0.contains(&self.captures);
             let side = |x: f64, hand: &Vector3<f64>, hand_x: f64, hand_dv: f64| {
                 let v = |p: &Vector3<f64>| f64::from(HEIGHT) - p.z;
                 let inside = |u: f64, v: f64| {
@@ -850,9 +885,13 @@ mod tests {
                     sigma_px,
                 };
                 let target_sigma = self.hand_sigma_px.map(|_| [0.0; 2]);
+                let hand_sigma = match self.misread_sigma_px {
+                    Some(wide) if hand_dv != 0.0 => Some(wide),
+                    _ => self.hand_sigma_px,
+                };
                 Ok(Observation {
                     points: vec![
-                        point(HAND_TIP, hand_x, v(hand) + hand_dv, self.hand_sigma_px),
+                        point(HAND_TIP, hand_x, v(hand) + hand_dv, hand_sigma),
                         point(TARGET_TIP, x, v(&self.target), target_sigma),
                     ],
                     lines: Vec::new(),
@@ -872,7 +911,7 @@ mod tests {
                     self.target.x,
                     &hand,
                     hand.x + jitter,
-                    if self.misread.0.contains(&self.captures) {
+                    if misreading {
                         // With `flutter`, it grows by its size each capture.
                         if self.flutter {
                             self.misread.1 * (1 + self.captures) as f64
@@ -953,6 +992,44 @@ mod tests {
     /// mostly across (px per count, p = (x_L, x_R, y_L)).
     fn jacobian() -> Matrix3<f64> {
         Matrix3::new(0.5, 0.1, 0.2, 0.4, 0.1, -0.2, 0.05, 1.0, 0.1)
+    }
+
+    #[test]
+    fn of_two_captures_that_agree_within_a_widened_noise_the_move_is_decided_on_the_sharper() {
+        // The second capture at the start reads the hand's tip 1.5 px low
+        // in the left view, as a reflection on it would, and reports the
+        // wider noise its fit has: within that noise it agrees with the
+        // first, sharp, capture. The first probe is decided on the sharp one.
+        let hand0 = Vector3::new(300.0, 420.0, 200.0);
+        let mut world = World::new(jacobian(), hand0, hand0 + Vector3::new(40.0, -30.0, 60.0));
+        world.hand_sigma_px = Some([0.02; 2]);
+        world.misread = (1..2, 1.5);
+        world.misread_sigma_px = Some([0.8; 2]);
+        let mut task = task(1.0);
+        let mut decide = |world: &mut World| {
+            let observation = world.observe();
+            world.captures += 1;
+            let positions = world.positions.clone();
+            task.decide(
+                &observation,
+                RigState {
+                    positions: &positions,
+                    motors: &world.motors,
+                    gripper: None,
+                },
+            )
+        };
+        assert!(matches!(decide(&mut world), Decision::Recapture));
+        assert!(matches!(
+            decide(&mut world),
+            Decision::Move {
+                kind: MoveKind::Probe,
+                ..
+            }
+        ));
+        let used = task.snapshot().decided_on.expect("decided on a reading");
+        let true_v = f64::from(HEIGHT) - hand0.z;
+        assert!((used.hand[0].y - true_v).abs() < 1e-9, "{used:?}");
     }
 
     #[test]

@@ -137,6 +137,21 @@ pub struct TaskProbe {
     /// `jacobian` belong to, in order; `None`: all of them. The stacking task
     /// estimates J for the position motors and turns the wrist yaw on its own.
     pub jacobian_motors: Option<Vec<usize>>,
+    /// The tips of the reading the last decision was made on, when the task
+    /// decided on one it had confirmed (an earlier capture at this pose, or
+    /// the mean of several) rather than on the latest capture as it came:
+    /// what a move is to be judged by. `None`: the latest capture.
+    pub decided_on: Option<TipReading>,
+}
+
+/// The hand's and the target's tips in the two images (left, right), pixels
+/// as the cameras give them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TipReading {
+    /// The hand's tip, left and right.
+    pub hand: [nalgebra::Point2<f64>; 2],
+    /// The target's tip, left and right.
+    pub target: [nalgebra::Point2<f64>; 2],
 }
 
 /// A task.

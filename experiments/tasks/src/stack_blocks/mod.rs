@@ -414,6 +414,7 @@ impl Task for StackBlocks {
             counts: self.servo.counts().clone(),
             upright_deg: [None; 2],
             jacobian_motors: Some(self.motors.position.clone()),
+            decided_on: None,
         }
     }
 }
