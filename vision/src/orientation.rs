@@ -571,6 +571,12 @@ mod tests {
         }
     }
 
+    /// The apexes a reading takes for the hand and the target.
+    fn apexes(o: &Orientation) -> (Option<Point2<f64>>, Option<Point2<f64>>) {
+        let at = |k: Option<usize>| k.map(|k| o.candidates[k].apex);
+        (at(o.hand), at(o.target))
+    }
+
     #[test]
     fn a_hand_level_beside_the_target_is_not_read_swapped_when_the_roll_was_upright() {
         // The hand swung out to the edge of the view, level with the
@@ -584,10 +590,6 @@ mod tests {
         let target = [p(368.5, 410.4), p(340.8, 457.7), p(399.5, 481.5)];
         let hand = [p(728.5, 412.7), p(704.2, 359.3), p(762.6, 369.4)];
         let shapes = [shape(target, 1.0), shape(hand, 1.0)];
-        let apexes = |o: &Orientation| {
-            let at = |k: Option<usize>| k.map(|k| o.candidates[k].apex);
-            (at(o.hand), at(o.target))
-        };
         let alone = orient(&shapes, &params, &LastSeen::default());
         assert_eq!(
             apexes(&alone),
@@ -616,10 +618,6 @@ mod tests {
         let target = [p(334.87, 404.54), p(313.63, 467.94), p(355.72, 441.50)];
         let hand = [p(265.13, 504.21), p(287.66, 454.37), p(239.58, 469.51)];
         let shapes = [shape(target, 1.0), shape(hand, 1.0)];
-        let apexes = |o: &Orientation| {
-            let at = |k: Option<usize>| k.map(|k| o.candidates[k].apex);
-            (at(o.hand), at(o.target))
-        };
         let swapped = (Some(target[1]), Some(hand[1]));
         let upright = LastSeen {
             roll_deg: Some(-0.75),
