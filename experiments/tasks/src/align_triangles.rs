@@ -332,6 +332,9 @@ pub struct AlignTriangles {
     confirmed_hand: Option<Vector4<f64>>,
     /// Times the median of unconfirmed readings was taken at this pose.
     medians_here: usize,
+    /// The last move was undone because the captures after it agreed on a
+    /// moved target: a moved target agreed on now is taken (the camera moved).
+    retreated_from_moved_target: bool,
     /// The reading the last decision was made on ([`TaskProbe::decided_on`]).
     decided_on: Option<TipReading>,
 }
@@ -344,6 +347,9 @@ enum Confirmation {
     Again,
     /// Nothing at this pose can be confirmed: the trial ends, saying why.
     Stop(String),
+    /// The captures here agree on a target that has moved: undo the last
+    /// move with these counts and read again there.
+    StepBack(Vec<i32>),
 }
 
 /// Medians of unconfirmed readings taken at one pose, each checked by the
@@ -393,6 +399,7 @@ impl AlignTriangles {
             confirmed_target: None,
             confirmed_hand: None,
             medians_here: 0,
+            retreated_from_moved_target: false,
         }
     }
 
@@ -447,6 +454,9 @@ impl AlignTriangles {
                 (Some(o), Some(n)) if o.norm() < n.norm() => other.clone(),
                 _ => m,
             };
+            if let Some(delta) = self.step_back_from_moved_target(&sharper, tip_gate) {
+                return Confirmation::StepBack(delta);
+            }
             return Confirmation::Use(self.confirmed(sharper));
         }
         self.unconfirmed.push(m);
@@ -468,6 +478,31 @@ impl AlignTriangles {
         self.confirmed_here = Some(median(&self.unconfirmed));
         self.unconfirmed.clear();
         Confirmation::Again
+    }
+
+    /// The target stands still. Captures at one pose that agree on a target
+    /// moved from where it was last confirmed (by more than `tip_gate`, the
+    /// agreement gate, and the tolerance) agree on what this pose shows: the
+    /// hand merged with the target and the pair read the other way round,
+    /// which a second capture cannot refute, or a knocked camera. So undo
+    /// the last servo move, once, and read again there: a target where it
+    /// was shows the misread; one still moved, that the camera moved, and it
+    /// is taken. `None`: use the reading (the target is where it was, this
+    /// pose was reached by stepping back already, or there is no servo move
+    /// to undo).
+    fn step_back_from_moved_target(&mut self, m: &Measured, tip_gate: f64) -> Option<Vec<i32>> {
+        let gate = tip_gate.max(self.params.tolerance_px);
+        let moved = self
+            .confirmed_target
+            .is_some_and(|t| (m.tips.fixed_rows::<4>(4) - t).norm() > gate);
+        let retreated = std::mem::take(&mut self.retreated_from_moved_target);
+        if !moved || retreated {
+            return None;
+        }
+        let delta = self.servo.step_back(self.params.max_step_backs).ok()??;
+        self.retreated_from_moved_target = true;
+        self.servo.count_recovery("target-moved-stepped-back");
+        Some(delta)
     }
 
     /// `m` is confirmed: what later readings are checked by.
@@ -642,6 +677,14 @@ impl AlignTriangles {
             Confirmation::Use(m) => m,
             Confirmation::Again => return Decision::Recapture,
             Confirmation::Stop(why) => return Self::finish(Outcome::LostFeatures, why),
+            Confirmation::StepBack(delta) => {
+                self.at_pose.clear();
+                self.moves += 1;
+                return Decision::Move {
+                    delta,
+                    kind: MoveKind::Servo,
+                };
+            }
         };
         let hand = DVector::from_column_slice(m.hand.as_slice());
         // Both tips were measured, so both are seen in both views.
@@ -805,6 +848,10 @@ mod tests {
         /// The standard deviation the vision reports for a misread tip,
         /// where not `hand_sigma_px` (a reflection widens its fit).
         misread_sigma_px: Option<[f64; 2]>,
+        /// In these captures the left view reads the target's tip this many
+        /// pixels to the right of where it stands (the hand merged with it,
+        /// or, to the end of the trial, a knocked camera).
+        target_misread: (std::ops::Range<usize>, f64),
         captures: usize,
         /// Every move the task made.
         moves: Vec<(Vec<i32>, MoveKind)>,
@@ -837,6 +884,7 @@ mod tests {
                 misread: (0..0, 0.0),
                 flutter: false,
                 misread_sigma_px: None,
+                target_misread: (0..0, 0.0),
                 captures: 0,
                 moves: Vec::new(),
                 recaptures: 0,
@@ -908,7 +956,12 @@ mod tests {
             };
             StereoObservation {
                 left: side(
-                    self.target.x,
+                    self.target.x
+                        + if self.target_misread.0.contains(&self.captures) {
+                            self.target_misread.1
+                        } else {
+                            0.0
+                        },
                     &hand,
                     hand.x + jitter,
                     if misreading {
@@ -1312,6 +1365,56 @@ mod tests {
         let recoveries = task.snapshot().counts.recoveries;
         assert_eq!(recoveries.get("views-reacquired"), Some(&1));
         assert_eq!(recoveries.get("reprobed-views-disagree"), None);
+    }
+
+    /// Whether the move made after capture `c` undid the move before it.
+    fn stepped_back_at(world: &World, c: usize) -> bool {
+        let i = world.moved_at.iter().position(|&m| m == c);
+        i.is_some_and(|i| {
+            i > 0
+                && world.moves[i]
+                    .0
+                    .iter()
+                    .zip(&world.moves[i - 1].0)
+                    .all(|(a, b)| *a == -*b)
+        })
+    }
+
+    #[test]
+    fn a_target_two_captures_agree_has_moved_is_stepped_back_from_not_moved_on() {
+        // After two servo moves, the hand lands where two captures read the
+        // target 15 px to the right in the left view (merged with the hand):
+        // they agree with each other, but the target stands still.
+        let misread = after_second_servo_move();
+        let mut world = far_world();
+        world.target_misread = (misread..misread + 2, 15.0);
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert!(!world.moved_at.contains(&misread), "{:?}", world.moved_at);
+        assert!(stepped_back_at(&world, misread + 1), "{:?}", world.moves);
+        let recoveries = task.snapshot().counts.recoveries;
+        assert_eq!(recoveries.get("target-moved-stepped-back"), Some(&1));
+        // Converged on the target where it stands.
+        assert!((world.hand() - world.target).norm() < 1.5);
+    }
+
+    #[test]
+    fn a_target_still_moved_after_stepping_back_is_taken_as_a_moved_camera() {
+        // From after the second servo move to the end, the left view sees
+        // the target 15 px to the right (the camera turned): one step back,
+        // then the task servoes to the target where the views now see it.
+        let moved = after_second_servo_move();
+        let mut world = far_world();
+        world.target_misread = (moved..usize::MAX, 15.0);
+        let mut task = task(0.5);
+        let (outcome, detail) = world.run(&mut task);
+        assert_eq!(outcome, Outcome::Converged, "{detail}");
+        assert!(stepped_back_at(&world, moved + 1), "{:?}", world.moves);
+        let recoveries = task.snapshot().counts.recoveries;
+        assert_eq!(recoveries.get("target-moved-stepped-back"), Some(&1));
+        let seen = world.target + Vector3::new(15.0, 0.0, 0.0);
+        assert!((world.hand() - seen).norm() < 1.5);
     }
 
     #[test]
