@@ -240,6 +240,8 @@ const OCCLUDED_CORNER_SHIFT_PX: f64 = 15.0;
 const SCAN_STEP: f64 = 0.5;
 /// Samples averaged on either side of a face step.
 const STEP_WINDOW: usize = 4;
+/// Parallel lines, a pixel apart, averaged into each height profile (odd).
+const PROFILE_LINES: usize = 3;
 /// Samples skipped on either side of a face step (its blur) before the windows.
 const STEP_GAP: usize = 2;
 /// A face step is taken where it stands this many of the profile's own
@@ -884,13 +886,27 @@ fn scan_height(
         return None;
     }
     let m = ((end - start) / SCAN_STEP) as usize + 1;
+    // The grey level at `q`: the mean of PROFILE_LINES samples across the
+    // profile, a pixel apart. The step between two faces runs across the
+    // profile, so this averages the noise (which decides the smallest step
+    // seen) and not the step; a face step a few grey levels high on a small
+    // block in a noisy image stands out of it.
+    let across = Vector2::new(-u.y, u.x);
+    let level = |q: Point2<f64>| -> Option<f64> {
+        let half = (PROFILE_LINES / 2) as f64;
+        let mut sum = 0.0;
+        for i in 0..PROFILE_LINES {
+            sum += s.at(q + across * (i as f64 - half))?;
+        }
+        Some(sum / PROFILE_LINES as f64)
+    };
     let mut v = Vec::with_capacity(m);
     for k in 0..m {
         let q = b + u * (start + k as f64 * SCAN_STEP);
         if (search.avoid)(q) {
             return None;
         }
-        let g = s.at(q)?;
+        let g = level(q)?;
         if g <= thr {
             return None; // a dark occluder (a finger) crosses the profile
         }
@@ -965,7 +981,7 @@ fn scan_height(
     );
     for _ in 0..BISECTIONS {
         let mm = 0.5 * (a + c);
-        if s.at(b + u * mm)? > mid {
+        if level(b + u * mm)? > mid {
             c = mm;
         } else {
             a = mm;

@@ -323,17 +323,17 @@ fn face_on_views_low_in_the_image() {
     errs.check(0.3, 0.8, 0.5, 1.3, 0.9, 1.4, 0.3, 2.0);
 }
 
-/// A cube seen face-on from above: its outline is a rectangle, and only the
-/// shading step from the front face up into the top face tells the front
-/// face's height from the top face's depth. With the light on the front
-/// face that step is faint (16-22 grey levels of a 200-level block), blurred
-/// over a pixel or two and under noise up to 4: it is still found, and the
-/// height is the front face's, never the whole outline's (which is half as
-/// long again).
-#[test]
-fn a_face_on_cube_with_a_faint_step_into_its_top_face() {
+/// Face-on cubes of `size_mm` (seeds `seeds`), their top face `step`
+/// grey levels brighter than the front face, under noise in `noise`: each
+/// found alone, its height from the step into the top face; the errors.
+fn face_on_cubes(
+    seeds: std::ops::Range<u64>,
+    size_mm: f64,
+    step: (f64, f64),
+    noise: (f64, f64),
+) -> Errors {
     let mut errs = Errors::default();
-    for seed in 400..420 {
+    for seed in seeds {
         let mut rng = Rng::new(seed);
         let az = rng.uniform(-45.0, 45.0);
         let cam = Cam::looking_at(
@@ -348,11 +348,11 @@ fn a_face_on_cube_with_a_faint_step_into_its_top_face() {
         let mut cube = Cuboid::cube(
             rng.uniform(-40.0, 40.0),
             rng.uniform(-20.0, 20.0),
-            50.0,
+            size_mm,
             -az + rng.uniform(-0.3, 0.3),
         );
-        cube.side_grey = (cube.top_grey - rng.uniform(16.0, 22.0), 0.0);
-        let (blur, noise) = (rng.uniform(0.7, 1.3), rng.uniform(1.0, 4.0));
+        cube.side_grey = (cube.top_grey - rng.uniform(step.0, step.1), 0.0);
+        let (blur, noise) = (rng.uniform(0.7, 1.3), rng.uniform(noise.0, noise.1));
         let groups = vec![vec![cube.clone()]];
         let img = render_faces(SIZE, &scene_faces(&cam, &groups), BG, blur, noise, &mut rng);
         let (r, report) = extract(&img);
@@ -365,9 +365,33 @@ fn a_face_on_cube_with_a_faint_step_into_its_top_face() {
         );
         errs.add(&obs, 0, &box_truth(&cam, &cube), None);
     }
+    errs
+}
+
+/// A cube seen face-on from above: its outline is a rectangle, and only the
+/// shading step from the front face up into the top face tells the front
+/// face's height from the top face's depth. With the light on the front
+/// face that step is faint (16-22 grey levels of a 200-level block), blurred
+/// over a pixel or two and under noise up to 4: it is still found, and the
+/// height is the front face's, never the whole outline's (which is half as
+/// long again).
+#[test]
+fn a_face_on_cube_with_a_faint_step_into_its_top_face() {
+    let errs = face_on_cubes(400..420, 50.0, (16.0, 22.0), (1.0, 4.0));
     errs.print("face-on, a faint step into the top face");
     // In perspective the front face's vertical edges, nearer the camera,
     // are a little longer than the vertical through the centre.
+    errs.check(0.3, 0.8, 0.6, 1.5, 1.0, 2.0, 0.6, 2.0);
+}
+
+/// The same on a small cube (30 mm, some 45 px across) in a noisy image
+/// (noise 3-4): fewer profiles cross its front face, and the step they
+/// look for is as faint, so each profile averages a few lines across
+/// itself to see it.
+#[test]
+fn a_small_face_on_cube_with_a_faint_step_in_a_noisy_image() {
+    let errs = face_on_cubes(500..520, 30.0, (14.0, 18.0), (3.0, 4.0));
+    errs.print("small, face-on, a faint step, noisy");
     errs.check(0.3, 0.8, 0.6, 1.5, 1.0, 2.0, 0.6, 2.0);
 }
 
