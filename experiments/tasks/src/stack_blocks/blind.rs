@@ -34,6 +34,36 @@ pub(super) struct Blind {
     pub(super) then: Box<Phase>,
 }
 
+/// The image of a vertical move shrinks as the block goes down (away from
+/// the camera, lower in its view): the image length of a vertical segment
+/// scales with the magnification where it is, and so does a block's own
+/// image height. Between the held block (`held`, seen at the top of the
+/// zed check) and the tower's top block below it (`tower`, a box for the
+/// whole tower or for its top block: its height in held blocks rounds to
+/// the number of blocks in it), the block's image height is taken as linear
+/// in the image row. The ratio of that height halfway down a lowering of
+/// `lower_px` to the height halfway up the check's `check_up_px` (the span
+/// J's zed column was measured over) is the share of its planned image
+/// motion the lowering makes. `None` where the two are not a block or more
+/// apart in the image, or a length is not positive.
+pub(super) fn perspective_ratio(
+    held: BlockView,
+    tower: BlockView,
+    check_up_px: f64,
+    lower_px: f64,
+) -> Option<f64> {
+    let s_held = held.vertical.norm();
+    let blocks = (tower.vertical.norm() / s_held).round().max(1.0);
+    let s_tower = tower.vertical.norm() / blocks;
+    let (y_held, y_tower) = (held.centroid.y, tower.centroid.y);
+    if !(s_held > 0.0 && check_up_px > 0.0 && lower_px > 0.0 && y_tower - y_held >= s_held) {
+        return None;
+    }
+    let height_at = |y: f64| s_held + (s_tower - s_held) * (y - y_held) / (y_tower - y_held);
+    let ratio = height_at(y_held + lower_px / 2.0) / height_at(y_held + check_up_px / 2.0);
+    (ratio > 0.0).then_some(ratio)
+}
+
 impl StackBlocks {
     /// Counts that move the hand point by `dp` by the estimated J, split
     /// into moves the per-move bound allows; an error, before anything is
@@ -334,8 +364,28 @@ impl StackBlocks {
         self.scene.last_seen[base] = Some((l, r));
         self.scene.tower_placed = Some((l, r));
         self.scene.tower_seen = None;
+        // J's zed column was measured by the check, over the span above
+        // where the lowering starts; lower down, a vertical move's image is
+        // shorter (see `perspective_ratio`), and a lowering planned on the
+        // column alone stops short.
+        let mut lowering = goal - hand.1;
+        let check_up_px = self
+            .servo
+            .jacobian()
+            .and_then(|j| {
+                let zed = self
+                    .motors
+                    .position
+                    .iter()
+                    .position(|&i| rig.motors[i].name == "zed")?;
+                Some(j[(2, zed)] * f64::from(self.params.zed_check_counts))
+            })
+            .unwrap_or(0.0);
+        if let Some(ratio) = perspective_ratio(hl, tl, check_up_px, -lowering.z) {
+            lowering /= ratio;
+        }
         let moves = self
-            .blind_moves(&(goal - hand.1), rig)
+            .blind_moves(&lowering, rig)
             .map_err(|e| (Outcome::LawFailed, e))?;
         Ok(self
             .next_blind(moves, Phase::Release, None)

@@ -94,7 +94,14 @@
 //!   out at the top of the check (a pad merged flat with one of its faces),
 //!   the lowering starts from where J says the check took it; after the lift,
 //!   from where J says the lift took it; after the turn over the tower, from
-//!   where it was last seen (a turn does not move it). The goal over
+//!   where it was last seen (a turn does not move it). The lowering is
+//!   planned on the column the check measured above it, and lower down a
+//!   vertical move's image is shorter (perspective: the held block is seen
+//!   a few percent taller than the tower's top block below it): its image
+//!   motion is scaled by the ratio of the block's image height halfway down
+//!   the lowering to that halfway up the check, linear in the image row
+//!   between the held block and the tower's top block
+//!   (`blind::perspective_ratio`). The goal over
 //!   the tower is a block and a half up the tower's vertical (its direction
 //!   from the tower, which stands still; its length from the held block, whose
 //!   own direction the fingers make swing by degrees). A servo step that

@@ -4,6 +4,7 @@
 //! the blocks stand still), and each test checks the task's decisions in
 //! one situation.
 
+use super::blind::perspective_ratio;
 use super::view::{BlockView, HandFeature, angle_diff, line_angle};
 use super::zed_check::{ZedCheck, along_vertical, clean_pads, pad_motion};
 use super::*;
@@ -939,4 +940,46 @@ fn a_blind_move_on_a_nearly_singular_j_is_refused_before_anything_is_queued() {
         .blind_moves(&Vector3::new(0.0, 0.0, -100.0), world.rig())
         .expect_err("far outside the zed range");
     assert!(err.contains("zed") && err.contains("outside"), "{err}");
+}
+
+/// A block of image height `height_px` with its centre at image row `y`.
+fn block_at(y: f64, height_px: f64) -> BlockView {
+    BlockView {
+        centroid: Point2::new(300.0, y),
+        vertical: Vector2::new(0.0, -height_px),
+        edges: [None, None],
+    }
+}
+
+#[test]
+fn a_lowering_toward_a_tower_seen_smaller_below_makes_less_than_its_plan() {
+    // The held block 66 px high at row 200, the tower's top block 60 px at
+    // row 416: the image height falls 6 px over 216 rows. The check's span
+    // (56 px up from the start) is centred 28 rows below the held block, a
+    // 140 px lowering 70 rows below it: 64.0/65.2 of the planned motion.
+    let ratio = perspective_ratio(block_at(200.0, 66.0), block_at(416.0, 60.0), 56.0, 140.0)
+        .expect("a ratio");
+    let height = |rows: f64| 66.0 - 6.0 * rows / 216.0;
+    assert!(
+        (ratio - height(70.0) / height(28.0)).abs() < 1e-12,
+        "{ratio}"
+    );
+    assert!(ratio < 1.0);
+    // A box for a tower of two: its height per block is what counts.
+    let two = perspective_ratio(block_at(200.0, 66.0), block_at(386.0, 120.0), 56.0, 140.0)
+        .expect("a ratio");
+    let height = |rows: f64| 66.0 - 6.0 * rows / 186.0;
+    assert!((two - height(70.0) / height(28.0)).abs() < 1e-12, "{two}");
+    // Seen alike, nothing changes.
+    let same = perspective_ratio(block_at(200.0, 60.0), block_at(416.0, 60.0), 56.0, 140.0);
+    assert_eq!(same, Some(1.0));
+    // Less than a block apart in the image, or no check: no correction.
+    assert_eq!(
+        perspective_ratio(block_at(380.0, 66.0), block_at(416.0, 60.0), 56.0, 140.0),
+        None
+    );
+    assert_eq!(
+        perspective_ratio(block_at(200.0, 66.0), block_at(416.0, 60.0), 0.0, 140.0),
+        None
+    );
 }
