@@ -6,6 +6,7 @@
 //! tower are one blob when close) and the lift after the release.
 
 use super::view::{BlockView, Descent, Hand, Track, column, p_vector};
+use super::zed_check::ZedCheck;
 use super::{Phase, StackBlocks};
 use crate::{Decision, Outcome, RigState, StereoObservation};
 use nalgebra::{DVector, Point2, Vector3};
@@ -321,17 +322,19 @@ impl StackBlocks {
     /// Lower the held block blind to `release_gap` above the tower's top,
     /// then release: near the tower the held block and the tower touch in
     /// the images and are one blob, so there is nothing left to servo on.
-    /// Nothing is learnt from these moves either. `predicted`: where the
-    /// zed check move took the held block by J, for when it is not made out
-    /// at the top of the check (a pad merged flat with one of its faces
-    /// makes the block and the pad one box that is not the block).
+    /// Nothing is learnt from these moves either. `check`: the zed check
+    /// just read (none with checks off); its `predicted` is where the check
+    /// move took the held block by J, for when it is not made out at the
+    /// top of the check (a pad merged flat with one of its faces makes the
+    /// block and the pad one box that is not the block).
     pub(super) fn lower(
         &mut self,
         observation: &StereoObservation,
         rig: RigState<'_>,
-        predicted: Option<Hand>,
+        check: Option<&ZedCheck>,
     ) -> Result<Decision, (Outcome, String)> {
         let lost = |why: String| (Outcome::LostFeatures, why);
+        let predicted = check.and_then(|c| c.predicted);
         let seen = self
             .hand(observation)
             .and_then(|hand| Ok((hand, self.held_views(observation)?)));
@@ -369,18 +372,10 @@ impl StackBlocks {
         // shorter (see `perspective_ratio`), and a lowering planned on the
         // column alone stops short.
         let mut lowering = goal - hand.1;
-        let check_up_px = self
-            .servo
-            .jacobian()
-            .and_then(|j| {
-                let zed = self
-                    .motors
-                    .position
-                    .iter()
-                    .position(|&i| rig.motors[i].name == "zed")?;
-                Some(j[(2, zed)] * f64::from(self.params.zed_check_counts))
-            })
-            .unwrap_or(0.0);
+        // The check's image motion up, as read into J's zed column.
+        let check_up_px = check
+            .zip(self.servo.jacobian())
+            .map_or(0.0, |(c, j)| j[(2, c.column)] * f64::from(c.counts));
         if let Some(ratio) = perspective_ratio(hl, tl, check_up_px, -lowering.z) {
             lowering /= ratio;
         }

@@ -380,7 +380,7 @@ impl StackBlocks {
             Phase::Turn(turn) => self.turn(observation, rig, turn),
             Phase::Lower(check) => {
                 self.read_zed_check(observation, &check);
-                self.lower(observation, rig, check.predicted)
+                self.lower(observation, rig, Some(&check))
             }
             Phase::Release => Ok(self.release()),
             Phase::Released => self.released(observation, rig),
