@@ -9,6 +9,7 @@ use imageproc::region_labelling::{Connectivity, connected_components};
 use std::hint::black_box;
 use std::time::Instant;
 use uvs_vision::blobs::{Rect, find_blobs};
+use uvs_vision::contour::outer_boundary;
 use uvs_vision::threshold::{histogram, otsu_level as our_otsu};
 use uvs_vision::{
     FeatureExtractor, HAND_TIP, ParamGuard, TARGET_TIP, TriangleTipExtractor, TriangleTipParams,
@@ -233,4 +234,19 @@ fn main() {
         "imageproc: find_contours on a 65 x 70 crop",
         time(n, || find_contours::<i32>(&crop)),
     );
+    let window = Rect {
+        x0: 315,
+        y0: 240,
+        x1: 380,
+        y1: 310,
+    };
+    if let Some(blob) = find_blobs(&img, level, window, 1, usize::MAX)
+        .into_iter()
+        .max_by_key(|b| b.area)
+    {
+        report(
+            "ours: outer_boundary of the blob in that crop",
+            time(n, || outer_boundary(&blob.runs)),
+        );
+    }
 }

@@ -4,9 +4,10 @@
 //! into a full-frame `u32` image and needs a binarised copy first; the
 //! triangles cover about 1 % of the frame, so we label runs of foreground
 //! pixels instead (union-find over runs, 8-connectivity) and skip dark
-//! stretches 16 bytes at a time. On a 768 x 576 frame with two triangles
-//! (release, `examples/timing.rs`): 0.09 ms, against 4.3 ms for imageproc's
-//! `threshold` + `connected_components` + one pass collecting the labels.
+//! stretches 32 bytes at a time. On a 768 x 576 frame with two triangles
+//! (release, `examples/timing.rs`): 0.03-0.04 ms, against 3.7-4.8 ms for
+//! imageproc's `threshold` + `connected_components` + one pass collecting
+//! the labels.
 
 use image::GrayImage;
 
@@ -122,29 +123,63 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
     }
 }
 
+/// Whether any of 32 pixels is `> threshold`, eight at a time in a `u64`
+/// (SIMD within a register: the crate forbids `unsafe`, so no intrinsics,
+/// and a vector max fold over the block compiles to a slow horizontal
+/// reduction). Per byte `b`: for `threshold < 128`, `b > threshold` exactly
+/// when the low seven bits plus `127 - threshold` carry into bit 7 or bit 7
+/// is already set; for `threshold >= 128`, when bit 7 is set and the low
+/// seven bits plus `255 - threshold` carry into it. No sum exceeds 254, so
+/// no carry crosses into the next byte.
+fn any_above(block: &[u8; 32], threshold: u8) -> bool {
+    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+    const HIGH: u64 = 0x8080_8080_8080_8080;
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    let words = block
+        .chunks_exact(8)
+        .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")));
+    let acc = if threshold < 128 {
+        let add = ONES * u64::from(127 - threshold);
+        words.fold(0, |acc, w| acc | ((w & LOW7) + add) | w)
+    } else {
+        let add = ONES * u64::from(255 - threshold);
+        words.fold(0, |acc, w| acc | (((w & LOW7) + add) & w))
+    };
+    acc & HIGH != 0
+}
+
 /// Appends the runs of pixels `> threshold` in `row` (columns `x_off..`) to `runs`.
 fn row_runs(row: &[u8], y: u32, x_off: u32, threshold: u8, runs: &mut Vec<Run>) {
-    const SKIP: usize = 16;
+    const SKIP: usize = 32;
     let n = row.len();
     let mut x = 0;
     while x < n {
-        // Skip dark stretches a block at a time (the fold vectorises).
-        if x + SKIP <= n && row[x..x + SKIP].iter().fold(0u8, |m, &p| m.max(p)) <= threshold {
+        // Skip dark stretches a block at a time.
+        if let Some(block) = row
+            .get(x..x + SKIP)
+            .and_then(|b| <&[u8; SKIP]>::try_from(b).ok())
+            && !any_above(block, threshold)
+        {
             x += SKIP;
             continue;
         }
-        if row[x] > threshold {
-            let start = x;
-            while x < n && row[x] > threshold {
+        // A block with something bright is read pixel by pixel to its end
+        // (a run may go on past it), not tested again one pixel further.
+        let end = (x + SKIP).min(n);
+        while x < end {
+            if row[x] > threshold {
+                let start = x;
+                while x < n && row[x] > threshold {
+                    x += 1;
+                }
+                runs.push(Run {
+                    y,
+                    x0: x_off + start as u32,
+                    x1: x_off + x as u32,
+                });
+            } else {
                 x += 1;
             }
-            runs.push(Run {
-                y,
-                x0: x_off + start as u32,
-                x1: x_off + x as u32,
-            });
-        } else {
-            x += 1;
         }
     }
 }
@@ -258,13 +293,12 @@ pub fn runs_mask(runs: &[Run]) -> Option<(GrayImage, (u32, u32))> {
     let y_min = runs.iter().map(|r| r.y).min()?;
     let y_max = runs.iter().map(|r| r.y).max()?;
     let (mw, mh) = (x_max - x_min + 2, y_max - y_min + 3);
-    let mut mask = GrayImage::new(mw, mh);
+    let mut raw = vec![0u8; mw as usize * mh as usize];
     for r in runs {
-        let y = r.y - y_min + 1;
-        for x in r.x0..r.x1 {
-            mask.put_pixel(x - x_min + 1, y, image::Luma([255]));
-        }
+        let row = (r.y - y_min + 1) as usize * mw as usize;
+        raw[row + (r.x0 - x_min + 1) as usize..row + (r.x1 - x_min + 1) as usize].fill(255);
     }
+    let mask = GrayImage::from_raw(mw, mh, raw).expect("a buffer of the mask's size");
     Some((mask, (x_min, y_min)))
 }
 
@@ -350,5 +384,32 @@ mod tests {
         assert_eq!(on, 9);
         assert_eq!(mask.get_pixel(1, 1).0[0], 255); // image (2, 5)
         assert_eq!(mask.get_pixel(0, 1).0[0], 0);
+    }
+
+    #[test]
+    fn a_block_is_bright_exactly_when_one_of_its_pixels_is_above_the_level() {
+        // Every level against blocks dark but for one pixel at each place,
+        // of each grey: the word arithmetic must agree with `>` byte by byte.
+        for threshold in [0u8, 1, 40, 126, 127, 128, 129, 200, 254, 255] {
+            for place in [0, 7, 8, 17, 31] {
+                for grey in [0u8, 1, 39, 40, 41, 127, 128, 129, 200, 254, 255] {
+                    let mut block = [0u8; 32];
+                    block[place] = grey;
+                    assert_eq!(
+                        any_above(&block, threshold),
+                        grey > threshold,
+                        "level {threshold}, grey {grey} at {place}"
+                    );
+                    // Neighbours at the level itself never count.
+                    let mut full = [threshold; 32];
+                    full[place] = grey;
+                    assert_eq!(
+                        any_above(&full, threshold),
+                        grey > threshold,
+                        "level {threshold}, grey {grey} at {place} among pixels at the level"
+                    );
+                }
+            }
+        }
     }
 }

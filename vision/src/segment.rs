@@ -188,27 +188,42 @@ fn box3(image: &GrayImage, rect: Rect) -> GrayImage {
     let raw = image.as_raw();
     let stride = w as usize;
     let (cw, ch) = ((rect.x1 - rect.x0) as usize, (rect.y1 - rect.y0) as usize);
-    let cols: Vec<[usize; 3]> = (rect.x0..rect.x1)
-        .map(|x| [x.saturating_sub(1), x, (x + 1).min(w - 1)].map(|c| c as usize))
-        .collect();
+    if cw == 0 || ch == 0 {
+        return GrayImage::new(cw as u32, ch as u32);
+    }
+    // The crop's columns with one more each side (clamped to the image), so
+    // each row sum is three offset slices added: no per-column indexing.
+    let (x0, x1) = (rect.x0 as usize, rect.x1 as usize);
+    let (left, right) = (x0.saturating_sub(1), (x1 + 1).min(stride));
     // Row sums of the source rows y0 - 1 ..= y1 (clamped), one row of the crop each.
     let mut sums = vec![0u16; (ch + 2) * cw];
+    let mut padded = vec![0u8; cw + 2];
     for (k, row) in sums.chunks_exact_mut(cw.max(1)).enumerate().take(ch + 2) {
         let y = (rect.y0 + k as u32).saturating_sub(1).min(h - 1) as usize;
         let src = &raw[y * stride..(y + 1) * stride];
-        for (out, c) in row.iter_mut().zip(&cols) {
-            *out = u16::from(src[c[0]]) + u16::from(src[c[1]]) + u16::from(src[c[2]]);
+        // padded[i] is column x0 - 1 + i; outside the image, the border's.
+        let lead = usize::from(left == x0);
+        padded[lead..lead + right - left].copy_from_slice(&src[left..right]);
+        if lead == 1 {
+            padded[0] = src[x0];
+        }
+        if right == x1 {
+            padded[cw + 1] = src[x1 - 1];
+        }
+        let (a, b, c) = (&padded[..cw], &padded[1..cw + 1], &padded[2..cw + 2]);
+        for (((out, &a), &b), &c) in row.iter_mut().zip(a).zip(b).zip(c) {
+            *out = u16::from(a) + u16::from(b) + u16::from(c);
         }
     }
     let mut out = vec![0u8; ch * cw];
     for (j, row) in out.chunks_exact_mut(cw.max(1)).enumerate().take(ch) {
         let (a, b, c) = (
-            &sums[j * cw..],
-            &sums[(j + 1) * cw..],
-            &sums[(j + 2) * cw..],
+            &sums[j * cw..(j + 1) * cw],
+            &sums[(j + 1) * cw..(j + 2) * cw],
+            &sums[(j + 2) * cw..(j + 3) * cw],
         );
-        for (i, v) in row.iter_mut().enumerate() {
-            let sum = u32::from(a[i]) + u32::from(b[i]) + u32::from(c[i]);
+        for (((v, &a), &b), &c) in row.iter_mut().zip(a).zip(b).zip(c) {
+            let sum = u32::from(a) + u32::from(b) + u32::from(c);
             *v = ((sum + 4) / 9) as u8;
         }
     }

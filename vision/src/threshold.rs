@@ -240,24 +240,35 @@ const NOISE_SAMPLE_STEP: u32 = 2;
 /// responses instead of their mean, so that edges and corners do not count.
 /// Unlike the background histogram's spread it ignores a textured or
 /// shaded background's slow variation: the mask cancels anything locally
-/// linear. `None` when `rect` is under 3 x 3 pixels. Hand-written: the
-/// image crates at hand have no noise estimator, and this one is a few
-/// lines on a sparse grid (1 pixel in 4).
+/// linear. `None` when `rect` (clipped to the image) is under 3 x 3
+/// pixels. Hand-written: the image crates at hand have no noise estimator,
+/// and this one is a few lines on a sparse grid (1 pixel in 4).
 pub fn pixel_noise(image: &GrayImage, rect: Rect) -> Option<f64> {
+    let (w, h) = image.dimensions();
     let (x0, y0) = (rect.x0 + 1, rect.y0 + 1);
-    let (x1, y1) = (rect.x1.checked_sub(1)?, rect.y1.checked_sub(1)?);
+    let (x1, y1) = (
+        rect.x1.min(w).checked_sub(1)?,
+        rect.y1.min(h).checked_sub(1)?,
+    );
     if x0 >= x1 || y0 >= y1 {
         return None;
     }
     // Counts of |response|, which is at most 16 x 255.
     let mut counts = vec![0u32; 16 * 255 + 1];
-    let g = |x: u32, y: u32| i32::from(image.get_pixel(x, y).0[0]);
+    // Rows as slices: no bounds check per pixel (the rect is inside).
+    let (raw, stride) = (image.as_raw(), w as usize);
     let mut n = 0u32;
-    for y in (y0..y1).step_by(NOISE_SAMPLE_STEP as usize) {
-        for x in (x0..x1).step_by(NOISE_SAMPLE_STEP as usize) {
-            let corners = g(x - 1, y - 1) + g(x + 1, y - 1) + g(x - 1, y + 1) + g(x + 1, y + 1);
-            let sides = g(x, y - 1) + g(x - 1, y) + g(x + 1, y) + g(x, y + 1);
-            let r = corners - 2 * sides + 4 * g(x, y);
+    for y in (y0 as usize..y1 as usize).step_by(NOISE_SAMPLE_STEP as usize) {
+        let (up, row, down) = (
+            &raw[(y - 1) * stride..y * stride],
+            &raw[y * stride..(y + 1) * stride],
+            &raw[(y + 1) * stride..(y + 2) * stride],
+        );
+        let g = |r: &[u8], x: usize| i32::from(r[x]);
+        for x in (x0 as usize..x1 as usize).step_by(NOISE_SAMPLE_STEP as usize) {
+            let corners = g(up, x - 1) + g(up, x + 1) + g(down, x - 1) + g(down, x + 1);
+            let sides = g(up, x) + g(row, x - 1) + g(row, x + 1) + g(down, x);
+            let r = corners - 2 * sides + 4 * g(row, x);
             counts[r.unsigned_abs() as usize] += 1;
             n += 1;
         }
