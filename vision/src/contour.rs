@@ -8,7 +8,7 @@
 //! on a 65 x 70 crop of one triangle against this trace's 0.002 ms
 //! (release, `examples/timing.rs`).
 
-use crate::blobs::{Run, runs_mask};
+use crate::blobs::{Run, find, runs_mask, union};
 use nalgebra::Point2;
 
 /// The eight neighbours, clockwise on the screen (y down) from the west.
@@ -57,14 +57,7 @@ pub fn outer_boundary(runs: &[Run]) -> Vec<Point2<f64>> {
 fn part_starts(runs: &[Run]) -> Vec<(u32, u32)> {
     let mut order: Vec<usize> = (0..runs.len()).collect();
     order.sort_by_key(|&i| (runs[i].y, runs[i].x0));
-    let mut parent: Vec<usize> = (0..runs.len()).collect();
-    fn root(parent: &mut [usize], mut i: usize) -> usize {
-        while parent[i] != i {
-            parent[i] = parent[parent[i]];
-            i = parent[i];
-        }
-        i
-    }
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
     // Runs touch (8-connectivity) when their column ranges, each widened
     // by one, overlap and their rows are the same or neighbours; the
     // previous row's runs are a window of `order` moving with the rows.
@@ -89,8 +82,7 @@ fn part_starts(runs: &[Run]) -> Vec<(u32, u32)> {
         for &j in order[prev_lo..prev_hi].iter().chain(&order[row_before]) {
             let q = runs[j];
             if q.x0 <= r.x1 && r.x0 <= q.x1 {
-                let (a, b) = (root(&mut parent, j), root(&mut parent, order[k]));
-                parent[a.max(b)] = a.min(b);
+                union(&mut parent, j as u32, order[k] as u32);
             }
         }
     }
@@ -99,7 +91,7 @@ fn part_starts(runs: &[Run]) -> Vec<(u32, u32)> {
     order
         .iter()
         .filter_map(|&i| {
-            let r = root(&mut parent, i);
+            let r = find(&mut parent, i as u32) as usize;
             (!std::mem::replace(&mut seen[r], true)).then_some((runs[i].x0, runs[i].y))
         })
         .collect()
