@@ -425,18 +425,21 @@ impl TriangleTipExtractor {
                 blur: blurs[k],
             })
         };
-        let neighbours: [Option<Neighbour>; 2] = [1, 0].map(|other: usize| {
-            let overlaps = geo[other].zip(geo[1 - other]).is_some_and(|(g, o)| {
+        // Triangle k's neighbour, the other one: fitted only for a tip
+        // whose model is fitted (most tips are the lines').
+        let neighbour = |k: usize| {
+            let other = 1 - k;
+            let overlaps = geo[other].zip(geo[k]).is_some_and(|(g, o)| {
                 crate::polygon::distance_to_triangle(g[0], &o) < reach_px(blurs[other])
             });
             let first = start(other)
                 .filter(|_| overlaps)
-                .and_then(|s| fit_wedge(image, &s, polygon(1 - other).as_ref()).ok());
+                .and_then(|s| fit_wedge(image, &s, polygon(k).as_ref()).ok());
             match (first, geo[other]) {
                 (Some(w), Some(corners)) => Some(Neighbour::from_fit(&w, &corners)),
                 _ => polygon(other),
             }
-        });
+        };
         let mut points = Vec::new();
         let mut first_err = None;
         let scatters = [0, 1].map(|k| edge_scatter_px(pixels[k], blurs[k], lv.contrast()));
@@ -451,7 +454,7 @@ impl TriangleTipExtractor {
                 let model = start(k)
                     .filter(|_| geo[k].is_some_and(|g| lines.is_err() || needs_model(&g, blurs[k])))
                     .map(|start| {
-                        fit_wedge(image, &start, neighbours[k].as_ref())
+                        fit_wedge(image, &start, neighbour(k).as_ref())
                             .and_then(|w| check_wedge(&w, cand, pixel).map(|()| w))
                             .and_then(|w| {
                                 let line = lines.as_ref().ok().map(|f| (f, f.sigma_px(scatter)));

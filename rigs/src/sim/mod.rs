@@ -22,7 +22,7 @@ use faults::{FaultConfig, MotorState};
 use nalgebra::{DMatrix, Point2, Point3};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use render::{RenderConfig, Under, render_over};
+use render::{KeptOptical, RenderConfig, Shown, Under};
 use scene::{Plate, SceneConfig, plate_contact};
 use serde::{Deserialize, Serialize};
 use uvs_params::{Checked, ParamError, ParamGuard};
@@ -375,6 +375,9 @@ pub struct SimRig {
     motor: MotorState,
     /// The background and distractors; `None` when plain (the flat fast path).
     backdrop: Option<Backdrop>,
+    /// Each camera's last optical image, exposed again while the scene
+    /// stands still.
+    optics: [KeptOptical; 2],
     /// Setup corrections: cameras re-aimed (and backed off) because their
     /// rough placement did not show the whole workspace; stacking: layouts
     /// redrawn.
@@ -491,6 +494,7 @@ impl SimRig {
             fault_rng: faults::rng(noise_seed),
             motor: MotorState::default(),
             backdrop: None,
+            optics: Default::default(),
             setup_redraws: 0,
         };
         rig.place_cameras(aim)?;
@@ -512,6 +516,7 @@ impl SimRig {
                     .collect()
             }
         };
+        self.optics.iter_mut().for_each(KeptOptical::forget);
         self.backdrop = Backdrop::new(
             &self.config.render,
             &self.config.scene,
@@ -848,9 +853,9 @@ impl SimRig {
         let bg = self.config.scene.background;
         let [left, right] = [0, 1].map(|i| {
             let camera = &self.cameras[i];
-            render_over(
+            self.optics[i].render(
                 camera,
-                &plates,
+                Shown::Plates(&plates),
                 Self::under(&mut self.backdrop, i, camera, bg),
                 &self.config.render,
                 &mut self.noise,

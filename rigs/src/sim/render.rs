@@ -164,7 +164,17 @@ pub fn render_over<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
-    under.check(camera);
+    render_with(camera, Shown::Plates(plates), under, config, rng)
+}
+
+/// [`render_over`]'s drawing and blur, into `canvas`.
+fn draw_plates(
+    canvas: &mut Optical,
+    camera: &Camera,
+    plates: &[Plate],
+    under: Under,
+    config: &RenderConfig,
+) {
     let triangles: Vec<(ProjectedFace, PixelBox)> = plates
         .iter()
         .filter_map(|plate| {
@@ -172,7 +182,7 @@ pub fn render_over<R: Rng>(
             Some((face, pixel_bounds(camera, plate, 2.0)?))
         })
         .collect();
-    let mut canvas = Canvas::new(camera, triangles.iter().map(|t| t.1), under, config);
+    canvas.start(camera, triangles.iter().map(|t| t.1), under, config);
     let n = config.supersample.max(1) as usize;
     // Sub-pixel centres' offsets in a pixel, row by row.
     let offsets: Vec<(f64, f64)> = (0..n * n)
@@ -233,25 +243,113 @@ pub fn render_over<R: Rng>(
             }
         }
     }
-    canvas.finish(camera, under, config, rng)
+    canvas.blur(camera, under, config);
 }
 
-/// What a render draws into, in `f32`: boxes around the objects, each
-/// object's pixel box grown by the blur's radius (clipped to the image), the
-/// overlapping ones merged, so that no blur reaches from one part into
-/// another. Outside the parts the image is the flat background, before and
-/// after the blur. Why parts and not one box: objects far apart (the hand
-/// and the target) would span a box mostly background, drawn and blurred
-/// for nothing. Over a [`Layer`] the boxes grow by twice the radius and
-/// start from the layer's pixels: after the blur (which reads past a part's
-/// sides as their nearest pixel) the outer radius of a part, where that
-/// reading differs from the layer, is the blurred layer again, and the rest
-/// equals a blur of the whole image (no seam).
-struct Canvas {
+/// An image as the optics form it, before the sensor: the objects drawn in
+/// `f32` and blurred, in boxes around them, each object's pixel box grown
+/// by the blur's radius (clipped to the image), the overlapping ones
+/// merged, so that no blur reaches from one part into another. Outside the
+/// parts the image is the flat background, before and after the blur. Why
+/// parts and not one box: objects far apart (the hand and the target) would
+/// span a box mostly background, drawn and blurred for nothing. Over a
+/// [`Layer`] the boxes grow by twice the radius and start from the layer's
+/// pixels: after the blur (which reads past a part's sides as their nearest
+/// pixel) the outer radius of a part, where that reading differs from the
+/// layer, is the blurred layer again, and the rest equals a blur of the
+/// whole image (no seam).
+///
+/// [`Optical::expose`] adds the sensor's noise. Why kept apart: a capture
+/// of an unchanged scene (a frame taken again without moving) is the same
+/// optical image with fresh noise, so a rig exposes the one it kept
+/// instead of drawing it again (drawing and blurring are about a third of
+/// a render).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Optical {
     /// Disjoint boxes, left to right, each with the start of its pixels
-    /// (row-major) in `scratch.pixels`.
+    /// (row-major) in `pixels`.
     parts: Vec<(PixelBox, usize)>,
-    scratch: Scratch,
+    pixels: Vec<f32>,
+}
+
+/// A camera's optical image kept with what it shows (the camera's pose and
+/// the objects), so that a capture of an unchanged scene only draws fresh
+/// noise: every other capture of a trial is taken again at the same pose
+/// (a reading confirmed by a second one).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct KeptOptical {
+    shows: Option<(Camera, Objects)>,
+    optical: Optical,
+}
+
+/// What an image shows over its background: plates ([`render_over`]) or
+/// solids ([`render_solids_over`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Shown<'a> {
+    /// Flat plates, supersampled at their edges.
+    Plates(&'a [Plate]),
+    /// Opaque convex solids, painted far to near.
+    Solids(&'a [Solid]),
+}
+
+/// [`Shown`]'s objects, kept.
+#[derive(Debug, Clone, PartialEq)]
+enum Objects {
+    Plates(Vec<Plate>),
+    Solids(Vec<Solid>),
+}
+
+impl Shown<'_> {
+    fn to_kept(self) -> Objects {
+        match self {
+            Shown::Plates(p) => Objects::Plates(p.to_vec()),
+            Shown::Solids(s) => Objects::Solids(s.to_vec()),
+        }
+    }
+
+    fn is(self, kept: &Objects) -> bool {
+        match (self, kept) {
+            (Shown::Plates(p), Objects::Plates(k)) => p == &k[..],
+            (Shown::Solids(s), Objects::Solids(k)) => s == &k[..],
+            _ => false,
+        }
+    }
+
+    /// Draw these objects as seen by `camera` over `under` into `optical`,
+    /// replacing what it held.
+    fn draw(self, optical: &mut Optical, camera: &Camera, under: Under, config: &RenderConfig) {
+        match self {
+            Shown::Plates(p) => draw_plates(optical, camera, p, under, config),
+            Shown::Solids(s) => draw_solids(optical, camera, s, under, config),
+        }
+    }
+}
+
+impl KeptOptical {
+    /// The image of `shown` (as [`render_over`] or [`render_solids_over`]),
+    /// drawing only when `camera` or the objects changed since the kept
+    /// image. `under` and `config` must be those of every earlier call (a
+    /// rig's own, for one camera), or [`KeptOptical::forget`] called.
+    pub(crate) fn render<R: Rng>(
+        &mut self,
+        camera: &Camera,
+        shown: Shown,
+        under: Under,
+        config: &RenderConfig,
+        rng: &mut R,
+    ) -> GrayImage {
+        let kept = (self.shows.as_ref()).is_some_and(|(c, k)| c == camera && shown.is(k));
+        if !kept {
+            shown.draw(&mut self.optical, camera, under, config);
+            self.shows = Some((camera.clone(), shown.to_kept()));
+        }
+        self.optical.expose(camera, under, config, rng)
+    }
+
+    /// Draw anew at the next render: what lies under the objects changed.
+    pub(crate) fn forget(&mut self) {
+        self.shows = None;
+    }
 }
 
 /// Buffers kept from render to render on each thread. Why: allocating them
@@ -259,6 +357,8 @@ struct Canvas {
 /// allocator hands the freed megabytes back to the system each frame.
 #[derive(Default)]
 struct Scratch {
+    /// The pixels of [`render_over`]'s and [`render_solids_over`]'s
+    /// optical images, which nothing keeps.
     pixels: Vec<f32>,
     across: Vec<f32>,
     padded: Vec<f32>,
@@ -270,14 +370,36 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::default();
 }
 
-impl Canvas {
-    /// A canvas of `under` covering `boxes` and the blur's reach around them.
-    fn new(
+/// Render `shown` in this thread's buffer, which it returns to afterwards.
+fn render_with<R: Rng>(
+    camera: &Camera,
+    shown: Shown,
+    under: Under,
+    config: &RenderConfig,
+    rng: &mut R,
+) -> GrayImage {
+    let pixels = SCRATCH.with_borrow_mut(|s| std::mem::take(&mut s.pixels));
+    let mut optical = Optical {
+        parts: Vec::new(),
+        pixels,
+    };
+    shown.draw(&mut optical, camera, under, config);
+    let image = optical.expose(camera, under, config, rng);
+    SCRATCH.with_borrow_mut(|s| s.pixels = optical.pixels);
+    image
+}
+
+impl Optical {
+    /// Start the parts for objects in `boxes` over `under`, reusing this
+    /// image's buffers.
+    fn start(
+        &mut self,
         camera: &Camera,
         boxes: impl Iterator<Item = PixelBox>,
         under: Under,
         config: &RenderConfig,
-    ) -> Self {
+    ) {
+        under.check(camera);
         let r = match under {
             Under::Flat(_) => blur_radius(config.blur_sigma_px),
             Under::Layer(_) => 2 * blur_radius(config.blur_sigma_px),
@@ -300,30 +422,27 @@ impl Canvas {
             merged.push(b);
         }
         merged.sort_unstable();
-        let mut scratch = SCRATCH.take();
-        scratch.pixels.clear();
-        let parts = merged
-            .into_iter()
-            .map(|b| {
-                let start = scratch.pixels.len();
-                match under {
-                    Under::Flat(background) => scratch
-                        .pixels
-                        .resize(start + (b.2 - b.0) * (b.3 - b.1), background as f32),
-                    Under::Layer(layer) => {
-                        for y in b.1..b.3 {
-                            let row = &layer.pixels[y * w..(y + 1) * w];
-                            scratch.pixels.extend_from_slice(&row[b.0..b.2]);
-                        }
+        let pixels = &mut self.pixels;
+        pixels.clear();
+        self.parts.clear();
+        self.parts.extend(merged.into_iter().map(|b| {
+            let start = pixels.len();
+            match under {
+                Under::Flat(background) => {
+                    pixels.resize(start + (b.2 - b.0) * (b.3 - b.1), background as f32);
+                }
+                Under::Layer(layer) => {
+                    for y in b.1..b.3 {
+                        let row = &layer.pixels[y * w..(y + 1) * w];
+                        pixels.extend_from_slice(&row[b.0..b.2]);
                     }
                 }
-                (b, start)
-            })
-            .collect();
-        Self { parts, scratch }
+            }
+            (b, start)
+        }));
     }
 
-    /// The part holding `b`, one of the boxes the canvas was made for.
+    /// The part holding `b`, one of the boxes the image was started for.
     fn part(&self, b: &PixelBox) -> usize {
         self.parts
             .iter()
@@ -334,23 +453,18 @@ impl Canvas {
     /// The pixel at image position (x, y), which must lie in `part`.
     fn at(&mut self, part: usize, x: usize, y: usize) -> &mut f32 {
         let ((x0, y0, x1, _), start) = self.parts[part];
-        &mut self.scratch.pixels[start + (y - y0) * (x1 - x0) + (x - x0)]
+        &mut self.pixels[start + (y - y0) * (x1 - x0) + (x - x0)]
     }
 
-    /// Blur, add sensor noise, round and clamp to grey levels: the whole image.
-    fn finish<R: Rng>(
-        self,
-        camera: &Camera,
-        under: Under,
-        config: &RenderConfig,
-        rng: &mut R,
-    ) -> GrayImage {
-        let Self { parts, mut scratch } = self;
-        let s = &mut scratch;
+    /// Blur the drawn parts by the optics.
+    fn blur(&mut self, camera: &Camera, under: Under, config: &RenderConfig) {
+        if config.blur_sigma_px <= 0.0 {
+            return;
+        }
         let (w, h) = (camera.width as usize, camera.height as usize);
-        if config.blur_sigma_px > 0.0 {
-            for &((x0, y0, x1, y1), start) in &parts {
-                let part = &mut s.pixels[start..start + (x1 - x0) * (y1 - y0)];
+        SCRATCH.with_borrow_mut(|s| {
+            for &((x0, y0, x1, y1), start) in &self.parts {
+                let part = &mut self.pixels[start..start + (x1 - x0) * (y1 - y0)];
                 blur(
                     part,
                     x1 - x0,
@@ -363,7 +477,32 @@ impl Canvas {
                     restore_rim(part, (x0, y0, x1, y1), r, (w, h), &layer.blurred);
                 }
             }
-        }
+        });
+    }
+
+    /// Add sensor noise, round and clamp to grey levels: the whole image.
+    /// `camera`, `under` and `config` must be those it was drawn with.
+    pub(crate) fn expose<R: Rng>(
+        &self,
+        camera: &Camera,
+        under: Under,
+        config: &RenderConfig,
+        rng: &mut R,
+    ) -> GrayImage {
+        under.check(camera);
+        SCRATCH.with_borrow_mut(|s| self.expose_with(s, camera, under, config, rng))
+    }
+
+    fn expose_with<R: Rng>(
+        &self,
+        s: &mut Scratch,
+        camera: &Camera,
+        under: Under,
+        config: &RenderConfig,
+        rng: &mut R,
+    ) -> GrayImage {
+        let parts = &self.parts;
+        let (w, h) = (camera.width as usize, camera.height as usize);
         let sigma = config.noise_sigma as f32;
         let background = match under {
             Under::Flat(background) => background as f32,
@@ -389,7 +528,7 @@ impl Canvas {
         let mut bits = (sigma > 0.0).then(|| Xoshiro256PlusPlus::from_rng(rng));
         s.index.clear();
         s.index.resize(w, 0);
-        let (index, pixels) = (&mut s.index[..], &s.pixels[..]);
+        let (index, pixels) = (&mut s.index[..], &self.pixels[..]);
         for (y, row) in out.chunks_exact_mut(w).enumerate() {
             if let Some(bits) = &mut bits {
                 bits.fill(&mut index[..]);
@@ -435,7 +574,6 @@ impl Canvas {
                 }
             }
         }
-        SCRATCH.set(scratch);
         GrayImage::from_raw(camera.width, camera.height, out)
             .expect("buffer has width * height pixels")
     }
@@ -989,7 +1127,17 @@ pub fn render_solids_over<R: Rng>(
     config: &RenderConfig,
     rng: &mut R,
 ) -> GrayImage {
-    under.check(camera);
+    render_with(camera, Shown::Solids(solids), under, config, rng)
+}
+
+/// [`render_solids_over`]'s drawing and blur, into `canvas`.
+fn draw_solids(
+    canvas: &mut Optical,
+    camera: &Camera,
+    solids: &[Solid],
+    under: Under,
+    config: &RenderConfig,
+) {
     // Far to near, each with its front faces and pixel box.
     let painted: Vec<(Vec<ProjectedFace>, PixelBox)> = paint_order(camera, solids)
         .into_iter()
@@ -999,7 +1147,7 @@ pub fn render_solids_over<R: Rng>(
             (!faces.is_empty()).then_some((faces, bounds))
         })
         .collect();
-    let mut canvas = Canvas::new(camera, painted.iter().map(|p| p.1), under, config);
+    canvas.start(camera, painted.iter().map(|p| p.1), under, config);
     let mut scratch = CoverageScratch::default();
     for (faces, b) in &painted {
         let (part, (x0, y0, x1, y1)) = (canvas.part(b), *b);
@@ -1012,7 +1160,7 @@ pub fn render_solids_over<R: Rng>(
             }
         }
     }
-    canvas.finish(camera, under, config, rng)
+    canvas.blur(camera, under, config);
 }
 
 /// Buffers of [`face_coverage`], kept across pixels.
@@ -1670,6 +1818,51 @@ mod tests {
         });
         assert_eq!(first, a);
         assert_eq!(first, b);
+    }
+
+    #[test]
+    fn a_kept_optical_image_renders_as_a_fresh_render_does() {
+        let (cam, plates, solids) = scenes();
+        let config = RenderConfig::default();
+        let mut moved = cam.clone();
+        moved.principal.x += 0.25;
+        let mut kept = KeptOptical::default();
+        let (mut a, mut b) = (
+            rand_chacha::ChaCha8Rng::seed_from_u64(3),
+            rand_chacha::ChaCha8Rng::seed_from_u64(3),
+        );
+        let under = Under::Flat(25.0);
+        // The same scene again (kept), another plate set, a moved camera,
+        // solids, and back: each the image a fresh render makes, with the
+        // same noise draws.
+        for (camera, shown) in [
+            (&cam, Some(&plates[..])),
+            (&cam, Some(&plates[..])),
+            (&cam, Some(&plates[1..])),
+            (&moved, Some(&plates[1..])),
+            (&moved, None),
+            (&moved, None),
+            (&cam, Some(&plates[..])),
+        ] {
+            let (fresh, again) = match shown {
+                Some(p) => (
+                    render_over(camera, p, under, &config, &mut a),
+                    kept.render(camera, Shown::Plates(p), under, &config, &mut b),
+                ),
+                None => (
+                    render_solids_over(camera, &solids, under, &config, &mut a),
+                    kept.render(camera, Shown::Solids(&solids), under, &config, &mut b),
+                ),
+            };
+            assert_eq!(fresh, again);
+        }
+        // Under another background, after `forget`: drawn anew over it.
+        kept.forget();
+        let grey = Under::Flat(90.0);
+        assert_eq!(
+            render_over(&cam, &plates, grey, &config, &mut a),
+            kept.render(&cam, Shown::Plates(&plates), grey, &config, &mut b)
+        );
     }
 
     /// A small white triangle with a corner at `square_on_camera`'s pixel (u, v).

@@ -6,7 +6,7 @@ use super::arm::{Arm, ArmErrors, JOINT_NAMES, YAW};
 use super::blocks::{BlockWorld, BlocksConfig, HandFrame, LayoutScreen, wrap_quarter};
 use super::camera::{Camera, jittered_pair};
 use super::faults::{self, MotorState};
-use super::render::{Solid, render_solids_over};
+use super::render::{Shown, Solid};
 use super::{BlockPixels, BlocksPixels, BlocksState, Objects, SetupError, SimConfig, SimRig};
 use crate::{MotorSpec, StereoFrame};
 use nalgebra::{Point2, Point3, Vector2};
@@ -168,6 +168,7 @@ impl SimRig {
             fault_rng: faults::rng(noise_seed),
             motor: MotorState::default(),
             backdrop: None,
+            optics: Default::default(),
             setup_redraws: 0,
         })
     }
@@ -306,9 +307,9 @@ impl SimRig {
         let bg = self.config.scene.background;
         let [left, right] = [0, 1].map(|i| {
             let camera = &self.cameras[i];
-            render_solids_over(
+            self.optics[i].render(
                 camera,
-                solids,
+                Shown::Solids(solids),
                 Self::under(&mut self.backdrop, i, camera, bg),
                 &self.config.render,
                 &mut self.noise,
