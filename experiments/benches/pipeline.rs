@@ -14,8 +14,15 @@ fn benches(c: &mut Criterion) {
     let mut rig = trial::sim_rig(&config, 0).expect("scene sets up");
     let frame = rig.capture().expect("sim capture");
 
+    // A one-count move before each capture: the scene changed, so it is
+    // drawn, not only exposed again (see `uvs-rigs`' render bench).
+    let mut step = vec![0; rig.motors().len()];
     c.bench_function("render stereo frame 768x576", |b| {
-        b.iter(|| black_box(rig.capture().expect("sim capture")))
+        b.iter(|| {
+            step[0] = if step[0] == 1 { -1 } else { 1 };
+            rig.move_by(&step).expect("a one-count move");
+            black_box(rig.capture().expect("sim capture"))
+        })
     });
     c.bench_function("vision triangle tips 768x576", |b| {
         let mut extractor = TriangleTipExtractor::default();

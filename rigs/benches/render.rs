@@ -12,6 +12,8 @@
 //! (texture and 6 distractors, issue 19) renders over each camera's layer:
 //! 2.25 ms against 2.02 ms plain (criterion medians, same machine, load as
 //! above); the layers themselves are made once per trial, at the rig's build.
+//! Each scene is timed after a move (everything drawn) and again at one pose
+//! (a confirming capture: the kept optical image, fresh noise).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
@@ -27,11 +29,27 @@ fn rig(config: SimConfig, seed: u64) -> SimRig {
         .expect("the scene sets up")
 }
 
-fn benches(c: &mut Criterion) {
-    let mut triangles = rig(SimConfig::default(), 0);
-    c.bench_function("stereo frame/triangles", |b| {
-        b.iter(|| black_box(triangles.capture().expect("sim capture")))
+/// Bench `rig`'s stereo capture under `name`: after a one-count move of
+/// the first motor (the scene changed: drawn, blurred and exposed) and again
+/// at one pose (the kept optical image exposed with fresh noise, as a
+/// confirming capture is).
+fn captures(c: &mut Criterion, name: &str, rig: &mut SimRig) {
+    let motors = rig.motors().len();
+    let mut step = vec![0; motors];
+    c.bench_function(&format!("stereo frame/{name}, after a move"), |b| {
+        b.iter(|| {
+            step[0] = if step[0] == 1 { -1 } else { 1 };
+            rig.move_by(&step).expect("a one-count move");
+            black_box(rig.capture().expect("sim capture"))
+        })
     });
+    c.bench_function(&format!("stereo frame/{name}, again at one pose"), |b| {
+        b.iter(|| black_box(rig.capture().expect("sim capture")))
+    });
+}
+
+fn benches(c: &mut Criterion) {
+    captures(c, "triangles", &mut rig(SimConfig::default(), 0));
     // Clutter (issue 19): a texture and 6 distractors behind the same scene;
     // the layers are made once, at the rig's build, so this is the per-frame cost.
     let mut cluttered_config = SimConfig::default();
@@ -40,10 +58,11 @@ fn benches(c: &mut Criterion) {
         distractors: 6,
         ..BackgroundConfig::default()
     };
-    let mut cluttered = rig(cluttered_config, 0);
-    c.bench_function("stereo frame/triangles, texture + 6 distractors", |b| {
-        b.iter(|| black_box(cluttered.capture().expect("sim capture")))
-    });
+    captures(
+        c,
+        "triangles, texture + 6 distractors",
+        &mut rig(cluttered_config, 0),
+    );
     let blocks_config = SimConfig {
         motors: ["shoulder", "elbow", "zed", "yaw"]
             .map(String::from)
@@ -51,10 +70,7 @@ fn benches(c: &mut Criterion) {
         blocks: Some(BlocksConfig::default()),
         ..SimConfig::default()
     };
-    let mut blocks = rig(blocks_config, 0);
-    c.bench_function("stereo frame/blocks", |b| {
-        b.iter(|| black_box(blocks.capture().expect("sim capture")))
-    });
+    captures(c, "blocks", &mut rig(blocks_config, 0));
 }
 
 criterion_group!(render, benches);
