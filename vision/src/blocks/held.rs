@@ -131,6 +131,17 @@ pub fn split_pads(runs: &[Run], radius: u8, min_pad_area: f64, keep_off: u8) -> 
 }
 
 impl PadSplit {
+    /// A silhouette too thin for the opening's disc anywhere (a small
+    /// block that a finger in front cuts into narrow strips): no pad can be
+    /// told from the block, so the block is the whole silhouette.
+    pub fn whole(runs: &[Run]) -> PadSplit {
+        PadSplit {
+            block: runs.to_vec(),
+            pads: Vec::new(),
+            near: None,
+        }
+    }
+
     /// A held block whose pads do not merge with it (they touch its sides
     /// edge on, with a blurred gap between): the block is `block`, the pads
     /// stay blobs of their own and image points within `keep_off` px of them

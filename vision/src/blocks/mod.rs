@@ -510,20 +510,20 @@ impl BlockExtractor {
         if free_pads.len() < 2 {
             let mut best: Option<((usize, usize), usize, held::PadSplit)> = None;
             for (k, b) in box_blobs.iter().enumerate() {
+                let notch = notches[k].0;
+                let fingered = notch as f64 >= p.min_notch_area_px;
                 let Some(split) = held::split_pads(
                     &b.runs,
                     p.opening_radius_px,
                     p.min_protrusion_area_px,
                     keep_off,
-                ) else {
+                )
+                .or_else(|| fingered.then(|| held::PadSplit::whole(&b.runs))) else {
                     continue;
                 };
-                let notch = notches[k].0;
                 // Boxes overlapping in the image are not a held one (a
                 // sliver of the one behind can pass for a pad).
-                if several[k].is_some()
-                    || split.pads.is_empty() && (notch as f64) < p.min_notch_area_px
-                {
+                if several[k].is_some() || split.pads.is_empty() && !fingered {
                     continue;
                 }
                 let score = (split.pads.len(), notch);

@@ -713,3 +713,61 @@ fn cubes_overlapping_in_the_image_are_read_as_two_boxes_or_not_at_all() {
         );
     }
 }
+
+#[test]
+fn a_small_held_block_that_a_finger_in_front_cuts_into_thin_strips_is_still_the_held_block() {
+    // A 25 mm cube (about 40 px) held in the air with a dark finger 12 mm
+    // wide standing in front of it down to near its bottom, its pad pressed
+    // on the front face: what is left of the cube beside and below the
+    // finger is thinner than the pads' opening disc anywhere.
+    let mut rng = Rng::new(5);
+    for az in [-20.0, 0.0, 25.0] {
+        let cam = camera(az, 0.0);
+        let mut cube = Cuboid::cube(0.0, 0.0, 25.0, az);
+        cube.base.z = 60.0;
+        let c = cube.centre();
+        let to_eye = Vector3::new(cam.eye().x - c.x, cam.eye().y - c.y, 0.0).normalize();
+        let across = to_eye.y.atan2(to_eye.x).to_degrees() + 90.0;
+        let dark = |at: Point3<f64>, size: f64, depth: f64, height: f64, grey: f64| Cuboid {
+            base: at,
+            yaw_deg: across,
+            size,
+            depth,
+            height,
+            top_grey: grey,
+            side_grey: (grey, 0.0),
+            light_deg: 0.0,
+        };
+        let front = Point3::new(c.x, c.y, 0.0) + to_eye * 16.5;
+        let finger = dark(front + Vector3::new(0.0, 0.0, 76.0), 12.0, 8.0, 100.0, 45.0);
+        let pad = dark(front + Vector3::new(0.0, 0.0, 73.0), 8.0, 8.0, 6.0, 235.0);
+        let img = render_faces(
+            SIZE,
+            &scene_faces(&cam, &[vec![cube.clone()], vec![finger, pad]]),
+            BG,
+            BLUR,
+            2.0,
+            &mut rng,
+        );
+        let (obs, report) = extract(&img);
+        let obs = obs.unwrap_or_else(|e| panic!("azimuth {az}: {e}"));
+        let truth = box_truth(&cam, &cube);
+        let held = obs
+            .point(HELD_CENTROID)
+            .unwrap_or_else(|| panic!("azimuth {az}: no held block: {report:?}"));
+        // 0.05-0.55 px measured; a tenth of the block leaves room for a
+        // centre from the silhouette's hull where no box fits.
+        let height = (truth.top - truth.bottom).norm();
+        let err = (held.position - truth.centre).norm();
+        eprintln!("azimuth {az}: held centre {err:.2} px off (block {height:.0} px high)");
+        assert!(
+            err < 0.1 * height,
+            "azimuth {az}: held centre {err:.1} px off (block {height:.0} px high)"
+        );
+        assert_eq!(
+            block_count(&obs),
+            0,
+            "azimuth {az}: not a block on the table"
+        );
+    }
+}

@@ -103,6 +103,9 @@ struct World {
     yaw_slips: bool,
     /// Yaw counts the wrist slipped through so far.
     slipped: i32,
+    /// A block the open hand's fingertip touches in the left image, which
+    /// the vision there reports as held.
+    touched_left: Option<usize>,
     gripper: Option<i32>,
     /// The gripper's reading after a close.
     closes_on: i32,
@@ -147,6 +150,7 @@ impl World {
             left_bias: Vector2::zeros(),
             yaw_slips: false,
             slipped: 0,
+            touched_left: None,
             gripper: Some(90),
             closes_on: 45,
             zed_gain_below: None,
@@ -215,11 +219,12 @@ impl World {
         let mut o = Observation::default();
         let mut index = 0;
         let held = self.held.map(|(b, ..)| b).or(self.merged_with());
+        let touched = self.touched_left.filter(|_| !right && held.is_none());
         for b in 0..self.blocks.len() {
             let at = pixels(self.centre(b))[c];
             let vertical = Vector2::new(0.0, -BLOCK_PX);
             let top = at + vertical / 2.0;
-            if held == Some(b) && !self.held_among_table_blocks {
+            if (held == Some(b) || touched == Some(b)) && !self.held_among_table_blocks {
                 if let Some(off) = self.held_silhouette {
                     o.points.push(point(HELD_SILHOUETTE, at + off));
                 }
@@ -399,6 +404,18 @@ fn the_probes_move_one_position_motor_at_a_time_then_the_yaw() {
     let probed = (finger_deg(80) - finger_deg(0)) / 80.0;
     assert!((t.yaw.gain[0] - probed).abs() < 1e-9, "{:?}", t.yaw.gain);
     assert_eq!(t.plan.order, [0, 2], "the middle block is the tower's base");
+}
+
+#[test]
+fn a_block_the_open_fingertips_touch_in_one_image_is_planned_as_a_block_on_the_table() {
+    let mut world = World::new();
+    world.touched_left = Some(0);
+    let mut t = task(StackBlocksParams::default());
+    run_until(&mut t, &mut world, 5, |p| matches!(p, Phase::Approach));
+    assert_eq!(t.scene.tracks.len(), 3, "three blocks in both images");
+    assert_eq!(t.plan.order, [0, 2], "the middle block is the tower's base");
+    let left = t.scene.tracks[0].expect("block 0 tracked").left;
+    assert!((left - pixels(world.blocks[0])[0]).norm() < 1e-9, "{left}");
 }
 
 #[test]

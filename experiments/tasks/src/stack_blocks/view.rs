@@ -621,10 +621,16 @@ impl StackBlocks {
         self.params.track_radius * height
     }
 
-    /// The first capture: the blocks, the tower's base (the middle one) and the order.
+    /// The first capture: the blocks, the tower's base (the middle one) and
+    /// the order. The hand is empty: a block the open fingertips touch in an image,
+    /// which the vision reports as held, is one of them.
     pub(super) fn plan_blocks(&mut self, observation: &StereoObservation) -> Result<(), String> {
-        let left = blocks_in(Self::side(observation, false)?);
-        let right = blocks_in(Self::side(observation, true)?);
+        let in_order = |right: bool| -> Result<Vec<BlockView>, String> {
+            let mut views = table_blocks_in(Self::side(observation, right)?);
+            views.sort_by(|a, b| a.centroid.x.total_cmp(&b.centroid.x));
+            Ok(views)
+        };
+        let (left, right) = (in_order(false)?, in_order(true)?);
         if left.len() != right.len() || left.len() < 2 {
             return Err(format!(
                 "need the same number (at least 2) of blocks in both images, saw {} left and {} right",
