@@ -33,7 +33,9 @@
 //! * The held block (pads or a finger merged with its silhouette):
 //!   [`HELD_CENTROID`], [`HELD_TOP`], [`HELD_BOTTOM`], [`HELD_VERTICAL`],
 //!   [`HELD_EDGE_0`], [`HELD_EDGE_1`], measured with the pads taken off, and
-//!   [`HELD_SILHOUETTE`], the centroid of its silhouette with the pads. It
+//!   [`HELD_SILHOUETTE`], the centroid of its silhouette with the pads
+//!   (a silhouette too thin anywhere for the pads' opening, a small block
+//!   that a finger in front cuts into strips, is measured whole). It
 //!   is not among the `block_{i}`. The open hand lowered around a block
 //!   looks the same: whether the hand has closed is the task's knowledge.
 //!
