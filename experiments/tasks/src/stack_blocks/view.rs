@@ -52,9 +52,9 @@ pub(super) fn blocks_in(o: &Observation) -> Vec<BlockView> {
         .collect()
 }
 
-/// The blocks one camera sees standing on the table while the hand is empty:
-/// with the fingertips merged into its outline, the vision reports a block
-/// on the table as held.
+/// The blocks one camera sees standing on the table while the hand is empty,
+/// left to right as [`blocks_in`] gives them: with the fingertips merged
+/// into its outline, the vision reports a block on the table as held.
 pub(super) fn table_blocks_in(o: &Observation) -> Vec<BlockView> {
     let mut views = blocks_in(o);
     if let (Some(c), Some(v)) = (o.point("held_centroid"), o.line("held_vertical")) {
@@ -65,6 +65,7 @@ pub(super) fn table_blocks_in(o: &Observation) -> Vec<BlockView> {
             edges: [edge("held_edge_0"), edge("held_edge_1")],
         });
     }
+    views.sort_by(|a, b| a.centroid.x.total_cmp(&b.centroid.x));
     views
 }
 
@@ -622,15 +623,11 @@ impl StackBlocks {
     }
 
     /// The first capture: the blocks, the tower's base (the middle one) and
-    /// the order. The hand is empty: a block the open fingertips touch in an image,
-    /// which the vision reports as held, is one of them.
+    /// the order. The hand is empty: a block the open fingertips touch in an
+    /// image, which the vision reports as held, is one of them.
     pub(super) fn plan_blocks(&mut self, observation: &StereoObservation) -> Result<(), String> {
-        let in_order = |right: bool| -> Result<Vec<BlockView>, String> {
-            let mut views = table_blocks_in(Self::side(observation, right)?);
-            views.sort_by(|a, b| a.centroid.x.total_cmp(&b.centroid.x));
-            Ok(views)
-        };
-        let (left, right) = (in_order(false)?, in_order(true)?);
+        let left = table_blocks_in(Self::side(observation, false)?);
+        let right = table_blocks_in(Self::side(observation, true)?);
         if left.len() != right.len() || left.len() < 2 {
             return Err(format!(
                 "need the same number (at least 2) of blocks in both images, saw {} left and {} right",
